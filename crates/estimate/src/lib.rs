@@ -1,0 +1,75 @@
+//! # tern-estimate: attitude observers
+//!
+//! The autopilot never sees the true state: it sees [`Measurement`]s (noisy Euler angles
+//! and gyro rates) and knows the motor forces it commanded. An [`Observer`] turns those
+//! into the state estimate the controller uses:
+//!
+//! - [`ParticleFilter`]: the chapter's observer. Particles over the full state
+//!   `[φ, θ, ψ, P, Q, R]` are propagated through the autopilot's own copy of the model
+//!   with the known motor forces (RK4), weighted by a likelihood on the measured angles
+//!   *and* the measured body rates, and resampled (systematic) when the effective sample
+//!   size drops below a threshold. After each resampling a Liu-West kernel move (shrink
+//!   toward the mean, then jitter with the cloud's own covariance) restores diversity
+//!   without inflating the posterior's covariance: that is what lets the filter keep
+//!   learning when the process noise is small, where a bootstrap filter degenerates and
+//!   stalls. Roll and yaw are averaged on the circle.
+//! - [`PassThrough`]: the no-filter baseline. It takes each measurement as the state and
+//!   predicts between samples with the same model (so a 10 Hz sensor does not become a
+//!   zero-order hold inside a 100 rad/s loop).
+//!
+//! Both start from the first measurement, never from a scenario's true initial state.
+//!
+//! Boundaries: no I/O, no clock. The filter's randomness comes from a ChaCha8 generator
+//! seeded by the caller, so a run is reproducible bit for bit.
+//!
+//! ```
+//! use tern_estimate::{Observer, ParticleFilter, PfConfig};
+//! use tern_model::{Measurement, VehicleParams};
+//! let mut pf = ParticleFilter::new(VehicleParams::default(), PfConfig::default(), 1).unwrap();
+//! assert!(pf.estimate().is_none());
+//! pf.update(&Measurement { time_us: 0, euler_rad: [0.1, 0.0, 0.0], rates_rad_s: [0.0; 3] });
+//! pf.predict([1.226; 4], 0.004);
+//! assert!(pf.estimate().unwrap().is_finite());
+//! ```
+
+mod particle;
+mod passthrough;
+
+pub use particle::{ParticleFilter, PfConfig};
+pub use passthrough::PassThrough;
+pub use tern_model::Measurement;
+
+use tern_model::State;
+
+/// How an observer is doing, for telemetry and failsafes.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ObserverHealth {
+    /// Effective sample size at the last update, as a fraction of the particle count
+    /// (1.0 for observers without particles).
+    pub ess_fraction: f64,
+    /// Innovation of the last update: measured minus predicted angles, rad (wrapped).
+    pub innovation_rad: [f64; 3],
+    /// Number of updates so far.
+    pub updates: u64,
+    /// Number of resamplings so far.
+    pub resamples: u64,
+    /// Number of re-initialisations from a measurement (after collapse or bad input).
+    pub reinits: u64,
+}
+
+/// A state observer fed with known inputs and measurements.
+pub trait Observer: Send {
+    /// Short name for logs and tables (`"pf"`, `"raw"`).
+    fn name(&self) -> &'static str;
+    /// Propagates the estimate over `dt_s` seconds with the motor forces `forces_n` (N)
+    /// that acted over that interval. Does nothing before the first measurement.
+    fn predict(&mut self, forces_n: [f64; 4], dt_s: f64);
+    /// Incorporates a measurement. A non-finite measurement is ignored.
+    fn update(&mut self, m: &Measurement);
+    /// The current estimate, `None` before the first measurement.
+    fn estimate(&self) -> Option<State>;
+    /// Health figures.
+    fn health(&self) -> ObserverHealth;
+    /// Forgets everything; the next measurement starts it again.
+    fn reset(&mut self);
+}

@@ -1,0 +1,517 @@
+//! The particle filter.
+
+use crate::{Observer, ObserverHealth};
+use nalgebra::{Matrix6, Vector6};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use tern_model::{
+    require_non_negative, require_positive, torques_from_forces, wrap_pi, Dynamics, FieldError,
+    Measurement, NoiseSpec, State, VehicleParams,
+};
+
+/// Largest particle count accepted (memory stays below ~60 MB).
+pub const MAX_PARTICLES: usize = 1_000_000;
+
+/// Settings of the particle filter.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PfConfig {
+    /// Number of particles N.
+    pub particles: usize,
+    /// Likelihood of the angle error (measured − particle), per axis; its variance, rad²,
+    /// should be the total attitude noise (internal + external: 0.03 in the paper).
+    pub angle_likelihood: NoiseSpec,
+    /// Variance of the gyro error in the likelihood, (rad/s)².
+    pub rate_variance_rad2_s2: f64,
+    /// Process noise on the angles, rad²/s (added at each update for the elapsed time).
+    pub process_angle_rad2_s: f64,
+    /// Process noise on the body rates, (rad/s)²/s.
+    pub process_rate_rad2_s3: f64,
+    /// Resample when ESS < this fraction of N.
+    pub resample_threshold: f64,
+    /// Liu-West shrinkage a in (0, 1]: after resampling each particle moves to
+    /// `a x + (1 − a) mean + sqrt(1 − a²) L ε` (L the cloud's Cholesky factor). 1 disables
+    /// the move.
+    pub shrinkage: f64,
+    /// Longest RK4 step of the propagation, s.
+    pub max_step_s: f64,
+}
+
+impl Default for PfConfig {
+    fn default() -> Self {
+        Self {
+            particles: 1000,
+            angle_likelihood: NoiseSpec::gaussian(0.03),
+            rate_variance_rad2_s2: 1e-4,
+            process_angle_rad2_s: 1e-7,
+            process_rate_rad2_s3: 1e-5,
+            resample_threshold: 0.5,
+            shrinkage: 0.95,
+            max_step_s: 0.005,
+        }
+    }
+}
+
+impl PfConfig {
+    /// Validates every field; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if self.particles == 0 || self.particles > MAX_PARTICLES {
+            return Err(FieldError::new(
+                "particles",
+                format!("must be in 1..={MAX_PARTICLES} (got {})", self.particles),
+            ));
+        }
+        self.angle_likelihood
+            .validate()
+            .map_err(|e| e.within("angle_likelihood"))?;
+        require_positive("angle_likelihood.variance", self.angle_likelihood.variance())?;
+        require_positive("rate_variance_rad2_s2", self.rate_variance_rad2_s2)?;
+        require_non_negative("process_angle_rad2_s", self.process_angle_rad2_s)?;
+        require_non_negative("process_rate_rad2_s3", self.process_rate_rad2_s3)?;
+        if !(self.resample_threshold > 0.0 && self.resample_threshold <= 1.0) {
+            return Err(FieldError::new(
+                "resample_threshold",
+                format!("must be in (0, 1] (got {})", self.resample_threshold),
+            ));
+        }
+        if !(self.shrinkage > 0.0 && self.shrinkage <= 1.0) {
+            return Err(FieldError::new(
+                "shrinkage",
+                format!("must be in (0, 1] (got {})", self.shrinkage),
+            ));
+        }
+        require_positive("max_step_s", self.max_step_s)
+    }
+}
+
+/// A particle filter over `[φ, θ, ψ, P, Q, R]`, stored as structure of arrays.
+#[derive(Debug, Clone)]
+pub struct ParticleFilter {
+    cfg: PfConfig,
+    model: VehicleParams,
+    dynamics: Dynamics,
+    rng: ChaCha8Rng,
+    /// Particle components, `x[k][i]` is component k of particle i.
+    x: [Vec<f64>; 6],
+    /// Scratch copy used by resampling.
+    scratch: [Vec<f64>; 6],
+    /// Log weights (normalised so that the largest is 0 after each update).
+    log_w: Vec<f64>,
+    /// Normalised weights of the last update.
+    w: Vec<f64>,
+    initialized: bool,
+    /// Time propagated since the last update, s (sets the process noise).
+    since_update_s: f64,
+    estimate: State,
+    health: ObserverHealth,
+}
+
+impl ParticleFilter {
+    /// A filter using the model `model` (its own copy: it may differ from the plant's),
+    /// seeded with `seed`.
+    pub fn new(model: VehicleParams, cfg: PfConfig, seed: u64) -> Result<Self, FieldError> {
+        cfg.validate()?;
+        model.validate().map_err(|e| e.within("model"))?;
+        let n = cfg.particles;
+        Ok(Self {
+            cfg,
+            model,
+            dynamics: Dynamics::new(&model),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            x: std::array::from_fn(|_| vec![0.0; n]),
+            scratch: std::array::from_fn(|_| vec![0.0; n]),
+            log_w: vec![0.0; n],
+            w: vec![1.0 / n as f64; n],
+            initialized: false,
+            since_update_s: 0.0,
+            estimate: State::default(),
+            health: ObserverHealth {
+                ess_fraction: 1.0,
+                ..Default::default()
+            },
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &PfConfig {
+        &self.cfg
+    }
+
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.cfg.particles
+    }
+
+    /// Always false: a filter has at least one particle.
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    fn normal(&mut self) -> f64 {
+        StandardNormal.sample(&mut self.rng)
+    }
+
+    fn initialize(&mut self, m: &Measurement) {
+        let sa = self.cfg.angle_likelihood.variance().sqrt();
+        let sr = self.cfg.rate_variance_rad2_s2.sqrt();
+        for i in 0..self.cfg.particles {
+            for k in 0..3 {
+                let a = m.euler_rad[k] + sa * self.normal();
+                self.x[k][i] = if k == 1 { a } else { wrap_pi(a) };
+                self.x[3 + k][i] = m.rates_rad_s[k] + sr * self.normal();
+            }
+        }
+        let n = self.cfg.particles as f64;
+        self.log_w.fill(0.0);
+        self.w.fill(1.0 / n);
+        self.initialized = true;
+        self.since_update_s = 0.0;
+        self.estimate = m.as_state();
+        self.refresh_estimate();
+    }
+
+    /// Weighted mean; roll and yaw on the circle (around the previous estimate, which is
+    /// exact for clouds narrower than ±π and needs no trigonometry).
+    fn refresh_estimate(&mut self) {
+        let center = self.estimate;
+        let mut acc = [0.0; 6];
+        for i in 0..self.cfg.particles {
+            let w = self.w[i];
+            acc[0] += w * wrap_pi(self.x[0][i] - center.euler_rad[0]);
+            acc[1] += w * self.x[1][i];
+            acc[2] += w * wrap_pi(self.x[2][i] - center.euler_rad[2]);
+            for k in 3..6 {
+                acc[k] += w * self.x[k][i];
+            }
+        }
+        let est = State::new(
+            [
+                wrap_pi(center.euler_rad[0] + acc[0]),
+                acc[1],
+                wrap_pi(center.euler_rad[2] + acc[2]),
+            ],
+            [acc[3], acc[4], acc[5]],
+        );
+        if est.is_finite() {
+            self.estimate = est;
+        }
+    }
+
+    fn add_process_noise(&mut self) {
+        let t = self.since_update_s;
+        self.since_update_s = 0.0;
+        let sa = (self.cfg.process_angle_rad2_s * t).sqrt();
+        let sr = (self.cfg.process_rate_rad2_s3 * t).sqrt();
+        if sa == 0.0 && sr == 0.0 {
+            return;
+        }
+        for k in 0..6 {
+            let s = if k < 3 { sa } else { sr };
+            if s == 0.0 {
+                continue;
+            }
+            for i in 0..self.cfg.particles {
+                let z: f64 = StandardNormal.sample(&mut self.rng);
+                self.x[k][i] += s * z;
+            }
+        }
+    }
+
+    /// Systematic resampling: one uniform offset, N evenly spaced pointers.
+    fn resample(&mut self) {
+        let n = self.cfg.particles;
+        let step = 1.0 / n as f64;
+        let mut u = self.rng.random::<f64>() * step;
+        let mut j = 0usize;
+        let mut cum = self.w[0];
+        for i in 0..n {
+            // The guard on j keeps rounding in the cumulative sum from running past N.
+            while u > cum && j + 1 < n {
+                j += 1;
+                cum += self.w[j];
+            }
+            for k in 0..6 {
+                self.scratch[k][i] = self.x[k][j];
+            }
+            u += step;
+        }
+        std::mem::swap(&mut self.x, &mut self.scratch);
+        self.log_w.fill(0.0);
+        self.w.fill(step);
+        self.health.resamples += 1;
+    }
+
+    /// Liu-West move: keeps the cloud's mean and covariance, restores diversity.
+    fn kernel_move(&mut self) {
+        let a = self.cfg.shrinkage;
+        if a >= 1.0 {
+            return;
+        }
+        let n = self.cfg.particles;
+        self.refresh_estimate();
+        let c = self.estimate.to_array();
+        let dev = |x: &[Vec<f64>; 6], k: usize, i: usize| {
+            let d = x[k][i] - c[k];
+            if k == 0 || k == 2 {
+                wrap_pi(d)
+            } else {
+                d
+            }
+        };
+        let mut cov = Matrix6::<f64>::zeros();
+        for i in 0..n {
+            let d = Vector6::from_fn(|k, _| dev(&self.x, k, i));
+            cov += d * d.transpose();
+        }
+        cov /= n as f64;
+        for k in 0..6 {
+            cov[(k, k)] += 1e-14;
+        }
+        let Some(chol) = cov.cholesky() else {
+            return;
+        };
+        let l = chol.l();
+        let h = (1.0 - a * a).sqrt();
+        for i in 0..n {
+            let e = Vector6::from_fn(|_, _| StandardNormal.sample(&mut self.rng));
+            let jitter = l * e;
+            for k in 0..6 {
+                let v = c[k] + a * dev(&self.x, k, i) + h * jitter[k];
+                self.x[k][i] = if k == 0 || k == 2 { wrap_pi(v) } else { v };
+            }
+        }
+    }
+}
+
+impl Observer for ParticleFilter {
+    fn name(&self) -> &'static str {
+        "pf"
+    }
+
+    fn predict(&mut self, forces_n: [f64; 4], dt_s: f64) {
+        if !self.initialized || !(dt_s.is_finite() && dt_s > 0.0) {
+            return;
+        }
+        let torque = torques_from_forces(&self.model, forces_n);
+        if !torque.iter().all(|t| t.is_finite()) {
+            return;
+        }
+        let steps = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
+        let h = dt_s / steps as f64;
+        let [x0, x1, x2, x3, x4, x5] = &mut self.x;
+        for i in 0..self.cfg.particles {
+            let mut s = [x0[i], x1[i], x2[i], x3[i], x4[i], x5[i]];
+            for _ in 0..steps {
+                s = self.dynamics.rk4_step_array(&s, &torque, h);
+            }
+            x0[i] = s[0];
+            x1[i] = s[1];
+            x2[i] = s[2];
+            x3[i] = s[3];
+            x4[i] = s[4];
+            x5[i] = s[5];
+        }
+        self.since_update_s += dt_s;
+        self.refresh_estimate();
+    }
+
+    fn update(&mut self, m: &Measurement) {
+        if !m.is_finite() {
+            return;
+        }
+        self.health.updates += 1;
+        if !self.initialized {
+            self.initialize(m);
+            return;
+        }
+        self.health.innovation_rad =
+            std::array::from_fn(|k| wrap_pi(m.euler_rad[k] - self.estimate.euler_rad[k]));
+        self.add_process_noise();
+        let lik = self.cfg.angle_likelihood;
+        let inv_2vr = 0.5 / self.cfg.rate_variance_rad2_s2;
+        let n = self.cfg.particles;
+        let mut max_lw = f64::NEG_INFINITY;
+        for i in 0..n {
+            let mut l = self.log_w[i];
+            for k in 0..3 {
+                l += lik.log_likelihood(wrap_pi(m.euler_rad[k] - self.x[k][i]));
+                let er = m.rates_rad_s[k] - self.x[3 + k][i];
+                l -= er * er * inv_2vr;
+            }
+            self.log_w[i] = l;
+            if l > max_lw {
+                max_lw = l;
+            }
+        }
+        if !max_lw.is_finite() {
+            // Every particle is impossible under this measurement: start again from it.
+            self.health.reinits += 1;
+            self.initialize(m);
+            return;
+        }
+        let mut sum = 0.0;
+        for i in 0..n {
+            self.log_w[i] -= max_lw;
+            let w = self.log_w[i].exp();
+            self.w[i] = w;
+            sum += w;
+        }
+        let mut sum_sq = 0.0;
+        for w in &mut self.w {
+            *w /= sum;
+            sum_sq += *w * *w;
+        }
+        let ess = 1.0 / sum_sq;
+        self.health.ess_fraction = ess / n as f64;
+        self.refresh_estimate();
+        if ess < self.cfg.resample_threshold * n as f64 {
+            self.resample();
+            self.kernel_move();
+            self.refresh_estimate();
+        }
+    }
+
+    fn estimate(&self) -> Option<State> {
+        self.initialized.then_some(self.estimate)
+    }
+
+    fn health(&self) -> ObserverHealth {
+        self.health
+    }
+
+    fn reset(&mut self) {
+        self.initialized = false;
+        self.since_update_s = 0.0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand_distr::Normal;
+
+    /// Open-loop truth under a known, varying torque; the filter sees noisy samples at
+    /// 10 Hz and the same forces.
+    fn run(cfg: PfConfig, seed: u64) -> (Vec<f64>, Vec<f64>) {
+        let p = VehicleParams::default();
+        let d = Dynamics::new(&p);
+        let mut pf = ParticleFilter::new(p, cfg, seed).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed + 100);
+        let noise = Normal::new(0.0, 0.03f64.sqrt()).unwrap();
+        let gyro = Normal::new(0.0, 0.01).unwrap();
+        let mut x = State::new([0.2, -0.1, 0.5], [0.0; 3]);
+        let (mut est_err, mut meas_err) = (vec![], vec![]);
+        let dt = 0.004;
+        for k in 0..2500 {
+            let t = k as f64 * dt;
+            let hover = p.hover_thrust_n() / 4.0;
+            let f = [
+                hover - 0.05 * (0.7 * t).sin(),
+                hover - 0.04 * (0.5 * t).cos(),
+                hover + 0.05 * (0.7 * t).sin(),
+                hover + 0.04 * (0.5 * t).cos(),
+            ];
+            if k % 25 == 0 {
+                let m = Measurement {
+                    time_us: (t * 1e6) as u64,
+                    euler_rad: std::array::from_fn(|i| x.euler_rad[i] + noise.sample(&mut rng)),
+                    rates_rad_s: std::array::from_fn(|i| x.rates_rad_s[i] + gyro.sample(&mut rng)),
+                };
+                pf.update(&m);
+                let e = pf.estimate().unwrap();
+                for i in 0..3 {
+                    est_err.push(wrap_pi(e.euler_rad[i] - x.euler_rad[i]));
+                    meas_err.push(m.euler_rad[i] - x.euler_rad[i]);
+                }
+            }
+            pf.predict(f, dt);
+            let tq = torques_from_forces(&p, f);
+            for _ in 0..4 {
+                x = d.rk4_step(&x, tq, dt / 4.0);
+            }
+        }
+        (est_err, meas_err)
+    }
+
+    fn rms(v: &[f64]) -> f64 {
+        (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt()
+    }
+
+    #[test]
+    fn converges_on_a_known_trajectory() {
+        let (est, meas) = run(PfConfig::default(), 1);
+        // Over the last 3 s (30 samples × 3 axes) the estimate must be far better than
+        // the raw measurement: an optimal smoother of a constant gets σ/√k.
+        let tail = est.len() - 90;
+        let r_est = rms(&est[tail..]);
+        let r_meas = rms(&meas[tail..]);
+        assert!(r_meas > 0.12, "noise as configured: {r_meas}");
+        assert!(r_est < r_meas / 4.0, "estimate {r_est} vs measurement {r_meas}");
+    }
+
+    #[test]
+    fn same_seed_same_estimates_bit_for_bit() {
+        let a = run(PfConfig::default(), 5).0;
+        let b = run(PfConfig::default(), 5).0;
+        assert_eq!(a, b);
+        let c = run(PfConfig::default(), 6).0;
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn kernel_move_keeps_the_learning_going_where_bootstrap_stalls() {
+        // Without the Liu-West move (shrinkage 1) and with tiny process noise the cloud
+        // degenerates; with it the error keeps shrinking.
+        let bootstrap = PfConfig {
+            shrinkage: 1.0,
+            ..Default::default()
+        };
+        let mut r_boot = 0.0;
+        let mut r_lw = 0.0;
+        for seed in 0..4 {
+            let n = 150; // last 5 s
+            let b = run(bootstrap, seed).0;
+            let l = run(PfConfig::default(), seed).0;
+            r_boot += rms(&b[b.len() - n..]);
+            r_lw += rms(&l[l.len() - n..]);
+        }
+        assert!(r_lw < r_boot, "liu-west {r_lw} vs bootstrap {r_boot}");
+    }
+
+    #[test]
+    fn never_nan_on_hostile_measurements() {
+        let p = VehicleParams::default();
+        let mut pf = ParticleFilter::new(p, PfConfig { particles: 200, ..Default::default() }, 3)
+            .unwrap();
+        let hostile = [
+            [0.0, 0.0, 0.0],
+            [1e308, -1e308, 0.0],
+            [f64::NAN, 0.0, 0.0],
+            [3.14159, 1.5707, -3.14159],
+            [1e6, 1e6, 1e6],
+        ];
+        for (k, a) in hostile.iter().cycle().take(50).enumerate() {
+            pf.update(&Measurement {
+                time_us: k as u64,
+                euler_rad: *a,
+                rates_rad_s: [a[1], 1e9, -1e9],
+            });
+            pf.predict([1.0, 5.0, 0.0, 2.5], 0.1);
+            let e = pf.estimate().unwrap();
+            assert!(e.is_finite(), "{e:?}");
+            assert!(pf.health().ess_fraction.is_finite());
+        }
+    }
+
+    #[test]
+    fn zero_particles_is_a_field_error() {
+        let cfg = PfConfig {
+            particles: 0,
+            ..Default::default()
+        };
+        let e = ParticleFilter::new(VehicleParams::default(), cfg, 0).unwrap_err();
+        assert_eq!(e.field, "particles");
+    }
+}

@@ -1,0 +1,42 @@
+//! # tern-model: the quadrotor's attitude physics
+//!
+//! This crate is the single source of truth for the physics that both the plant (the
+//! "real" vehicle) and the autopilot's own model (its copy, possibly mismatched) use:
+//!
+//! - [`VehicleParams`]: Table 8.1 of the chapter (mass, inertia, arm length, drag ratio,
+//!   rotational drag) plus the motor limits, loadable through `serde` and checked by
+//!   [`VehicleParams::validate`];
+//! - [`State`] and [`Dynamics`]: the attitude state `x = [φ, θ, ψ, P, Q, R]` (ZYX Euler
+//!   angles of FRD body relative to NED, rad; body rates, rad/s) and eq. 8.20-8.25, with a
+//!   fixed-step classical RK4 integrator ([`Dynamics::rk4_step`]);
+//! - [`torques_from_forces`]: the torque map of eq. 8.12-8.14 (motor forces in N to roll,
+//!   pitch and yaw torques in N·m);
+//! - [`Motors`]: each force saturated to `[0, max_force_n]` and rate-limited to
+//!   `±rate_limit_n_s` before it reaches the dynamics;
+//! - [`Measurement`]: a time-stamped sensor sample (noisy angles and body rates);
+//! - [`NoiseSpec`]: zero-mean noise families (Gaussian, Student-t, uniform, Gaussian with
+//!   outliers), each parameterised by its variance, sampled from a caller-provided RNG.
+//!
+//! Boundaries: no I/O, no clock, no global RNG. Time steps and random number generators
+//! are always passed in, so every simulation is reproducible from its seed.
+//!
+//! ```
+//! use tern_model::{Dynamics, State, VehicleParams};
+//! let p = VehicleParams::default();
+//! let dynamics = Dynamics::new(&p);
+//! // A pure roll torque from rest spins the vehicle up about its x axis.
+//! let x = dynamics.rk4_step(&State::default(), [0.01, 0.0, 0.0], 0.001);
+//! assert!(x.rates_rad_s[0] > 0.0 && x.rates_rad_s[1] == 0.0);
+//! ```
+
+mod dynamics;
+mod motor;
+mod noise;
+mod params;
+mod sensor;
+
+pub use dynamics::{kinetic_energy_j, torques_from_forces, wrap_pi, Dynamics, State};
+pub use motor::Motors;
+pub use noise::{NoiseFamily, NoiseSpec};
+pub use params::{require_non_negative, require_positive, FieldError, MotorParams, VehicleParams};
+pub use sensor::Measurement;

@@ -1,0 +1,302 @@
+//! Zero-mean noise families, each parameterised by a variance.
+
+use crate::params::{require_non_negative, require_positive, FieldError};
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal, StudentT};
+use serde::{Deserialize, Serialize};
+
+/// The shape of a noise distribution (without its scale).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseFamily {
+    /// Normal distribution.
+    Gaussian,
+    /// Student-t, heavy tailed.
+    StudentT,
+    /// Uniform on a symmetric interval.
+    Uniform,
+    /// Gaussian core with a fraction of uniform outliers.
+    Outliers,
+}
+
+/// A zero-mean noise source.
+///
+/// `variance` is in the squared unit of the signal it corrupts (rad² for angles, (rad/s)²
+/// for rates). In TOML:
+///
+/// ```toml
+/// family = "student_t"   # gaussian | student_t | uniform | outliers
+/// variance = 0.02
+/// dof = 4.0              # student_t only, > 2
+/// ```
+///
+/// For `outliers`, `variance` is that of the Gaussian core; with probability `probability`
+/// a sample is instead uniform on `[−half_width, half_width)` (default ±π).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "family", rename_all = "snake_case", deny_unknown_fields)]
+pub enum NoiseSpec {
+    /// Normal with the given variance.
+    Gaussian {
+        /// Variance.
+        variance: f64,
+    },
+    /// Student-t with `dof` degrees of freedom, scaled to the given variance.
+    StudentT {
+        /// Variance (the t's scale is `sqrt(variance (dof − 2) / dof)`).
+        variance: f64,
+        /// Degrees of freedom, > 2 so that the variance exists.
+        #[serde(default = "default_dof")]
+        dof: f64,
+    },
+    /// Uniform on `[−a, a)` with `a = sqrt(3 variance)`.
+    Uniform {
+        /// Variance.
+        variance: f64,
+    },
+    /// Gaussian with probability `1 − probability`, else uniform on `±half_width`.
+    Outliers {
+        /// Variance of the Gaussian core.
+        variance: f64,
+        /// Probability of an outlier, in [0, 1].
+        probability: f64,
+        /// Half width of the outliers' uniform distribution.
+        #[serde(default = "default_half_width")]
+        half_width: f64,
+    },
+}
+
+fn default_dof() -> f64 {
+    4.0
+}
+
+fn default_half_width() -> f64 {
+    std::f64::consts::PI
+}
+
+impl Default for NoiseSpec {
+    fn default() -> Self {
+        NoiseSpec::Gaussian { variance: 0.0 }
+    }
+}
+
+impl NoiseSpec {
+    /// Gaussian noise of the given variance.
+    pub fn gaussian(variance: f64) -> Self {
+        NoiseSpec::Gaussian { variance }
+    }
+
+    /// The family of this spec.
+    pub fn family(&self) -> NoiseFamily {
+        match self {
+            NoiseSpec::Gaussian { .. } => NoiseFamily::Gaussian,
+            NoiseSpec::StudentT { .. } => NoiseFamily::StudentT,
+            NoiseSpec::Uniform { .. } => NoiseFamily::Uniform,
+            NoiseSpec::Outliers { .. } => NoiseFamily::Outliers,
+        }
+    }
+
+    /// The variance parameter (of the core, for `outliers`).
+    pub fn variance(&self) -> f64 {
+        match *self {
+            NoiseSpec::Gaussian { variance }
+            | NoiseSpec::StudentT { variance, .. }
+            | NoiseSpec::Uniform { variance }
+            | NoiseSpec::Outliers { variance, .. } => variance,
+        }
+    }
+
+    /// The same family with another variance parameter.
+    pub fn with_variance(mut self, v: f64) -> Self {
+        match &mut self {
+            NoiseSpec::Gaussian { variance }
+            | NoiseSpec::StudentT { variance, .. }
+            | NoiseSpec::Uniform { variance }
+            | NoiseSpec::Outliers { variance, .. } => *variance = v,
+        }
+        self
+    }
+
+    /// Validates every field; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        require_non_negative("variance", self.variance())?;
+        match *self {
+            NoiseSpec::StudentT { dof, .. } => {
+                require_positive("dof", dof)?;
+                if dof <= 2.0 {
+                    return Err(FieldError::new("dof", format!("must be > 2 (got {dof})")));
+                }
+            }
+            NoiseSpec::Outliers {
+                probability,
+                half_width,
+                ..
+            } => {
+                if !(0.0..=1.0).contains(&probability) {
+                    return Err(FieldError::new(
+                        "probability",
+                        format!("must be in [0, 1] (got {probability})"),
+                    ));
+                }
+                require_positive("half_width", half_width)?;
+            }
+            NoiseSpec::Gaussian { .. } | NoiseSpec::Uniform { .. } => {}
+        }
+        Ok(())
+    }
+
+    /// Draws one sample. A zero variance gives exactly 0 (except outliers, which still
+    /// occur with their probability).
+    pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
+        match *self {
+            NoiseSpec::Gaussian { variance } => {
+                let z: f64 = StandardNormal.sample(rng);
+                variance.sqrt() * z
+            }
+            NoiseSpec::StudentT { variance, dof } => {
+                if variance == 0.0 {
+                    return 0.0;
+                }
+                let t = StudentT::new(dof).map(|d| d.sample(rng)).unwrap_or(0.0);
+                (variance * (dof - 2.0) / dof).sqrt() * t
+            }
+            NoiseSpec::Uniform { variance } => {
+                let a = (3.0 * variance).sqrt();
+                if a > 0.0 {
+                    rng.random_range(-a..a)
+                } else {
+                    0.0
+                }
+            }
+            NoiseSpec::Outliers {
+                variance,
+                probability,
+                half_width,
+            } => {
+                if rng.random::<f64>() < probability {
+                    rng.random_range(-half_width..half_width)
+                } else {
+                    let z: f64 = StandardNormal.sample(rng);
+                    variance.sqrt() * z
+                }
+            }
+        }
+    }
+
+    /// The log density of an error `e` under this family, up to an additive constant that
+    /// does not depend on `e` (what a likelihood needs). Finite for every finite `e`;
+    /// requires a positive variance.
+    pub fn log_likelihood(&self, e: f64) -> f64 {
+        match *self {
+            NoiseSpec::Gaussian { variance } => -0.5 * e * e / variance,
+            NoiseSpec::StudentT { variance, dof } => {
+                let s2 = variance * (dof - 2.0) / dof;
+                -0.5 * (dof + 1.0) * (e * e / (dof * s2)).ln_1p()
+            }
+            NoiseSpec::Uniform { variance } => {
+                // A flat top with steep Gaussian shoulders keeps every particle's weight
+                // finite, so a filter matched to uniform noise cannot lose all particles.
+                let a = (3.0 * variance).sqrt();
+                let out = (e.abs() - a).max(0.0) / (0.05 * a);
+                -0.5 * out * out
+            }
+            NoiseSpec::Outliers {
+                variance,
+                probability,
+                half_width,
+            } => {
+                let log_core = (1.0 - probability).max(1e-300).ln()
+                    - 0.5 * (2.0 * std::f64::consts::PI * variance).ln()
+                    - 0.5 * e * e / variance;
+                let log_out = if e.abs() <= half_width {
+                    (probability / (2.0 * half_width)).max(1e-300).ln()
+                } else {
+                    f64::NEG_INFINITY
+                };
+                let m = log_core.max(log_out);
+                m + ((log_core - m).exp() + (log_out - m).exp()).ln()
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn moments(spec: NoiseSpec, n: usize) -> (f64, f64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let xs: Vec<f64> = (0..n).map(|_| spec.sample(&mut rng)).collect();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        (mean, var)
+    }
+
+    #[test]
+    fn every_family_has_the_variance_it_is_given() {
+        for spec in [
+            NoiseSpec::Gaussian { variance: 0.02 },
+            NoiseSpec::StudentT {
+                variance: 0.02,
+                dof: 6.0,
+            },
+            NoiseSpec::Uniform { variance: 0.02 },
+        ] {
+            let (mean, var) = moments(spec, 400_000);
+            assert!(mean.abs() < 2e-3, "{spec:?} mean {mean}");
+            assert!((var / 0.02 - 1.0).abs() < 0.03, "{spec:?} var {var}");
+        }
+    }
+
+    #[test]
+    fn outlier_mixture_has_the_mixture_variance() {
+        // Var = (1 − p) σ² + p w²/3.
+        let spec = NoiseSpec::Outliers {
+            variance: 0.01,
+            probability: 0.2,
+            half_width: 3.0,
+        };
+        let (_, var) = moments(spec, 400_000);
+        let expect = 0.8 * 0.01 + 0.2 * 9.0 / 3.0;
+        assert!((var / expect - 1.0).abs() < 0.02, "{var} vs {expect}");
+    }
+
+    #[test]
+    fn log_likelihoods_peak_at_zero_and_stay_finite() {
+        for spec in [
+            NoiseSpec::gaussian(0.03),
+            NoiseSpec::StudentT {
+                variance: 0.03,
+                dof: 4.0,
+            },
+            NoiseSpec::Uniform { variance: 0.03 },
+            NoiseSpec::Outliers {
+                variance: 0.03,
+                probability: 0.2,
+                half_width: 3.14,
+            },
+        ] {
+            let l0 = spec.log_likelihood(0.0);
+            for e in [0.1, 0.5, 2.0, 10.0, 1e6] {
+                let l = spec.log_likelihood(e);
+                assert!(l.is_finite() || e > 3.14, "{spec:?} at {e}");
+                assert!(l <= l0, "{spec:?} at {e}");
+                assert_eq!(l, spec.log_likelihood(-e));
+            }
+        }
+    }
+
+    #[test]
+    fn invalid_specs_name_their_field() {
+        let e = NoiseSpec::StudentT {
+            variance: 0.1,
+            dof: 2.0,
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(e.field, "dof");
+        let e = NoiseSpec::gaussian(f64::NAN).validate().unwrap_err();
+        assert_eq!(e.field, "variance");
+    }
+}
