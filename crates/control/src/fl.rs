@@ -106,11 +106,7 @@ impl FeedbackLinearization {
             (iz - ix) * r * p - self.kr * q,
             (ix - iy) * p * q - self.kr * r,
         ];
-        let u = [
-            ix * l_a[0] - c[0],
-            iy * l_a[1] - c[1],
-            iz * l_a[2] - c[2],
-        ];
+        let u = [ix * l_a[0] - c[0], iy * l_a[1] - c[1], iz * l_a[2] - c[2]];
         u.map(|t| if t.is_finite() { t } else { 0.0 })
     }
 }

@@ -23,7 +23,7 @@
 //!
 //! ```
 //! use tern_control::{BrunovskyLqr, LqrConfig};
-//! let lqr = BrunovskyLqr::design(&LqrConfig::default()).unwrap();
+//! let lqr = BrunovskyLqr::design(&LqrConfig::default(), 0.004).unwrap();
 //! let k = lqr.axis_gain(0);
 //! assert!((k[0] - 100.0).abs() < 1e-6 && (k[1] - 10200f64.sqrt()).abs() < 1e-6);
 //! ```

@@ -28,8 +28,6 @@ pub struct LqrConfig {
     pub r: f64,
     /// Continuous (paper) or discrete design.
     pub design: LqrDesign,
-    /// Control period used by the discrete design, s.
-    pub control_period_s: f64,
 }
 
 impl Default for LqrConfig {
@@ -39,7 +37,6 @@ impl Default for LqrConfig {
             q_rate: 100.0,
             r: 0.01,
             design: LqrDesign::Continuous,
-            control_period_s: 0.004,
         }
     }
 }
@@ -51,7 +48,6 @@ impl LqrConfig {
             ("q_angle", self.q_angle, true),
             ("q_rate", self.q_rate, false),
             ("r", self.r, true),
-            ("control_period_s", self.control_period_s, true),
         ] {
             if !v.is_finite() || v < 0.0 || (strict && v == 0.0) {
                 let bound = if strict { "> 0" } else { ">= 0" };
@@ -73,8 +69,9 @@ pub struct BrunovskyLqr {
 }
 
 impl BrunovskyLqr {
-    /// Solves the Riccati equation for the three decoupled double integrators of eq. 8.54.
-    pub fn design(cfg: &LqrConfig) -> Result<Self, RiccatiError> {
+    /// Solves the Riccati equation for the three decoupled double integrators of eq. 8.54;
+    /// `control_period_s` is used by the discrete design only.
+    pub fn design(cfg: &LqrConfig, control_period_s: f64) -> Result<Self, RiccatiError> {
         let mut a = DMatrix::zeros(6, 6);
         let mut b = DMatrix::zeros(6, 3);
         for axis in 0..3 {
@@ -92,7 +89,10 @@ impl BrunovskyLqr {
         let k = match cfg.design {
             LqrDesign::Continuous => lqr(&a, &b, &q, &r)?.0,
             LqrDesign::Discrete => {
-                let dt = cfg.control_period_s;
+                let dt = control_period_s;
+                if !(dt.is_finite() && dt > 0.0) {
+                    return Err(RiccatiError::NotFinite);
+                }
                 let (ad, bd) = c2d_zoh(&a, &b, dt);
                 dlqr(&ad, &bd, &(q * dt), &(r * dt))?.0
             }
@@ -137,7 +137,7 @@ mod tests {
 
     #[test]
     fn paper_gain_is_the_closed_form_per_axis_and_decoupled() {
-        let l = BrunovskyLqr::design(&LqrConfig::default()).unwrap();
+        let l = BrunovskyLqr::design(&LqrConfig::default(), 0.004).unwrap();
         for axis in 0..3 {
             let k = l.axis_gain(axis);
             assert!((k[0] - 100.0).abs() < 1e-8);
@@ -156,13 +156,16 @@ mod tests {
             design: LqrDesign::Discrete,
             ..Default::default()
         };
-        let k = BrunovskyLqr::design(&cfg).unwrap().axis_gain(1);
-        assert!((k[0] - 81.8174).abs() < 1e-3 && (k[1] - 82.8114).abs() < 1e-3, "{k:?}");
+        let k = BrunovskyLqr::design(&cfg, 0.004).unwrap().axis_gain(1);
+        assert!(
+            (k[0] - 81.8174).abs() < 1e-3 && (k[1] - 82.8114).abs() < 1e-3,
+            "{k:?}"
+        );
     }
 
     #[test]
     fn yaw_error_is_wrapped() {
-        let l = BrunovskyLqr::design(&LqrConfig::default()).unwrap();
+        let l = BrunovskyLqr::design(&LqrConfig::default(), 0.004).unwrap();
         // At ψ = 3.1 with reference −3.1 the error is wrap(6.2) = 6.2 − 2π ≈ −0.083 rad,
         // so v_ψ = −K e is small and positive (the short way), not −620 rad/s².
         let v = l.virtual_input(&[0.0, 0.0, 0.0, 0.0, 3.1, 0.0], &[0.0, 0.0, -3.1]);

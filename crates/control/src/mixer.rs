@@ -86,7 +86,11 @@ impl Mixer {
             }
         };
         let roll = clip(u_phi / (2.0 * self.arm_length_m), diff_max, &mut sat.roll);
-        let pitch = clip(u_theta / (2.0 * self.arm_length_m), diff_max, &mut sat.pitch);
+        let pitch = clip(
+            u_theta / (2.0 * self.arm_length_m),
+            diff_max,
+            &mut sat.pitch,
+        );
 
         // Yaw y adds to motors 1, 3 and subtracts from 2, 4; keep all in [0, F_max].
         let want_yaw = u_psi / (4.0 * self.drag_thrust_ratio_m);
@@ -101,8 +105,13 @@ impl Mixer {
         } else {
             want_yaw
         };
-        let forces_n = [base - pitch + yaw, base - roll - yaw, base + pitch + yaw, base + roll - yaw]
-            .map(|f| f.clamp(0.0, fmax));
+        let forces_n = [
+            base - pitch + yaw,
+            base - roll - yaw,
+            base + pitch + yaw,
+            base + roll - yaw,
+        ]
+        .map(|f| f.clamp(0.0, fmax));
         let [f1, f2, f3, f4] = forces_n;
         MixOutput {
             forces_n,
@@ -158,7 +167,10 @@ mod tests {
         let p = VehicleParams::default();
         let out = Mixer::new(&p).mix([f64::NAN, 0.0, f64::INFINITY], p.hover_thrust_n());
         assert!(out.saturation.non_finite_input);
-        assert!(out.forces_n.iter().all(|f| (f - p.hover_thrust_n() / 4.0).abs() < 1e-12));
+        assert!(out
+            .forces_n
+            .iter()
+            .all(|f| (f - p.hover_thrust_n() / 4.0).abs() < 1e-12));
     }
 
     proptest! {

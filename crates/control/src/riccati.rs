@@ -57,7 +57,10 @@ fn check(
             r.shape()
         )));
     }
-    if [a, b, q, r].iter().any(|x| x.iter().any(|v| !v.is_finite())) {
+    if [a, b, q, r]
+        .iter()
+        .any(|x| x.iter().any(|v| !v.is_finite()))
+    {
         return Err(RiccatiError::NotFinite);
     }
     Ok(())
@@ -76,10 +79,7 @@ pub fn care(
 ) -> Result<DMatrix<f64>, RiccatiError> {
     check(a, b, q, r)?;
     let n = a.nrows();
-    let r_inv = r
-        .clone()
-        .try_inverse()
-        .ok_or(RiccatiError::Singular("R"))?;
+    let r_inv = r.clone().try_inverse().ok_or(RiccatiError::Singular("R"))?;
     let g = b * r_inv * b.transpose();
     let mut h = DMatrix::zeros(2 * n, 2 * n);
     h.view_mut((0, 0), (n, n)).copy_from(a);
@@ -92,7 +92,9 @@ pub fn care(
     let mut converged = false;
     for _ in 0..100 {
         let lu = z.clone().lu();
-        let z_inv = lu.try_inverse().ok_or(RiccatiError::Singular("Hamiltonian"))?;
+        let z_inv = lu
+            .try_inverse()
+            .ok_or(RiccatiError::Singular("Hamiltonian"))?;
         let det = z.clone().lu().determinant().abs();
         let c = if det.is_finite() && det > 0.0 {
             det.powf(1.0 / (2 * n) as f64)
@@ -113,7 +115,8 @@ pub fn care(
     }
     let id = DMatrix::<f64>::identity(n, n);
     let mut lhs = DMatrix::zeros(2 * n, n);
-    lhs.view_mut((0, 0), (n, n)).copy_from(&z.view((0, n), (n, n)));
+    lhs.view_mut((0, 0), (n, n))
+        .copy_from(&z.view((0, n), (n, n)));
     lhs.view_mut((n, 0), (n, n))
         .copy_from(&(z.view((n, n), (n, n)) + &id));
     let mut rhs = DMatrix::zeros(2 * n, n);
@@ -141,10 +144,7 @@ pub fn dare(
 ) -> Result<DMatrix<f64>, RiccatiError> {
     check(a, b, q, r)?;
     let n = a.nrows();
-    let r_inv = r
-        .clone()
-        .try_inverse()
-        .ok_or(RiccatiError::Singular("R"))?;
+    let r_inv = r.clone().try_inverse().ok_or(RiccatiError::Singular("R"))?;
     let id = DMatrix::<f64>::identity(n, n);
     let mut ak = a.clone();
     let mut gk = b * r_inv * b.transpose();
@@ -180,10 +180,7 @@ pub fn lqr(
     r: &DMatrix<f64>,
 ) -> Result<(DMatrix<f64>, DMatrix<f64>), RiccatiError> {
     let x = care(a, b, q, r)?;
-    let r_inv = r
-        .clone()
-        .try_inverse()
-        .ok_or(RiccatiError::Singular("R"))?;
+    let r_inv = r.clone().try_inverse().ok_or(RiccatiError::Singular("R"))?;
     Ok((r_inv * b.transpose() * &x, x))
 }
 

@@ -45,10 +45,10 @@ impl Default for PfConfig {
             particles: 1000,
             angle_likelihood: NoiseSpec::gaussian(0.03),
             rate_variance_rad2_s2: 1e-4,
-            process_angle_rad2_s: 1e-7,
-            process_rate_rad2_s3: 1e-5,
+            process_angle_rad2_s: 1e-8,
+            process_rate_rad2_s3: 1e-6,
             resample_threshold: 0.5,
-            shrinkage: 0.95,
+            shrinkage: 0.9,
             max_step_s: 0.005,
         }
     }
@@ -66,7 +66,10 @@ impl PfConfig {
         self.angle_likelihood
             .validate()
             .map_err(|e| e.within("angle_likelihood"))?;
-        require_positive("angle_likelihood.variance", self.angle_likelihood.variance())?;
+        require_positive(
+            "angle_likelihood.variance",
+            self.angle_likelihood.variance(),
+        )?;
         require_positive("rate_variance_rad2_s2", self.rate_variance_rad2_s2)?;
         require_non_negative("process_angle_rad2_s", self.process_angle_rad2_s)?;
         require_non_negative("process_rate_rad2_s3", self.process_rate_rad2_s3)?;
@@ -291,7 +294,7 @@ impl Observer for ParticleFilter {
     }
 
     fn predict(&mut self, forces_n: [f64; 4], dt_s: f64) {
-        if !self.initialized || !(dt_s.is_finite() && dt_s > 0.0) {
+        if !(self.initialized && dt_s.is_finite() && dt_s > 0.0) {
             return;
         }
         let torque = torques_from_forces(&self.model, forces_n);
@@ -448,7 +451,10 @@ mod tests {
         let r_est = rms(&est[tail..]);
         let r_meas = rms(&meas[tail..]);
         assert!(r_meas > 0.12, "noise as configured: {r_meas}");
-        assert!(r_est < r_meas / 4.0, "estimate {r_est} vs measurement {r_meas}");
+        assert!(
+            r_est < r_meas / 4.0,
+            "estimate {r_est} vs measurement {r_meas}"
+        );
     }
 
     #[test]
@@ -483,13 +489,24 @@ mod tests {
     #[test]
     fn never_nan_on_hostile_measurements() {
         let p = VehicleParams::default();
-        let mut pf = ParticleFilter::new(p, PfConfig { particles: 200, ..Default::default() }, 3)
-            .unwrap();
+        let mut pf = ParticleFilter::new(
+            p,
+            PfConfig {
+                particles: 200,
+                ..Default::default()
+            },
+            3,
+        )
+        .unwrap();
         let hostile = [
             [0.0, 0.0, 0.0],
             [1e308, -1e308, 0.0],
             [f64::NAN, 0.0, 0.0],
-            [3.14159, 1.5707, -3.14159],
+            [
+                std::f64::consts::PI,
+                std::f64::consts::FRAC_PI_2 - 1e-9,
+                -std::f64::consts::PI,
+            ],
             [1e6, 1e6, 1e6],
         ];
         for (k, a) in hostile.iter().cycle().take(50).enumerate() {

@@ -274,13 +274,13 @@ mod tests {
             NoiseSpec::Outliers {
                 variance: 0.03,
                 probability: 0.2,
-                half_width: 3.14,
+                half_width: 3.0,
             },
         ] {
             let l0 = spec.log_likelihood(0.0);
             for e in [0.1, 0.5, 2.0, 10.0, 1e6] {
                 let l = spec.log_likelihood(e);
-                assert!(l.is_finite() || e > 3.14, "{spec:?} at {e}");
+                assert!(l.is_finite() || e > 3.0, "{spec:?} at {e}");
                 assert!(l <= l0, "{spec:?} at {e}");
                 assert_eq!(l, spec.log_likelihood(-e));
             }

@@ -41,7 +41,10 @@ impl std::error::Error for FieldError {}
 /// Checks that `value` is finite and strictly positive; the error names `field`.
 pub fn require_positive(field: &str, value: f64) -> Result<(), FieldError> {
     if !value.is_finite() {
-        return Err(FieldError::new(field, format!("must be finite (got {value})")));
+        return Err(FieldError::new(
+            field,
+            format!("must be finite (got {value})"),
+        ));
     }
     if value <= 0.0 {
         return Err(FieldError::new(field, format!("must be > 0 (got {value})")));
@@ -52,10 +55,16 @@ pub fn require_positive(field: &str, value: f64) -> Result<(), FieldError> {
 /// Checks that `value` is finite and non-negative; the error names `field`.
 pub fn require_non_negative(field: &str, value: f64) -> Result<(), FieldError> {
     if !value.is_finite() {
-        return Err(FieldError::new(field, format!("must be finite (got {value})")));
+        return Err(FieldError::new(
+            field,
+            format!("must be finite (got {value})"),
+        ));
     }
     if value < 0.0 {
-        return Err(FieldError::new(field, format!("must be >= 0 (got {value})")));
+        return Err(FieldError::new(
+            field,
+            format!("must be >= 0 (got {value})"),
+        ));
     }
     Ok(())
 }

@@ -18,7 +18,10 @@ pub struct Measurement {
 impl Measurement {
     /// True when every value is finite.
     pub fn is_finite(&self) -> bool {
-        self.euler_rad.iter().chain(&self.rates_rad_s).all(|v| v.is_finite())
+        self.euler_rad
+            .iter()
+            .chain(&self.rates_rad_s)
+            .all(|v| v.is_finite())
     }
 
     /// The measurement read as a state (what a filter-less autopilot would use).

@@ -1,0 +1,440 @@
+//! # tern-autopilot: the autopilot core
+//!
+//! [`Autopilot`] is the whole attitude pipeline of the chapter as one deterministic state
+//! machine with no I/O and no clock:
+//!
+//! ```text
+//! measurement ─► observer (PF | raw) ─► x̂ ─► z = Φ(x̂) ─► v = −K (z − z_ref) ─► u = α + β v ─► mixer ─► F1..F4
+//!                       ▲                                                                      │
+//!                       └──────────── known motor forces (own motor-model copy) ◄──────────────┘
+//! ```
+//!
+//! The caller drives it with [`Autopilot::step`]`(now_us, measurement)` at the control
+//! rate and gets motor force commands back. The seams a daemon needs are methods:
+//! [`Autopilot::set_reference`] (validated, pitch clamped away from gimbal lock),
+//! [`Autopilot::arm`] / [`Autopilot::disarm`], [`Autopilot::reconfigure`] (parameters), and
+//! [`Autopilot::rejections`] (counted bad input). Time is only what the caller passes in.
+//!
+//! The autopilot holds its *own* copy of the vehicle model ([`AutopilotConfig::model`]),
+//! which may differ from the plant's to study mismatch; it never sees ground truth.
+//!
+//! Outputs are always finite and within `[0, max_force_n]`: disarmed gives 0 N on every
+//! motor, armed without an estimate yet gives the level hover split `m g / 4`.
+
+use serde::{Deserialize, Serialize};
+use tern_control::{BrunovskyLqr, FeedbackLinearization, LqrConfig, Mixer, Saturation};
+use tern_estimate::{Observer, ObserverHealth, ParticleFilter, PassThrough, PfConfig};
+use tern_model::{FieldError, Measurement, Motors, State, VehicleParams};
+
+/// Which observer feeds the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorKind {
+    /// The particle filter (the chapter's method).
+    #[default]
+    Pf,
+    /// The raw measurement, predicted between samples by the model (no filter).
+    Raw,
+}
+
+impl EstimatorKind {
+    /// Short name, as on the command line.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            EstimatorKind::Pf => "pf",
+            EstimatorKind::Raw => "raw",
+        }
+    }
+}
+
+/// Everything the autopilot is configured with.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AutopilotConfig {
+    /// The autopilot's own vehicle model (defaults to Table 8.1).
+    pub model: VehicleParams,
+    /// Outer-loop weights and design.
+    pub lqr: LqrConfig,
+    /// Observer choice.
+    pub estimator: EstimatorKind,
+    /// Particle filter settings (used when `estimator = "pf"`).
+    pub pf: PfConfig,
+    /// Largest |pitch| the controller uses or accepts as a reference, deg (gimbal guard).
+    pub max_pitch_deg: f64,
+    /// Nominal control period, s (used by the discrete LQR design).
+    pub control_period_s: f64,
+    /// Step of the autopilot's copy of the motor model, s (the plant's physics period).
+    pub motor_model_step_s: f64,
+}
+
+impl Default for AutopilotConfig {
+    fn default() -> Self {
+        Self {
+            model: VehicleParams::default(),
+            lqr: LqrConfig::default(),
+            estimator: EstimatorKind::Pf,
+            pf: PfConfig::default(),
+            max_pitch_deg: 85.0,
+            control_period_s: 0.004,
+            motor_model_step_s: 0.001,
+        }
+    }
+}
+
+impl AutopilotConfig {
+    /// Validates every field; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        self.model.validate().map_err(|e| e.within("model"))?;
+        self.lqr.validate().map_err(|e| e.within("lqr"))?;
+        self.pf.validate().map_err(|e| e.within("pf"))?;
+        if !(self.max_pitch_deg > 0.0 && self.max_pitch_deg < 90.0) {
+            return Err(FieldError::new(
+                "max_pitch_deg",
+                format!("must be in (0, 90) (got {})", self.max_pitch_deg),
+            ));
+        }
+        tern_model::require_positive("control_period_s", self.control_period_s)?;
+        tern_model::require_positive("motor_model_step_s", self.motor_model_step_s)
+    }
+}
+
+/// Counts of input the autopilot refused, per reason.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Rejections {
+    /// Measurements with NaN or infinite values.
+    pub measurement_non_finite: u64,
+    /// Measurements older than the last one accepted.
+    pub measurement_stale: u64,
+    /// References with NaN or infinite angles.
+    pub reference_non_finite: u64,
+    /// Steps whose time went backwards.
+    pub time_backwards: u64,
+}
+
+/// What a reference update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ReferenceOutcome {
+    /// Accepted as given.
+    Accepted,
+    /// Accepted with the pitch clamped to the gimbal guard (the value used, rad).
+    PitchClamped(f64),
+}
+
+/// One control step's result.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutput {
+    /// Motor force commands `[F1..F4]`, N, finite and within the motor range.
+    pub motor_cmd_n: [f64; 4],
+    /// The estimate the controller used (`None` before the first measurement).
+    pub estimate: Option<State>,
+    /// The active reference `[φ, θ, ψ]`, rad.
+    pub reference_rad: [f64; 3],
+    /// What the mixer had to cut.
+    pub saturation: Saturation,
+    /// Observer health.
+    pub health: ObserverHealth,
+    /// Whether the outputs are live (armed).
+    pub armed: bool,
+}
+
+/// The autopilot core.
+pub struct Autopilot {
+    cfg: AutopilotConfig,
+    seed: u64,
+    observer: Box<dyn Observer>,
+    fl: FeedbackLinearization,
+    lqr: BrunovskyLqr,
+    mixer: Mixer,
+    motors: Motors,
+    reference_rad: [f64; 3],
+    armed: bool,
+    last_step_us: Option<u64>,
+    last_measurement_us: Option<u64>,
+    last_cmd_n: [f64; 4],
+    rejections: Rejections,
+}
+
+fn build_observer(cfg: &AutopilotConfig, seed: u64) -> Result<Box<dyn Observer>, FieldError> {
+    Ok(match cfg.estimator {
+        EstimatorKind::Pf => {
+            Box::new(ParticleFilter::new(cfg.model, cfg.pf, seed).map_err(|e| e.within("pf"))?)
+        }
+        EstimatorKind::Raw => Box::new(PassThrough::new(cfg.model)),
+    })
+}
+
+impl Autopilot {
+    /// An autopilot, disarmed, reference level, observer seeded with `seed`.
+    pub fn new(cfg: AutopilotConfig, seed: u64) -> Result<Self, FieldError> {
+        cfg.validate()?;
+        let lqr = BrunovskyLqr::design(&cfg.lqr, cfg.control_period_s)
+            .map_err(|e| FieldError::new("lqr", format!("no LQR gain: {e}")))?;
+        Ok(Self {
+            observer: build_observer(&cfg, seed)?,
+            fl: FeedbackLinearization::new(&cfg.model)
+                .with_max_pitch_rad(cfg.max_pitch_deg.to_radians()),
+            lqr,
+            mixer: Mixer::new(&cfg.model),
+            motors: Motors::new(cfg.model.motor),
+            reference_rad: [0.0; 3],
+            armed: false,
+            last_step_us: None,
+            last_measurement_us: None,
+            last_cmd_n: [0.0; 4],
+            rejections: Rejections::default(),
+            cfg,
+            seed,
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &AutopilotConfig {
+        &self.cfg
+    }
+
+    /// Applies a new configuration. Everything is validated first; on error nothing
+    /// changes. The observer keeps its state unless its kind or settings changed.
+    pub fn reconfigure(&mut self, cfg: AutopilotConfig) -> Result<(), FieldError> {
+        cfg.validate()?;
+        let lqr = BrunovskyLqr::design(&cfg.lqr, cfg.control_period_s)
+            .map_err(|e| FieldError::new("lqr", format!("no LQR gain: {e}")))?;
+        if cfg.estimator != self.cfg.estimator
+            || cfg.pf != self.cfg.pf
+            || cfg.model != self.cfg.model
+        {
+            self.observer = build_observer(&cfg, self.seed)?;
+        }
+        self.lqr = lqr;
+        self.fl = FeedbackLinearization::new(&cfg.model)
+            .with_max_pitch_rad(cfg.max_pitch_deg.to_radians());
+        self.mixer = Mixer::new(&cfg.model);
+        self.cfg = cfg;
+        Ok(())
+    }
+
+    /// Arms: outputs go live. The autopilot's motor-model copy assumes the motors are at
+    /// the hover force (Tern's SITL starts airborne).
+    pub fn arm(&mut self) {
+        if !self.armed {
+            self.armed = true;
+            let hover = [self.cfg.model.hover_thrust_n() / 4.0; 4];
+            self.motors = Motors::with_forces(self.cfg.model.motor, hover);
+            self.last_cmd_n = hover;
+        }
+    }
+
+    /// Disarms: every motor command becomes 0 N.
+    pub fn disarm(&mut self) {
+        self.armed = false;
+    }
+
+    /// Whether the outputs are live.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// The active reference `[φ, θ, ψ]`, rad.
+    pub fn reference_rad(&self) -> [f64; 3] {
+        self.reference_rad
+    }
+
+    /// Sets the attitude reference `[φ, θ, ψ]` (rad). Non-finite values are rejected and
+    /// counted (the previous reference stays); a pitch beyond the guard is clamped.
+    pub fn set_reference(&mut self, euler_rad: [f64; 3]) -> Result<ReferenceOutcome, FieldError> {
+        if !euler_rad.iter().all(|v| v.is_finite()) {
+            self.rejections.reference_non_finite += 1;
+            return Err(FieldError::new("reference", "angles must be finite"));
+        }
+        let max = self.cfg.max_pitch_deg.to_radians();
+        let pitch = euler_rad[1].clamp(-max, max);
+        self.reference_rad = [
+            tern_model::wrap_pi(euler_rad[0]),
+            pitch,
+            tern_model::wrap_pi(euler_rad[2]),
+        ];
+        Ok(if pitch != euler_rad[1] {
+            ReferenceOutcome::PitchClamped(pitch)
+        } else {
+            ReferenceOutcome::Accepted
+        })
+    }
+
+    /// Counts of refused input.
+    pub fn rejections(&self) -> Rejections {
+        self.rejections
+    }
+
+    /// The observer's estimate now.
+    pub fn estimate(&self) -> Option<State> {
+        self.observer.estimate()
+    }
+
+    /// One control step at time `now_us`: propagate the observer over the time since the
+    /// last step with the forces the motors produced, take `measurement` if one arrived,
+    /// and compute the next motor commands.
+    pub fn step(&mut self, now_us: u64, measurement: Option<&Measurement>) -> StepOutput {
+        match self.last_step_us {
+            Some(last) if now_us < last => {
+                self.rejections.time_backwards += 1;
+            }
+            Some(last) => {
+                let dt_s = (now_us - last) as f64 * 1e-6;
+                let forces = self.propagate_motors(dt_s);
+                self.observer.predict(forces, dt_s);
+                self.last_step_us = Some(now_us);
+            }
+            None => self.last_step_us = Some(now_us),
+        }
+        if let Some(m) = measurement {
+            if !m.is_finite() {
+                self.rejections.measurement_non_finite += 1;
+            } else if self.last_measurement_us.is_some_and(|t| m.time_us < t) {
+                self.rejections.measurement_stale += 1;
+            } else {
+                self.last_measurement_us = Some(m.time_us);
+                self.observer.update(m);
+            }
+        }
+        let estimate = self.observer.estimate();
+        let hover_n = self.cfg.model.hover_thrust_n();
+        let (cmd, saturation) = match (self.armed, estimate) {
+            (false, _) => ([0.0; 4], Saturation::default()),
+            (true, None) => ([hover_n / 4.0; 4], Saturation::default()),
+            (true, Some(x)) => {
+                let z = self.fl.brunovsky_state(&x);
+                let v = self.lqr.virtual_input(&z, &self.reference_rad);
+                let u = self.fl.torque(&x, v);
+                let out = self.mixer.mix(u, hover_n);
+                (out.forces_n, out.saturation)
+            }
+        };
+        self.last_cmd_n = cmd;
+        StepOutput {
+            motor_cmd_n: cmd,
+            estimate,
+            reference_rad: self.reference_rad,
+            saturation,
+            health: self.observer.health(),
+            armed: self.armed,
+        }
+    }
+
+    /// Steps the motor-model copy over `dt_s` with the last command; returns the mean
+    /// force over the interval (what the observer's process model integrates).
+    fn propagate_motors(&mut self, dt_s: f64) -> [f64; 4] {
+        if !self.armed {
+            self.motors = Motors::new(self.cfg.model.motor);
+            return [0.0; 4];
+        }
+        let n = (dt_s / self.cfg.motor_model_step_s).round().max(1.0) as usize;
+        let h = dt_s / n as f64;
+        let mut sum = [0.0; 4];
+        for _ in 0..n {
+            let f = self.motors.step(self.last_cmd_n, h);
+            for i in 0..4 {
+                sum[i] += f[i];
+            }
+        }
+        sum.map(|s| s / n as f64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn meas(t: u64, a: [f64; 3]) -> Measurement {
+        Measurement {
+            time_us: t,
+            euler_rad: a,
+            rates_rad_s: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn disarmed_is_zero_and_armed_without_estimate_is_level() {
+        let mut ap = Autopilot::new(AutopilotConfig::default(), 1).unwrap();
+        assert_eq!(ap.step(0, None).motor_cmd_n, [0.0; 4]);
+        ap.arm();
+        let out = ap.step(4000, None);
+        let hover = VehicleParams::default().hover_thrust_n() / 4.0;
+        assert_eq!(out.motor_cmd_n, [hover; 4]);
+    }
+
+    #[test]
+    fn a_roll_error_commands_a_roll_torque_of_the_right_sign() {
+        let mut ap = Autopilot::new(
+            AutopilotConfig {
+                estimator: EstimatorKind::Raw,
+                ..Default::default()
+            },
+            1,
+        )
+        .unwrap();
+        ap.arm();
+        ap.set_reference([0.3, 0.0, 0.0]).unwrap();
+        let out = ap.step(0, Some(&meas(0, [0.0; 3])));
+        // Positive roll torque: F4 > F2 (eq. 8.12).
+        assert!(out.motor_cmd_n[3] > out.motor_cmd_n[1]);
+    }
+
+    #[test]
+    fn bad_input_is_counted_and_changes_nothing() {
+        let mut ap = Autopilot::new(AutopilotConfig::default(), 1).unwrap();
+        ap.arm();
+        ap.set_reference([0.1, 0.2, 0.3]).unwrap();
+        assert!(ap.set_reference([f64::NAN, 0.0, 0.0]).is_err());
+        assert_eq!(ap.reference_rad(), [0.1, 0.2, 0.3]);
+        ap.step(0, Some(&meas(0, [0.0; 3])));
+        ap.step(4000, Some(&meas(10, [0.0; 3])));
+        ap.step(8000, Some(&meas(20, [f64::NAN, 0.0, 0.0])));
+        ap.step(9000, Some(&meas(5, [0.0; 3])));
+        ap.step(7000, None);
+        let r = ap.rejections();
+        assert_eq!(
+            (
+                r.reference_non_finite,
+                r.measurement_non_finite,
+                r.measurement_stale,
+                r.time_backwards
+            ),
+            (1, 1, 1, 1)
+        );
+        assert_eq!(
+            ap.set_reference([0.0, 1.6, 0.0]).unwrap(),
+            ReferenceOutcome::PitchClamped(85f64.to_radians())
+        );
+    }
+
+    #[test]
+    fn reconfigure_validates_before_changing_anything() {
+        let mut ap = Autopilot::new(AutopilotConfig::default(), 1).unwrap();
+        let mut bad = AutopilotConfig::default();
+        bad.lqr.r = -1.0;
+        assert_eq!(ap.reconfigure(bad).unwrap_err().field, "lqr.r");
+        assert_eq!(ap.config().lqr.r, 0.01);
+        let mut good = AutopilotConfig::default();
+        good.lqr.q_angle = 25.0;
+        ap.reconfigure(good).unwrap();
+        assert_eq!(ap.config().lqr.q_angle, 25.0);
+    }
+
+    proptest! {
+        #[test]
+        fn outputs_are_finite_and_in_range_for_any_measurement_and_reference(
+            a in proptest::array::uniform3(-1e3f64..1e3),
+            r in proptest::array::uniform3(-1e3f64..1e3),
+            refr in proptest::array::uniform3(-10f64..10.0),
+        ) {
+            let mut ap = Autopilot::new(AutopilotConfig {
+                estimator: EstimatorKind::Raw, ..Default::default() }, 1).unwrap();
+            ap.arm();
+            let _ = ap.set_reference(refr);
+            for k in 0..3u64 {
+                let out = ap.step(k * 4000, Some(&Measurement { time_us: k * 4000, euler_rad: a, rates_rad_s: r }));
+                prop_assert!(out.motor_cmd_n.iter().all(|f| f.is_finite() && (0.0..=5.0).contains(f)));
+            }
+        }
+    }
+}

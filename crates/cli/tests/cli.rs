@@ -1,0 +1,176 @@
+//! `tern sim` as a user runs it: the real binary, real files, exit codes and output.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn tern(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tern"))
+        .args(args)
+        .output()
+        .expect("run tern")
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// A scratch directory unique to this test process.
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("tern-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// paper-1 shortened to 2 s with 200 particles: quick but the real pipeline.
+fn short_scenario(dir: &Path, edit: impl Fn(String) -> String) -> PathBuf {
+    let text = std::fs::read_to_string(repo().join("sitl/scenarios/paper-1.toml")).unwrap();
+    let text = text
+        .replace("duration_s = 20.0", "duration_s = 2.0")
+        .replace("particles = 1000", "particles = 200");
+    let p = dir.join("scn.toml");
+    std::fs::write(&p, edit(text)).unwrap();
+    p
+}
+
+#[test]
+fn bad_scenario_files_exit_2_name_the_file_and_field_and_print_nothing() {
+    let dir = scratch("bad");
+    type Edit = fn(String) -> String;
+    let cases: [(&str, Edit, &str); 6] = [
+        (
+            "unknown key",
+            |t| t.replace("[autopilot]\n", "[autopilot]\nwobble = 3\n"),
+            "wobble",
+        ),
+        (
+            "negative inertia",
+            |t| t + "\n[plant]\ninertia_kg_m2 = [5.9e-3, 5.9e-3, -1.16e-3]\n",
+            "plant.inertia_kg_m2[2]",
+        ),
+        (
+            "NaN",
+            |t| t.replace("variance = 0.02", "variance = nan"),
+            "noise.external.variance",
+        ),
+        (
+            "zero particles",
+            |t| t.replace("particles = 200", "particles = 0"),
+            "autopilot.pf.particles",
+        ),
+        (
+            "sensor above physics",
+            |t| t.replace("sensor_hz = 10 ", "sensor_hz = 2000 "),
+            "sensor_hz",
+        ),
+        ("not TOML", |_| "name = [unclosed".to_string(), "scn.toml"),
+    ];
+    for (what, edit, field) in cases {
+        let p = short_scenario(&dir, edit);
+        let out = tern(&["sim", "--scenario", p.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{what}: {err}");
+        assert!(out.stdout.is_empty(), "{what}: printed {:?}", out.stdout);
+        assert!(err.contains(p.to_str().unwrap()), "{what}: {err}");
+        assert!(err.contains(field), "{what}: {err}");
+    }
+    // A missing file and a bad override are bad input too.
+    let out = tern(&["sim", "--scenario", "/nonexistent/x.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    let p = short_scenario(&dir, |t| t);
+    let out = tern(&["sim", "--scenario", p.to_str().unwrap(), "--particles", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("autopilot.pf.particles"));
+    assert!(out.stdout.is_empty());
+}
+
+#[test]
+fn json_has_the_documented_shape_and_is_byte_for_byte_repeatable() {
+    let dir = scratch("json");
+    let p = short_scenario(&dir, |t| t);
+    let args = [
+        "sim",
+        "--scenario",
+        p.to_str().unwrap(),
+        "--seed",
+        "4",
+        "--seeds",
+        "3",
+        "--json",
+    ];
+    let a = tern(&args);
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    let b = tern(&args);
+    assert_eq!(a.stdout, b.stdout, "same seed, same bytes");
+    let v: serde_json::Value = serde_json::from_slice(&a.stdout).unwrap();
+    assert_eq!(v["scenario"], "paper-1");
+    assert_eq!(v["seeds"], 3);
+    assert_eq!(v["seed"], 4);
+    assert_eq!(v["sensor_hz"], 10);
+    assert_eq!(v["estimator"], "pf");
+    assert_eq!(v["particles"], 200);
+    for group in ["noise", "estimate", "tracking"] {
+        for key in ["std_rad", "snr_db", "max_abs_rad"] {
+            let arr = v[group][key]
+                .as_array()
+                .unwrap_or_else(|| panic!("{group}.{key}"));
+            assert_eq!(arr.len(), 3);
+            assert!(arr.iter().all(|x| x.as_f64().is_some_and(f64::is_finite)));
+        }
+    }
+    for group in ["noise", "method"] {
+        assert_eq!(v["paper"][group]["std_rad"].as_array().unwrap().len(), 3);
+    }
+    // The filter beats the raw noise even on this short run.
+    let est = v["estimate"]["std_rad"][0].as_f64().unwrap();
+    let noise = v["noise"]["std_rad"][0].as_f64().unwrap();
+    assert!(est < noise / 2.0, "{est} vs {noise}");
+    // Another seed, other numbers.
+    let c = tern(&[
+        "sim",
+        "--scenario",
+        p.to_str().unwrap(),
+        "--seed",
+        "5",
+        "--json",
+    ]);
+    assert_ne!(a.stdout, c.stdout);
+}
+
+#[test]
+fn tables_and_csv() {
+    let dir = scratch("csv");
+    let p = short_scenario(&dir, |t| t);
+    let csv = dir.join("run.csv");
+    let out = tern(&[
+        "sim",
+        "--scenario",
+        p.to_str().unwrap(),
+        "--estimator",
+        "raw",
+        "--sensor-hz",
+        "50",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    for t in [
+        "Table 8.2",
+        "Table 8.3",
+        "Table 8.4",
+        "(paper)",
+        "sensor 50 Hz",
+        "raw",
+    ] {
+        assert!(text.contains(t), "missing {t}:\n{text}");
+    }
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    let lines: Vec<&str> = rows.lines().collect();
+    // header + 2 s × 250 Hz control steps
+    assert_eq!(lines.len(), 1 + 500);
+    let cols = lines[0].split(',').count();
+    assert!(lines.iter().all(|l| l.split(',').count() == cols));
+    // A measurement every 5 control steps at 50 Hz, empty cells otherwise.
+    assert!(!lines[1].split(',').nth(7).unwrap().is_empty());
+    assert!(lines[2].split(',').nth(7).unwrap().is_empty());
+}

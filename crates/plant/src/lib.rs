@@ -1,0 +1,213 @@
+//! # tern-plant: the simulated vehicle
+//!
+//! The plant core is the "real world" of a Tern simulation: the true attitude state,
+//! integrated with RK4 at the physics rate through the motor model, and the sensors that
+//! corrupt it. It is stepped by its caller (the in-process loop of `tern-sim` today, the
+//! `tern-plant` daemon later), which owns time:
+//!
+//! - [`Plant::set_command`] latches the four motor force commands (N) from the autopilot;
+//! - [`Plant::advance`] integrates whole physics steps;
+//! - [`Plant::sample`] returns a [`Measurement`]: the true angles plus the internal
+//!   disturbance `D_i` and the external sensor noise `D_e` (section 8.4.1: both enter the
+//!   *measured* attitude, 0.01 + 0.02 rad² in the paper), and the true body rates plus gyro
+//!   noise (default 1e-4 (rad/s)², i.e. 0.01 rad/s ≈ 0.57 °/s per sample, a consumer MEMS
+//!   gyro's noise over a 10 Hz bandwidth with margin);
+//! - [`Plant::truth`] is the ground truth, for scoring only: it never goes to the
+//!   autopilot.
+//!
+//! Boundaries: no I/O, no clock; noise comes from a ChaCha8 generator seeded by the caller.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tern_model::{
+    torques_from_forces, wrap_pi, Dynamics, FieldError, Measurement, Motors, NoiseSpec, State,
+    VehicleParams,
+};
+
+/// The noise sources of the sensors.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorNoise {
+    /// Internal disturbance D_i on each measured angle (the paper: Gaussian, 0.01 rad²).
+    pub internal: NoiseSpec,
+    /// External sensor noise D_e on each measured angle (the paper: Gaussian, 0.02 rad²).
+    pub external: NoiseSpec,
+    /// Gyro noise on each measured body rate, (rad/s)² (default Gaussian 1e-4).
+    pub gyro: NoiseSpec,
+}
+
+impl Default for SensorNoise {
+    fn default() -> Self {
+        Self {
+            internal: NoiseSpec::gaussian(0.01),
+            external: NoiseSpec::gaussian(0.02),
+            gyro: NoiseSpec::gaussian(1e-4),
+        }
+    }
+}
+
+impl SensorNoise {
+    /// No noise at all (the "ideal" run).
+    pub fn none() -> Self {
+        Self {
+            internal: NoiseSpec::gaussian(0.0),
+            external: NoiseSpec::gaussian(0.0),
+            gyro: NoiseSpec::gaussian(0.0),
+        }
+    }
+
+    /// Validates every field; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        self.internal.validate().map_err(|e| e.within("internal"))?;
+        self.external.validate().map_err(|e| e.within("external"))?;
+        self.gyro.validate().map_err(|e| e.within("gyro"))
+    }
+}
+
+/// Ground truth at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Truth {
+    /// Simulation time, µs.
+    pub time_us: u64,
+    /// True state.
+    pub state: State,
+    /// Forces the motors actually produce, N.
+    pub applied_forces_n: [f64; 4],
+}
+
+/// The simulated vehicle.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    params: VehicleParams,
+    dynamics: Dynamics,
+    motors: Motors,
+    noise: SensorNoise,
+    rng: ChaCha8Rng,
+    state: State,
+    command_n: [f64; 4],
+    physics_period_us: u64,
+    time_us: u64,
+}
+
+impl Plant {
+    /// A plant at `initial` (t = 0), motors at hover force, integrating every
+    /// `physics_period_us` µs, with noise drawn from a generator seeded by `seed`.
+    pub fn new(
+        params: VehicleParams,
+        noise: SensorNoise,
+        initial: State,
+        physics_period_us: u64,
+        seed: u64,
+    ) -> Result<Self, FieldError> {
+        params.validate()?;
+        noise.validate().map_err(|e| e.within("noise"))?;
+        if physics_period_us == 0 {
+            return Err(FieldError::new("physics_period_us", "must be > 0"));
+        }
+        if !initial.is_finite() {
+            return Err(FieldError::new("initial", "must be finite"));
+        }
+        let hover = [params.hover_thrust_n() / 4.0; 4];
+        Ok(Self {
+            params,
+            dynamics: Dynamics::new(&params),
+            motors: Motors::with_forces(params.motor, hover),
+            noise,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            state: initial,
+            command_n: hover,
+            physics_period_us,
+            time_us: 0,
+        })
+    }
+
+    /// Latches the motor force commands, N. Non-finite or out-of-range values are
+    /// handled by the motor model (saturated; NaN is 0 N).
+    pub fn set_command(&mut self, forces_n: [f64; 4]) {
+        self.command_n = forces_n;
+    }
+
+    /// Integrates `duration_us` (rounded down to whole physics steps).
+    pub fn advance(&mut self, duration_us: u64) {
+        let dt_s = self.physics_period_us as f64 * 1e-6;
+        for _ in 0..duration_us / self.physics_period_us {
+            let applied = self.motors.step(self.command_n, dt_s);
+            let torque = torques_from_forces(&self.params, applied);
+            self.state = self.dynamics.rk4_step(&self.state, torque, dt_s);
+            self.time_us += self.physics_period_us;
+        }
+    }
+
+    /// A sensor sample taken now.
+    pub fn sample(&mut self) -> Measurement {
+        let mut euler = self.state.euler_rad;
+        let mut rates = self.state.rates_rad_s;
+        for (k, a) in euler.iter_mut().enumerate() {
+            let n = self.noise.internal.sample(&mut self.rng)
+                + self.noise.external.sample(&mut self.rng);
+            *a = if k == 1 { *a + n } else { wrap_pi(*a + n) };
+        }
+        for r in &mut rates {
+            *r += self.noise.gyro.sample(&mut self.rng);
+        }
+        Measurement {
+            time_us: self.time_us,
+            euler_rad: euler,
+            rates_rad_s: rates,
+        }
+    }
+
+    /// Ground truth now (for scoring and logs only).
+    pub fn truth(&self) -> Truth {
+        Truth {
+            time_us: self.time_us,
+            state: self.state,
+            applied_forces_n: self.motors.applied_n(),
+        }
+    }
+
+    /// Simulation time, µs.
+    pub fn time_us(&self) -> u64 {
+        self.time_us
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hover_command_holds_attitude_and_time_advances_in_whole_steps() {
+        let p = VehicleParams::default();
+        let mut plant = Plant::new(
+            p,
+            SensorNoise::none(),
+            State::new([0.1, 0.2, 0.3], [0.0; 3]),
+            1000,
+            1,
+        )
+        .unwrap();
+        plant.set_command([p.hover_thrust_n() / 4.0; 4]);
+        plant.advance(2_000_500);
+        assert_eq!(plant.time_us(), 2_000_000);
+        assert_eq!(plant.truth().state, State::new([0.1, 0.2, 0.3], [0.0; 3]));
+        let m = plant.sample();
+        assert_eq!(m.euler_rad, [0.1, 0.2, 0.3]);
+    }
+
+    #[test]
+    fn measured_angle_noise_has_the_sum_of_both_variances() {
+        let p = VehicleParams::default();
+        let mut plant = Plant::new(p, SensorNoise::default(), State::default(), 1000, 9).unwrap();
+        let n = 60_000;
+        let mut acc = [0.0; 2];
+        for _ in 0..n {
+            let m = plant.sample();
+            acc[0] += m.euler_rad[1] * m.euler_rad[1];
+            acc[1] += m.rates_rad_s[0] * m.rates_rad_s[0];
+        }
+        assert!((acc[0] / n as f64 / 0.03 - 1.0).abs() < 0.03);
+        assert!((acc[1] / n as f64 / 1e-4 - 1.0).abs() < 0.03);
+    }
+}

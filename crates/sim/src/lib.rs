@@ -1,0 +1,32 @@
+//! # tern-sim: scenarios, the in-process closed loop and the paper's tables
+//!
+//! This crate flies the plant core (`tern-plant`) and the autopilot core
+//! (`tern-autopilot`) together in one process, exactly as the SITL daemons will over UDP:
+//!
+//! - [`Scenario`]: a TOML file (`sitl/scenarios/*.toml`) naming the initial state, the
+//!   reference schedule, the rates (physics, control, sensor), the plant, the noise and the
+//!   autopilot (with its own model copy). [`Scenario::load`] validates every field and
+//!   reports the file and the field on error;
+//! - [`run()`]: one closed-loop flight in lockstep (sample at t, autopilot step at t,
+//!   command held over [t, t + dt)); [`ideal`] derives the noise-free reference flight;
+//! - [`RunMetrics`] / [`ErrorStats`]: the metrics of Tables 8.2-8.4 (std, SNR dB, max abs)
+//!   for the noise (`y − x`), the estimate (`x̂ − x`) and the tracking (`x − x_ideal`);
+//! - [`monte_carlo`]: many seeds in parallel (rayon), averaged in seed order so the result
+//!   does not depend on the thread count;
+//! - [`report`]: the tables in the paper's layout beside the paper's numbers
+//!   ([`paper::paper_row`]), the JSON summary and the CSV time series.
+//!
+//! Boundaries: no network, no clock; the only I/O is reading a scenario file and writing
+//! to a caller-provided writer. Same scenario and seed, same bytes out.
+
+mod metrics;
+mod montecarlo;
+pub mod paper;
+pub mod report;
+mod run;
+mod scenario;
+
+pub use metrics::{ErrorStats, RunMetrics};
+pub use montecarlo::{monte_carlo, Summary};
+pub use run::{derive_seed, ideal, run, ControlRow, RunRecord, Sample};
+pub use scenario::{AutopilotSection, Initial, ReferenceStep, Scenario, ScenarioError};

@@ -1,0 +1,133 @@
+//! The metrics of Tables 8.2-8.4.
+
+use crate::run::RunRecord;
+use serde::{Deserialize, Serialize};
+use tern_model::wrap_pi;
+
+/// Per-axis statistics of an error signal (roll, pitch, yaw).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ErrorStats {
+    /// Standard deviation of the error (n − 1 normalisation, as MATLAB's `std`), rad.
+    pub std_rad: [f64; 3],
+    /// `10 log10(Σ s² / Σ e²)`, s the signal that carries the error, dB.
+    pub snr_db: [f64; 3],
+    /// Largest |e| over the run, rad.
+    pub max_abs_rad: [f64; 3],
+}
+
+impl ErrorStats {
+    /// Statistics of `error` carried by `signal` (equal lengths).
+    pub fn compute(signal: &[[f64; 3]], error: &[[f64; 3]]) -> Self {
+        let n = error.len().min(signal.len());
+        let mut out = ErrorStats::default();
+        if n == 0 {
+            return out;
+        }
+        for axis in 0..3 {
+            let e = error[..n].iter().map(|v| v[axis]);
+            let mean = e.clone().sum::<f64>() / n as f64;
+            let ss = e.clone().map(|x| (x - mean).powi(2)).sum::<f64>();
+            out.std_rad[axis] = (ss / (n.max(2) - 1) as f64).sqrt();
+            let pe = e.clone().map(|x| x * x).sum::<f64>();
+            let ps = signal[..n].iter().map(|v| v[axis] * v[axis]).sum::<f64>();
+            out.snr_db[axis] = 10.0 * (ps / pe).log10();
+            out.max_abs_rad[axis] = e.fold(0.0, |m, x| m.max(x.abs()));
+        }
+        out
+    }
+
+    /// Element-wise mean of several statistics.
+    pub fn mean(all: &[ErrorStats]) -> Self {
+        let n = all.len().max(1) as f64;
+        let mut out = ErrorStats::default();
+        for s in all {
+            for i in 0..3 {
+                out.std_rad[i] += s.std_rad[i] / n;
+                out.snr_db[i] += s.snr_db[i] / n;
+                out.max_abs_rad[i] += s.max_abs_rad[i] / n;
+            }
+        }
+        out
+    }
+}
+
+/// The three tables' columns for one run (or their mean over seeds).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct RunMetrics {
+    /// Noise column: `e = y − x`, signal y.
+    pub noise: ErrorStats,
+    /// Method column: estimation error `e = x̂ − x`, signal x̂.
+    pub estimate: ErrorStats,
+    /// Tracking error `e = x − x_ideal`, signal x.
+    pub tracking: ErrorStats,
+}
+
+impl RunMetrics {
+    /// Metrics of `run` against the noise-free `ideal` run of the same scenario.
+    pub fn compute(run: &RunRecord, ideal: &RunRecord) -> Self {
+        let angles = |f: &dyn Fn(&crate::run::Sample) -> [f64; 3]| -> Vec<[f64; 3]> {
+            run.samples.iter().map(f).collect()
+        };
+        let y = angles(&|s| s.measurement.euler_rad);
+        let noise_e = angles(&|s| {
+            std::array::from_fn(|i| wrap_pi(s.measurement.euler_rad[i] - s.truth.euler_rad[i]))
+        });
+        let xhat = angles(&|s| s.estimate.euler_rad);
+        let est_e = angles(&|s| {
+            std::array::from_fn(|i| wrap_pi(s.estimate.euler_rad[i] - s.truth.euler_rad[i]))
+        });
+        let x = angles(&|s| s.truth.euler_rad);
+        let track_e: Vec<[f64; 3]> = run
+            .samples
+            .iter()
+            .zip(&ideal.samples)
+            .map(|(a, b)| {
+                std::array::from_fn(|i| wrap_pi(a.truth.euler_rad[i] - b.truth.euler_rad[i]))
+            })
+            .collect();
+        RunMetrics {
+            noise: ErrorStats::compute(&y, &noise_e),
+            estimate: ErrorStats::compute(&xhat, &est_e),
+            tracking: ErrorStats::compute(&x, &track_e),
+        }
+    }
+
+    /// Element-wise mean over runs.
+    pub fn mean(all: &[RunMetrics]) -> Self {
+        let pick =
+            |f: fn(&RunMetrics) -> ErrorStats| -> Vec<ErrorStats> { all.iter().map(f).collect() };
+        RunMetrics {
+            noise: ErrorStats::mean(&pick(|m| m.noise)),
+            estimate: ErrorStats::mean(&pick(|m| m.estimate)),
+            tracking: ErrorStats::mean(&pick(|m| m.tracking)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stats_match_hand_computed_values() {
+        let signal = [
+            [1.0, 2.0, 0.0],
+            [1.0, 2.0, 0.0],
+            [1.0, 2.0, 0.0],
+            [1.0, 2.0, 0.0],
+        ];
+        let error = [
+            [0.1, -0.2, 0.0],
+            [-0.1, 0.2, 0.0],
+            [0.1, -0.2, 0.0],
+            [-0.1, 0.2, 3.0],
+        ];
+        let s = ErrorStats::compute(&signal, &error);
+        // std with n − 1: sqrt(4·0.01 / 3)
+        assert!((s.std_rad[0] - (0.04f64 / 3.0).sqrt()).abs() < 1e-15);
+        // SNR: 10 log10(4 / 0.04) = 20 dB; axis 1: 10 log10(16 / 0.16) = 20 dB
+        assert!((s.snr_db[0] - 20.0).abs() < 1e-12 && (s.snr_db[1] - 20.0).abs() < 1e-12);
+        assert_eq!(s.max_abs_rad, [0.1, 0.2, 3.0]);
+        assert_eq!(s.snr_db[2], f64::NEG_INFINITY);
+    }
+}

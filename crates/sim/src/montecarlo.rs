@@ -1,0 +1,73 @@
+//! Many seeds of one scenario, in parallel, and their mean.
+
+use crate::metrics::RunMetrics;
+use crate::paper::{paper_row, PaperRow};
+use crate::run::{ideal, run, RunRecord};
+use crate::Scenario;
+use rayon::prelude::*;
+use tern_autopilot::EstimatorKind;
+use tern_model::FieldError;
+
+/// The result of flying a scenario over seeds `seed..seed + seeds`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// First seed.
+    pub seed: u64,
+    /// Number of seeds.
+    pub seeds: u32,
+    /// Sensor rate, Hz.
+    pub sensor_hz: u32,
+    /// Observer used.
+    pub estimator: EstimatorKind,
+    /// Particle count (meaningful for the PF).
+    pub particles: usize,
+    /// Mean of every metric over seeds.
+    pub mean: RunMetrics,
+    /// Metrics of each seed, in seed order.
+    pub per_seed: Vec<RunMetrics>,
+    /// The paper's numbers for this scenario, if it is one of the paper's.
+    pub paper: Option<PaperRow>,
+    /// Mean number of control steps per run in which the mixer cut a demand.
+    pub saturated_steps_mean: f64,
+}
+
+/// Flies `scn` for seeds `seed..seed + seeds` (in parallel; results in seed order, so
+/// the output is the same whatever the thread count) and averages. `tick` is called once
+/// per finished seed (for a progress bar).
+pub fn monte_carlo(
+    scn: &Scenario,
+    seed: u64,
+    seeds: u32,
+    tick: &(dyn Fn() + Sync),
+) -> Result<Summary, FieldError> {
+    let ideal_rec: RunRecord = run(&ideal(scn), seed, false)?;
+    let results: Vec<Result<(RunMetrics, u64), FieldError>> = (0..seeds as u64)
+        .into_par_iter()
+        .map(|i| {
+            let rec = run(scn, seed.wrapping_add(i), false)?;
+            tick();
+            Ok((RunMetrics::compute(&rec, &ideal_rec), rec.saturated_steps))
+        })
+        .collect();
+    let mut per_seed = Vec::with_capacity(seeds as usize);
+    let mut sat = 0u64;
+    for r in results {
+        let (m, s) = r?;
+        per_seed.push(m);
+        sat += s;
+    }
+    Ok(Summary {
+        scenario: scn.name.clone(),
+        seed,
+        seeds,
+        sensor_hz: scn.sensor_hz,
+        estimator: scn.autopilot.estimator,
+        particles: scn.autopilot.pf.particles,
+        mean: RunMetrics::mean(&per_seed),
+        per_seed,
+        paper: scn.paper_scenario.and_then(paper_row),
+        saturated_steps_mean: sat as f64 / seeds.max(1) as f64,
+    })
+}

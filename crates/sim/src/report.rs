@@ -1,0 +1,128 @@
+//! The paper's tables as text, the JSON summary and the CSV time series.
+
+use crate::metrics::ErrorStats;
+use crate::montecarlo::Summary;
+use crate::run::RunRecord;
+use serde_json::{json, Value};
+use std::fmt::Write as _;
+use std::io::{self, Write};
+
+fn stats_json(s: &ErrorStats) -> Value {
+    json!({ "std_rad": s.std_rad, "snr_db": s.snr_db, "max_abs_rad": s.max_abs_rad })
+}
+
+/// The summary as one JSON object (arrays are roll, pitch, yaw).
+pub fn summary_json(s: &Summary) -> Value {
+    json!({
+        "scenario": s.scenario,
+        "seed": s.seed,
+        "seeds": s.seeds,
+        "sensor_hz": s.sensor_hz,
+        "estimator": s.estimator.as_str(),
+        "particles": s.particles,
+        "noise": stats_json(&s.mean.noise),
+        "estimate": stats_json(&s.mean.estimate),
+        "tracking": stats_json(&s.mean.tracking),
+        "saturated_steps_mean": s.saturated_steps_mean,
+        "paper": s.paper.map(|p| json!({
+            "noise": stats_json(&p.noise),
+            "method": stats_json(&p.method),
+        })),
+    })
+}
+
+/// Tables 8.2, 8.3 and 8.4 in the paper's layout, Tern's numbers beside the paper's.
+pub fn tables(s: &Summary) -> String {
+    let mut out = String::new();
+    let seeds = if s.seeds == 1 {
+        format!("seed {}", s.seed)
+    } else {
+        format!("mean of seeds {}..{}", s.seed, s.seed + s.seeds as u64 - 1)
+    };
+    let est = match s.estimator {
+        tern_autopilot::EstimatorKind::Pf => format!("PF, {} particles", s.particles),
+        tern_autopilot::EstimatorKind::Raw => "raw (no filter)".to_string(),
+    };
+    let _ = writeln!(
+        out,
+        "Scenario {} ({seeds}; sensor {} Hz; {est})",
+        s.scenario, s.sensor_hz
+    );
+    type Pick = fn(&ErrorStats) -> [f64; 3];
+    let tables: [(&str, &str, Pick, usize); 3] = [
+        (
+            "Table 8.2",
+            "standard deviation of the error [rad]",
+            |e| e.std_rad,
+            4,
+        ),
+        ("Table 8.3", "signal-to-noise ratio [dB]", |e| e.snr_db, 2),
+        (
+            "Table 8.4",
+            "absolute (largest) error [rad]",
+            |e| e.max_abs_rad,
+            4,
+        ),
+    ];
+    for (name, what, pick, prec) in tables {
+        let _ = writeln!(out, "\n{name}: {what}");
+        let _ = writeln!(out, "  {:<30}{:>10}{:>10}{:>10}", "", "phi", "theta", "psi");
+        let mut row = |label: &str, v: [f64; 3]| {
+            let _ = writeln!(
+                out,
+                "  {label:<30}{:>10.prec$}{:>10.prec$}{:>10.prec$}",
+                v[0], v[1], v[2]
+            );
+        };
+        row("Noise          (Tern)", pick(&s.mean.noise));
+        if let Some(p) = &s.paper {
+            row("Noise          (paper)", pick(&p.noise));
+        }
+        row("Method: x^ - x (Tern)", pick(&s.mean.estimate));
+        if let Some(p) = &s.paper {
+            row("Method         (paper)", pick(&p.method));
+        }
+        row("Tracking: x - x_ideal (Tern)", pick(&s.mean.tracking));
+    }
+    out
+}
+
+/// Writes the time series of a run (recorded with rows) as CSV. Empty measurement cells
+/// mean no sample was due at that step.
+pub fn write_csv(rec: &RunRecord, w: &mut dyn Write) -> io::Result<()> {
+    writeln!(
+        w,
+        "t_s,true_roll_rad,true_pitch_rad,true_yaw_rad,true_p_rad_s,true_q_rad_s,true_r_rad_s,\
+meas_roll_rad,meas_pitch_rad,meas_yaw_rad,meas_p_rad_s,meas_q_rad_s,meas_r_rad_s,\
+est_roll_rad,est_pitch_rad,est_yaw_rad,est_p_rad_s,est_q_rad_s,est_r_rad_s,\
+ref_roll_rad,ref_pitch_rad,ref_yaw_rad,cmd_f1_n,cmd_f2_n,cmd_f3_n,cmd_f4_n,\
+applied_f1_n,applied_f2_n,applied_f3_n,applied_f4_n,saturated"
+    )?;
+    let cells = |v: Option<[f64; 6]>| -> String {
+        match v {
+            Some(a) => a.map(|x| format!("{x:.9}")).join(","),
+            None => ",,,,,".to_string(),
+        }
+    };
+    for r in &rec.rows {
+        let m = r.measurement.map(|m| {
+            [m.euler_rad, m.rates_rad_s]
+                .concat()
+                .try_into()
+                .unwrap_or([0.0; 6])
+        });
+        writeln!(
+            w,
+            "{:.6},{},{},{},{},{},{},{}",
+            r.t_s,
+            cells(Some(r.truth.to_array())),
+            cells(m),
+            cells(r.estimate.map(|e| e.to_array())),
+            r.reference_rad.map(|x| format!("{x:.9}")).join(","),
+            r.motor_cmd_n.map(|x| format!("{x:.9}")).join(","),
+            r.motor_applied_n.map(|x| format!("{x:.9}")).join(","),
+            u8::from(r.saturation.any())
+        )?;
+    }
+    Ok(())
+}

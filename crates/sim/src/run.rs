@@ -1,0 +1,148 @@
+//! The in-process closed loop: plant core + autopilot core, stepped in lockstep.
+
+use crate::Scenario;
+use tern_autopilot::{Autopilot, EstimatorKind};
+use tern_control::Saturation;
+use tern_model::{FieldError, Measurement, NoiseSpec, State};
+use tern_plant::{Plant, SensorNoise};
+
+/// One sensor sample of a run: what the metrics are computed on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Sample time, s.
+    pub t_s: f64,
+    /// True state.
+    pub truth: State,
+    /// What the autopilot received.
+    pub measurement: Measurement,
+    /// The estimate the controller used after this sample.
+    pub estimate: State,
+}
+
+/// One control step of a run (the time series `--csv` writes).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlRow {
+    /// Step time, s.
+    pub t_s: f64,
+    /// True state at the step.
+    pub truth: State,
+    /// Measurement received at this step, if one was due.
+    pub measurement: Option<Measurement>,
+    /// Estimate the controller used.
+    pub estimate: Option<State>,
+    /// Active reference, rad.
+    pub reference_rad: [f64; 3],
+    /// Motor commands, N.
+    pub motor_cmd_n: [f64; 4],
+    /// Forces the motors produced at the step, N.
+    pub motor_applied_n: [f64; 4],
+    /// What the mixer cut.
+    pub saturation: Saturation,
+}
+
+/// Everything a run produced.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RunRecord {
+    /// One entry per sensor sample.
+    pub samples: Vec<Sample>,
+    /// One entry per control step (only when asked for).
+    pub rows: Vec<ControlRow>,
+    /// Control steps in which the mixer cut a demand.
+    pub saturated_steps: u64,
+}
+
+/// Seeds of the plant's noise and the filter's randomness, derived from the run seed so
+/// that the two streams are independent (SplitMix64 finaliser).
+pub fn derive_seed(seed: u64, stream: u64) -> u64 {
+    let mut z = seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Stream id of the plant's noise.
+pub const PLANT_STREAM: u64 = 1;
+/// Stream id of the autopilot's filter.
+pub const AUTOPILOT_STREAM: u64 = 2;
+
+/// The scenario without noise, flown with the pass-through observer: the "ideal"
+/// response the tracking error is measured against.
+pub fn ideal(scn: &Scenario) -> Scenario {
+    let mut s = scn.clone();
+    let silence = |n: NoiseSpec| match n {
+        NoiseSpec::Outliers { half_width, .. } => NoiseSpec::Outliers {
+            variance: 0.0,
+            probability: 0.0,
+            half_width,
+        },
+        other => other.with_variance(0.0),
+    };
+    s.noise = SensorNoise {
+        internal: silence(s.noise.internal),
+        external: silence(s.noise.external),
+        gyro: silence(s.noise.gyro),
+    };
+    s.autopilot.estimator = EstimatorKind::Raw;
+    s
+}
+
+/// Flies `scn` once with `seed`. `keep_rows` records every control step.
+pub fn run(scn: &Scenario, seed: u64, keep_rows: bool) -> Result<RunRecord, FieldError> {
+    let mut plant = Plant::new(
+        scn.plant,
+        scn.noise,
+        State::new(scn.initial.euler_rad, scn.initial.rates_rad_s),
+        scn.physics_period_us(),
+        derive_seed(seed, PLANT_STREAM),
+    )?;
+    let mut ap = Autopilot::new(scn.autopilot_config(), derive_seed(seed, AUTOPILOT_STREAM))?;
+    ap.arm();
+    let dt_us = scn.control_period_us();
+    let per_sample = scn.steps_per_sample();
+    let steps = scn.control_steps();
+    let mut rec = RunRecord {
+        samples: Vec::with_capacity((steps / per_sample + 1) as usize),
+        rows: Vec::with_capacity(if keep_rows { steps as usize } else { 0 }),
+        saturated_steps: 0,
+    };
+    let mut reference = None;
+    for k in 0..steps {
+        let t_us = k * dt_us;
+        let t_s = t_us as f64 * 1e-6;
+        let r = scn.reference_at(t_s);
+        if reference != Some(r) {
+            // Validated with the scenario; the clamp (if any) is the autopilot's business.
+            let _ = ap.set_reference(r);
+            reference = Some(r);
+        }
+        let truth = plant.truth();
+        let measurement = (k % per_sample == 0).then(|| plant.sample());
+        let out = ap.step(t_us, measurement.as_ref());
+        if let (Some(m), Some(e)) = (measurement, out.estimate) {
+            rec.samples.push(Sample {
+                t_s,
+                truth: truth.state,
+                measurement: m,
+                estimate: e,
+            });
+        }
+        if out.saturation.any() {
+            rec.saturated_steps += 1;
+        }
+        if keep_rows {
+            rec.rows.push(ControlRow {
+                t_s,
+                truth: truth.state,
+                measurement,
+                estimate: out.estimate,
+                reference_rad: out.reference_rad,
+                motor_cmd_n: out.motor_cmd_n,
+                motor_applied_n: truth.applied_forces_n,
+                saturation: out.saturation,
+            });
+        }
+        plant.set_command(out.motor_cmd_n);
+        plant.advance(dt_us);
+    }
+    Ok(rec)
+}

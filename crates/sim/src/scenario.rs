@@ -1,0 +1,394 @@
+//! Scenario files: what to fly, on which vehicle, with which noise and autopilot.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::Path;
+use tern_autopilot::{AutopilotConfig, EstimatorKind};
+use tern_control::LqrConfig;
+use tern_estimate::PfConfig;
+use tern_model::{FieldError, State, VehicleParams};
+use tern_plant::SensorNoise;
+
+/// A scenario that could not be loaded: the file, the field and what is wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenarioError {
+    /// The file (or `<inline>`).
+    pub file: String,
+    /// The dotted field path, when known.
+    pub field: Option<String>,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match &self.field {
+            Some(field) => write!(f, "{}: field `{field}`: {}", self.file, self.message),
+            None => write!(f, "{}: {}", self.file, self.message),
+        }
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+/// The initial state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Initial {
+    /// `[φ, θ, ψ]`, rad.
+    pub euler_rad: [f64; 3],
+    /// `[P, Q, R]`, rad/s (default: at rest).
+    #[serde(default)]
+    pub rates_rad_s: [f64; 3],
+}
+
+/// One step of the piecewise-constant reference.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceStep {
+    /// When it takes effect, s from the start.
+    pub t_s: f64,
+    /// `[φ, θ, ψ]`, rad.
+    pub euler_rad: [f64; 3],
+}
+
+/// The autopilot section: the autopilot's own model copy and its settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AutopilotSection {
+    /// Which observer.
+    pub estimator: EstimatorKind,
+    /// The autopilot's model; absent means an exact copy of `[plant]`.
+    pub model: Option<VehicleParams>,
+    /// Outer-loop weights.
+    pub lqr: LqrConfig,
+    /// Particle filter settings.
+    pub pf: PfConfig,
+    /// Gimbal guard, deg.
+    pub max_pitch_deg: f64,
+}
+
+impl Default for AutopilotSection {
+    fn default() -> Self {
+        let d = AutopilotConfig::default();
+        Self {
+            estimator: d.estimator,
+            model: None,
+            lqr: d.lqr,
+            pf: d.pf,
+            max_pitch_deg: d.max_pitch_deg,
+        }
+    }
+}
+
+/// A scenario, as in `sitl/scenarios/*.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name, e.g. `paper-1`.
+    pub name: String,
+    /// Free text.
+    #[serde(default)]
+    pub description: String,
+    /// Which of the paper's two scenarios this reproduces (1 or 2), for the comparison
+    /// columns of the tables.
+    #[serde(default)]
+    pub paper_scenario: Option<u8>,
+    /// Length of the run, s.
+    pub duration_s: f64,
+    /// Plant integration rate, Hz (must divide 1 000 000).
+    #[serde(default = "default_physics_hz")]
+    pub physics_hz: u32,
+    /// Autopilot step rate, Hz (must divide `physics_hz`).
+    #[serde(default = "default_control_hz")]
+    pub control_hz: u32,
+    /// Sensor rate, Hz (must divide `control_hz`); the paper samples at 10 Hz.
+    #[serde(default = "default_sensor_hz")]
+    pub sensor_hz: u32,
+    /// Default seed.
+    #[serde(default)]
+    pub seed: u64,
+    /// Initial state.
+    pub initial: Initial,
+    /// The reference schedule (before its first step the reference is level, 0 rad).
+    pub reference: Vec<ReferenceStep>,
+    /// The true vehicle (Table 8.1 by default).
+    #[serde(default)]
+    pub plant: VehicleParams,
+    /// Sensor noise.
+    #[serde(default)]
+    pub noise: SensorNoise,
+    /// The autopilot.
+    #[serde(default)]
+    pub autopilot: AutopilotSection,
+}
+
+fn default_physics_hz() -> u32 {
+    1000
+}
+fn default_control_hz() -> u32 {
+    250
+}
+fn default_sensor_hz() -> u32 {
+    10
+}
+
+impl Scenario {
+    /// Reads and validates a scenario file.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+            file: file.clone(),
+            field: None,
+            message: format!("cannot read: {e}"),
+        })?;
+        Self::parse(&text, &file)
+    }
+
+    /// Parses and validates scenario text; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> Result<Self, ScenarioError> {
+        let scn: Scenario = toml::from_str(text).map_err(|e| {
+            let at = e.span().map(|s| s.start.min(text.len()));
+            ScenarioError {
+                file: file.to_string(),
+                field: at.and_then(|a| key_path_at(text, a)),
+                message: match at {
+                    Some(a) => format!(
+                        "{} (line {})",
+                        e.message(),
+                        text[..a].lines().count().max(1)
+                    ),
+                    None => e.message().to_string(),
+                },
+            }
+        })?;
+        scn.validate().map_err(|e| ScenarioError {
+            file: file.to_string(),
+            field: Some(e.field),
+            message: e.message,
+        })?;
+        Ok(scn)
+    }
+
+    /// Checks every field and the relations between the rates.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 86_400.0) {
+            return Err(FieldError::new(
+                "duration_s",
+                format!("must be in (0, 86400] (got {})", self.duration_s),
+            ));
+        }
+        if self.physics_hz == 0 || 1_000_000 % self.physics_hz != 0 {
+            return Err(FieldError::new(
+                "physics_hz",
+                format!(
+                    "must divide 1000000 (a whole number of µs per step; got {})",
+                    self.physics_hz
+                ),
+            ));
+        }
+        if self.control_hz == 0
+            || self.control_hz > self.physics_hz
+            || self.physics_hz % self.control_hz != 0
+        {
+            return Err(FieldError::new(
+                "control_hz",
+                format!(
+                    "must divide physics_hz = {} (got {})",
+                    self.physics_hz, self.control_hz
+                ),
+            ));
+        }
+        if self.sensor_hz == 0 || self.sensor_hz > self.physics_hz {
+            return Err(FieldError::new(
+                "sensor_hz",
+                format!(
+                    "must be in 1..=physics_hz = {} (got {})",
+                    self.physics_hz, self.sensor_hz
+                ),
+            ));
+        }
+        if self.sensor_hz > self.control_hz || self.control_hz % self.sensor_hz != 0 {
+            return Err(FieldError::new(
+                "sensor_hz",
+                format!(
+                    "must divide control_hz = {} (got {})",
+                    self.control_hz, self.sensor_hz
+                ),
+            ));
+        }
+        if let Some(p) = self.paper_scenario {
+            if p != 1 && p != 2 {
+                return Err(FieldError::new(
+                    "paper_scenario",
+                    format!("must be 1 or 2 (got {p})"),
+                ));
+            }
+        }
+        let init = State::new(self.initial.euler_rad, self.initial.rates_rad_s);
+        if !init.is_finite() {
+            return Err(FieldError::new(
+                "initial",
+                "angles and rates must be finite",
+            ));
+        }
+        if self.initial.euler_rad[1].abs() >= std::f64::consts::FRAC_PI_2 {
+            return Err(FieldError::new(
+                "initial.euler_rad[1]",
+                "pitch must be inside (−π/2, π/2)",
+            ));
+        }
+        if self.reference.is_empty() {
+            return Err(FieldError::new("reference", "needs at least one step"));
+        }
+        let mut last_t = f64::NEG_INFINITY;
+        for (i, r) in self.reference.iter().enumerate() {
+            if !(r.t_s.is_finite() && r.t_s >= 0.0 && r.t_s > last_t) {
+                return Err(FieldError::new(
+                    format!("reference[{i}].t_s"),
+                    "must be finite, >= 0 and increasing",
+                ));
+            }
+            if !r.euler_rad.iter().all(|v| v.is_finite()) {
+                return Err(FieldError::new(
+                    format!("reference[{i}].euler_rad"),
+                    "must be finite",
+                ));
+            }
+            last_t = r.t_s;
+        }
+        self.plant.validate().map_err(|e| e.within("plant"))?;
+        self.noise.validate().map_err(|e| e.within("noise"))?;
+        self.autopilot_config()
+            .validate()
+            .map_err(|e| e.within("autopilot"))?;
+        Ok(())
+    }
+
+    /// The autopilot's full configuration for this scenario.
+    pub fn autopilot_config(&self) -> AutopilotConfig {
+        let a = &self.autopilot;
+        AutopilotConfig {
+            model: a.model.unwrap_or(self.plant),
+            lqr: a.lqr,
+            estimator: a.estimator,
+            pf: a.pf,
+            max_pitch_deg: a.max_pitch_deg,
+            control_period_s: 1.0 / self.control_hz as f64,
+            motor_model_step_s: 1.0 / self.physics_hz as f64,
+        }
+    }
+
+    /// Physics period, µs.
+    pub fn physics_period_us(&self) -> u64 {
+        1_000_000 / self.physics_hz as u64
+    }
+
+    /// Control period, µs.
+    pub fn control_period_us(&self) -> u64 {
+        1_000_000 / self.control_hz as u64
+    }
+
+    /// Control steps per sensor sample.
+    pub fn steps_per_sample(&self) -> u64 {
+        (self.control_hz / self.sensor_hz) as u64
+    }
+
+    /// Number of control steps in the run.
+    pub fn control_steps(&self) -> u64 {
+        (self.duration_s * self.control_hz as f64).round() as u64
+    }
+
+    /// The reference in force at `t_s` (level before the first step).
+    pub fn reference_at(&self, t_s: f64) -> [f64; 3] {
+        self.reference
+            .iter()
+            .rev()
+            .find(|r| r.t_s <= t_s + 1e-12)
+            .map(|r| r.euler_rad)
+            .unwrap_or([0.0; 3])
+    }
+}
+
+/// The dotted path of the key whose line starts at or contains byte `at`: the nearest
+/// `[table]` header above it, then the key (best effort, for error messages).
+fn key_path_at(text: &str, at: usize) -> Option<String> {
+    let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next()?.trim();
+    let key = line.split('=').next()?.trim();
+    if key.is_empty() || key.starts_with('[') {
+        return None;
+    }
+    let table = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    Some(match table {
+        Some(t) => format!("{t}.{key}"),
+        None => key.to_string(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MIN: &str = r#"
+name = "t"
+duration_s = 1.0
+[initial]
+euler_rad = [0.0, 0.0, 0.0]
+[[reference]]
+t_s = 0.0
+euler_rad = [0.1, 0.0, 0.0]
+"#;
+
+    fn err(extra: &str) -> ScenarioError {
+        Scenario::parse(&format!("{MIN}{extra}"), "x.toml").unwrap_err()
+    }
+
+    #[test]
+    fn minimal_file_takes_defaults() {
+        let s = Scenario::parse(MIN, "x.toml").unwrap();
+        assert_eq!((s.physics_hz, s.control_hz, s.sensor_hz), (1000, 250, 10));
+        assert_eq!(s.control_steps(), 250);
+        assert_eq!(s.steps_per_sample(), 25);
+        assert_eq!(s.autopilot_config().model, VehicleParams::default());
+    }
+
+    #[test]
+    fn errors_name_the_file_and_the_field() {
+        let e = err("[plant]\ninertia_kg_m2 = [5.9e-3, -1.0, 1.16e-3]\n");
+        assert_eq!(e.field.as_deref(), Some("plant.inertia_kg_m2[1]"));
+        assert!(e
+            .to_string()
+            .starts_with("x.toml: field `plant.inertia_kg_m2[1]`"));
+        let e = err("[autopilot.pf]\nparticles = 0\n");
+        assert_eq!(e.field.as_deref(), Some("autopilot.pf.particles"));
+        let e = err("[noise.external]\nfamily = \"gaussian\"\nvariance = nan\n");
+        assert_eq!(e.field.as_deref(), Some("noise.external.variance"));
+        let e = Scenario::parse(
+            &MIN.replace("duration_s = 1.0", "duration_s = 1.0\nsensor_hz = 2000"),
+            "x.toml",
+        )
+        .unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("sensor_hz"));
+        let e = err("[autopilot]\nbogus = 1\n");
+        assert!(e.message.contains("bogus"), "{e}");
+        assert_eq!(e.field.as_deref(), Some("autopilot.bogus"));
+        assert!(e.to_string().starts_with("x.toml: "));
+    }
+
+    #[test]
+    fn reference_schedule_is_piecewise_constant() {
+        let s = Scenario::parse(
+            &format!("{MIN}[[reference]]\nt_s = 0.5\neuler_rad = [0.0, 0.2, 0.0]\n"),
+            "x",
+        )
+        .unwrap();
+        assert_eq!(s.reference_at(0.49), [0.1, 0.0, 0.0]);
+        assert_eq!(s.reference_at(0.5), [0.0, 0.2, 0.0]);
+    }
+}
