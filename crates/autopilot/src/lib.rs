@@ -18,8 +18,18 @@
 //! The autopilot holds its *own* copy of the vehicle model ([`AutopilotConfig::model`]),
 //! which may differ from the plant's to study mismatch; it never sees ground truth.
 //!
+//! [`Vehicle`] wraps it with what a ground station deals with: modes (offboard,
+//! stabilized), arming checks, the setpoint-timeout and sensor-loss failsafes, events
+//! (STATUSTEXT) and the parameter table ([`params`]). Still pure.
+//!
 //! Outputs are always finite and within `[0, max_force_n]`: disarmed gives 0 N on every
 //! motor, armed without an estimate yet gives the level hover split `m g / 4`.
+
+pub mod params;
+mod vehicle;
+
+pub use params::{ParamError, StreamRates, VehicleSettings};
+pub use vehicle::{Event, FlightMode, Health, SetpointError, Severity, SystemState, Vehicle};
 
 use serde::{Deserialize, Serialize};
 use tern_control::{BrunovskyLqr, FeedbackLinearization, LqrConfig, Mixer, Saturation};
@@ -123,6 +133,9 @@ pub enum ReferenceOutcome {
 /// One control step's result.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutput {
+    /// Normalised motor commands `[0, 1]` of the model's maximum force, single precision:
+    /// what goes to the plant (HIL_ACTUATOR_CONTROLS `controls[0..4]`).
+    pub controls: [f32; 4],
     /// Motor force commands `[F1..F4]`, N, finite and within the motor range.
     pub motor_cmd_n: [f64; 4],
     /// The estimate the controller used (`None` before the first measurement).
@@ -309,7 +322,9 @@ impl Autopilot {
             }
         };
         self.last_cmd_n = cmd;
+        let fmax = self.cfg.model.motor.max_force_n;
         StepOutput {
+            controls: cmd.map(|f| ((f / fmax) as f32).clamp(0.0, 1.0)),
             motor_cmd_n: cmd,
             estimate,
             reference_rad: self.reference_rad,

@@ -13,6 +13,8 @@
 //!   pitch and yaw torques in N·m);
 //! - [`Motors`]: each force saturated to `[0, max_force_n]` and rate-limited to
 //!   `±rate_limit_n_s` before it reaches the dynamics;
+//! - [`euler_to_quat`], [`euler_from_wire_quat`]: attitude as MAVLink carries it (q = w, x,
+//!   y, z, NED to FRD) and the validated single-precision wire path;
 //! - [`Measurement`]: a time-stamped sensor sample (noisy angles and body rates);
 //! - [`NoiseSpec`]: zero-mean noise families (Gaussian, Student-t, uniform, Gaussian with
 //!   outliers), each parameterised by its variance, sampled from a caller-provided RNG.
@@ -29,12 +31,17 @@
 //! assert!(x.rates_rad_s[0] > 0.0 && x.rates_rad_s[1] == 0.0);
 //! ```
 
+mod attitude;
 mod dynamics;
 mod motor;
 mod noise;
 mod params;
 mod sensor;
 
+pub use attitude::{
+    euler_from_wire_quat, euler_to_quat, quat_to_euler, to_wire_f32, wire_quat_from_euler,
+    QuatError, UNIT_QUAT_TOLERANCE,
+};
 pub use dynamics::{kinetic_energy_j, torques_from_forces, wrap_pi, Dynamics, State};
 pub use motor::Motors;
 pub use noise::{NoiseFamily, NoiseSpec};

@@ -5,13 +5,15 @@
 //! corrupt it. It is stepped by its caller (the in-process loop of `tern-sim` today, the
 //! `tern-plant` daemon later), which owns time:
 //!
-//! - [`Plant::set_command`] latches the four motor force commands (N) from the autopilot;
+//! - [`Plant::set_controls`] latches the four normalised motor commands (0..1 of the
+//!   maximum force, as HIL_ACTUATOR_CONTROLS carries them) from the autopilot;
 //! - [`Plant::advance`] integrates whole physics steps;
 //! - [`Plant::sample`] returns a [`Measurement`]: the true angles plus the internal
 //!   disturbance `D_i` and the external sensor noise `D_e` (section 8.4.1: both enter the
 //!   *measured* attitude, 0.01 + 0.02 rad² in the paper), and the true body rates plus gyro
 //!   noise (default 1e-4 (rad/s)², i.e. 0.01 rad/s ≈ 0.57 °/s per sample, a consumer MEMS
-//!   gyro's noise over a 10 Hz bandwidth with margin);
+//!   gyro's noise over a 10 Hz bandwidth with margin), rounded to single precision as a
+//!   MAVLink ATTITUDE message carries them;
 //! - [`Plant::truth`] is the ground truth, for scoring only: it never goes to the
 //!   autopilot.
 //!
@@ -21,8 +23,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tern_model::{
-    torques_from_forces, wrap_pi, Dynamics, FieldError, Measurement, Motors, NoiseSpec, State,
-    VehicleParams,
+    to_wire_f32, torques_from_forces, wrap_pi, Dynamics, FieldError, Measurement, Motors,
+    NoiseSpec, State, VehicleParams,
 };
 
 /// The noise sources of the sensors.
@@ -128,6 +130,15 @@ impl Plant {
         self.command_n = forces_n;
     }
 
+    /// Latches normalised actuator controls, as HIL_ACTUATOR_CONTROLS carries them:
+    /// motor i gets `controls[i] × max_force_n` (0..1 of the plant's maximum force; values
+    /// outside are saturated, NaN is 0 N). Both harnesses (in-process and SITL) drive the
+    /// plant through this call, so they apply the very same forces.
+    pub fn set_controls(&mut self, controls: [f32; 4]) {
+        let fmax = self.params.motor.max_force_n;
+        self.command_n = controls.map(|c| f64::from(c) * fmax);
+    }
+
     /// Integrates `duration_us` (rounded down to whole physics steps).
     pub fn advance(&mut self, duration_us: u64) {
         let dt_s = self.physics_period_us as f64 * 1e-6;
@@ -151,10 +162,11 @@ impl Plant {
         for r in &mut rates {
             *r += self.noise.gyro.sample(&mut self.rng);
         }
+        // Sensors report single precision, as MAVLink's ATTITUDE carries it.
         Measurement {
             time_us: self.time_us,
-            euler_rad: euler,
-            rates_rad_s: rates,
+            euler_rad: euler.map(to_wire_f32),
+            rates_rad_s: rates.map(to_wire_f32),
         }
     }
 

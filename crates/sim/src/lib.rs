@@ -28,5 +28,7 @@ mod scenario;
 
 pub use metrics::{ErrorStats, RunMetrics};
 pub use montecarlo::{monte_carlo, Summary};
-pub use run::{derive_seed, ideal, run, ControlRow, RunRecord, Sample};
-pub use scenario::{AutopilotSection, Initial, ReferenceStep, Scenario, ScenarioError};
+pub use run::{
+    derive_seed, ideal, run, ControlRow, RunRecord, Sample, AUTOPILOT_STREAM, PLANT_STREAM,
+};
+pub use scenario::{AutopilotSection, Initial, Overrides, ReferenceStep, Scenario, ScenarioError};

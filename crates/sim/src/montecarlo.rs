@@ -29,8 +29,23 @@ pub struct Summary {
     pub per_seed: Vec<RunMetrics>,
     /// The paper's numbers for this scenario, if it is one of the paper's.
     pub paper: Option<PaperRow>,
-    /// Mean number of control steps per run in which the mixer cut a demand.
-    pub saturated_steps_mean: f64,
+}
+
+impl Summary {
+    /// The summary of `per_seed` (metrics of seeds `seed..`, in order) for `scn`.
+    pub fn from_runs(scn: &Scenario, seed: u64, per_seed: Vec<RunMetrics>) -> Self {
+        Summary {
+            scenario: scn.name.clone(),
+            seed,
+            seeds: per_seed.len() as u32,
+            sensor_hz: scn.sensor_hz,
+            estimator: scn.autopilot.estimator,
+            particles: scn.autopilot.pf.particles,
+            mean: RunMetrics::mean(&per_seed),
+            per_seed,
+            paper: scn.paper_scenario.and_then(paper_row),
+        }
+    }
 }
 
 /// Flies `scn` for seeds `seed..seed + seeds` (in parallel; results in seed order, so
@@ -43,31 +58,13 @@ pub fn monte_carlo(
     tick: &(dyn Fn() + Sync),
 ) -> Result<Summary, FieldError> {
     let ideal_rec: RunRecord = run(&ideal(scn), seed, false)?;
-    let results: Vec<Result<(RunMetrics, u64), FieldError>> = (0..seeds as u64)
+    let per_seed: Result<Vec<RunMetrics>, FieldError> = (0..seeds as u64)
         .into_par_iter()
         .map(|i| {
             let rec = run(scn, seed.wrapping_add(i), false)?;
             tick();
-            Ok((RunMetrics::compute(&rec, &ideal_rec), rec.saturated_steps))
+            Ok(RunMetrics::compute(&rec, &ideal_rec))
         })
         .collect();
-    let mut per_seed = Vec::with_capacity(seeds as usize);
-    let mut sat = 0u64;
-    for r in results {
-        let (m, s) = r?;
-        per_seed.push(m);
-        sat += s;
-    }
-    Ok(Summary {
-        scenario: scn.name.clone(),
-        seed,
-        seeds,
-        sensor_hz: scn.sensor_hz,
-        estimator: scn.autopilot.estimator,
-        particles: scn.autopilot.pf.particles,
-        mean: RunMetrics::mean(&per_seed),
-        per_seed,
-        paper: scn.paper_scenario.and_then(paper_row),
-        saturated_steps_mean: sat as f64 / seeds.max(1) as f64,
-    })
+    Ok(Summary::from_runs(scn, seed, per_seed?))
 }

@@ -23,7 +23,6 @@ pub fn summary_json(s: &Summary) -> Value {
         "noise": stats_json(&s.mean.noise),
         "estimate": stats_json(&s.mean.estimate),
         "tracking": stats_json(&s.mean.tracking),
-        "saturated_steps_mean": s.saturated_steps_mean,
         "paper": s.paper.map(|p| json!({
             "noise": stats_json(&p.noise),
             "method": stats_json(&p.method),

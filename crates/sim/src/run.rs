@@ -3,7 +3,9 @@
 use crate::Scenario;
 use tern_autopilot::{Autopilot, EstimatorKind};
 use tern_control::Saturation;
-use tern_model::{FieldError, Measurement, NoiseSpec, State};
+use tern_model::{
+    euler_from_wire_quat, wire_quat_from_euler, FieldError, Measurement, NoiseSpec, State,
+};
 use tern_plant::{Plant, SensorNoise};
 
 /// One sensor sample of a run: what the metrics are computed on.
@@ -111,8 +113,11 @@ pub fn run(scn: &Scenario, seed: u64, keep_rows: bool) -> Result<RunRecord, Fiel
         let t_s = t_us as f64 * 1e-6;
         let r = scn.reference_at(t_s);
         if reference != Some(r) {
+            // Through the same single-precision quaternion a ground station sends, so that
+            // SITL over MAVLink sees the same reference to the last bit.
+            let wire = euler_from_wire_quat(wire_quat_from_euler(r)).unwrap_or(r);
             // Validated with the scenario; the clamp (if any) is the autopilot's business.
-            let _ = ap.set_reference(r);
+            let _ = ap.set_reference(wire);
             reference = Some(r);
         }
         let truth = plant.truth();
@@ -141,7 +146,7 @@ pub fn run(scn: &Scenario, seed: u64, keep_rows: bool) -> Result<RunRecord, Fiel
                 saturation: out.saturation,
             });
         }
-        plant.set_command(out.motor_cmd_n);
+        plant.set_controls(out.controls);
         plant.advance(dt_us);
     }
     Ok(rec)

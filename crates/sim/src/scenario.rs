@@ -31,6 +31,18 @@ impl fmt::Display for ScenarioError {
 
 impl std::error::Error for ScenarioError {}
 
+/// Command-line overrides of a scenario (the same flags on `tern sim`, `tern sitl` and the
+/// daemons).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Overrides {
+    /// Sensor rate, Hz.
+    pub sensor_hz: Option<u32>,
+    /// Observer.
+    pub estimator: Option<EstimatorKind>,
+    /// Particle count.
+    pub particles: Option<usize>,
+}
+
 /// The initial state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -143,6 +155,29 @@ impl Scenario {
             message: format!("cannot read: {e}"),
         })?;
         Self::parse(&text, &file)
+    }
+
+    /// Reads a scenario, applies `overrides` and validates the result.
+    pub fn load_with(path: &Path, overrides: &Overrides) -> Result<Self, ScenarioError> {
+        let mut scn = Self::load(path)?;
+        if overrides == &Overrides::default() {
+            return Ok(scn);
+        }
+        if let Some(hz) = overrides.sensor_hz {
+            scn.sensor_hz = hz;
+        }
+        if let Some(e) = overrides.estimator {
+            scn.autopilot.estimator = e;
+        }
+        if let Some(n) = overrides.particles {
+            scn.autopilot.pf.particles = n;
+        }
+        scn.validate().map_err(|e| ScenarioError {
+            file: path.display().to_string(),
+            field: Some(e.field),
+            message: format!("{} (after command-line overrides)", e.message),
+        })?;
+        Ok(scn)
     }
 
     /// Parses and validates scenario text; `file` names it in errors.

@@ -1,0 +1,388 @@
+//! The vehicle: the autopilot pipeline plus modes, arming, setpoints, failsafes and the
+//! parameter table, as a ground station sees them. Still pure: time comes in as `now_us`.
+
+use crate::params::{self, ParamError, VehicleSettings, PARAMS};
+use crate::{Autopilot, AutopilotConfig, ReferenceOutcome, StepOutput};
+use std::collections::VecDeque;
+use tern_model::{FieldError, Measurement};
+
+/// How serious an event is (maps onto MAVLink's MAV_SEVERITY).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Severity {
+    /// Normal operation.
+    Info,
+    /// Something the operator should know (a clamp, a timeout).
+    Warning,
+    /// A failsafe is active.
+    Critical,
+}
+
+/// Something the operator should be told (a STATUSTEXT on the link).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Event {
+    /// Severity.
+    pub severity: Severity,
+    /// Text, at most 50 characters.
+    pub text: String,
+}
+
+/// The vehicle's modes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FlightMode {
+    /// Follows the SET_ATTITUDE_TARGET stream (PX4's OFFBOARD); levels at its yaw when the
+    /// stream stops for longer than `SP_TIMEOUT_S`.
+    Offboard,
+    /// Holds level at the yaw it had when the mode was entered (PX4's STABILIZED with
+    /// sticks centred); setpoints are ignored.
+    Stabilized,
+}
+
+/// What the vehicle reports as its state (MAVLink's MAV_STATE).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SystemState {
+    /// Disarmed and healthy.
+    Standby,
+    /// Armed, flying.
+    Active,
+    /// A failsafe is active (sensor loss or setpoint timeout).
+    Critical,
+}
+
+/// Why a setpoint was not applied.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SetpointError {
+    /// The vehicle is not in offboard mode.
+    WrongMode,
+    /// The values are invalid.
+    Invalid(FieldError),
+}
+
+/// Failsafe and health flags.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Health {
+    /// No measurement within `SENS_TIMEOUT_S`.
+    pub sensor_lost: bool,
+    /// The setpoint stream stopped (offboard only).
+    pub setpoint_lost: bool,
+}
+
+const MAX_EVENTS: usize = 64;
+
+/// The vehicle state machine.
+pub struct Vehicle {
+    ap: Autopilot,
+    settings: VehicleSettings,
+    mode: FlightMode,
+    health: Health,
+    last_setpoint_us: Option<u64>,
+    last_measurement_us: Option<u64>,
+    now_us: u64,
+    events: VecDeque<Event>,
+}
+
+impl Vehicle {
+    /// A disarmed vehicle in offboard mode.
+    pub fn new(
+        cfg: AutopilotConfig,
+        settings: VehicleSettings,
+        seed: u64,
+    ) -> Result<Self, FieldError> {
+        Ok(Self {
+            ap: Autopilot::new(cfg, seed)?,
+            settings,
+            mode: FlightMode::Offboard,
+            health: Health::default(),
+            last_setpoint_us: None,
+            last_measurement_us: None,
+            now_us: 0,
+            events: VecDeque::new(),
+        })
+    }
+
+    /// The pipeline inside.
+    pub fn autopilot(&self) -> &Autopilot {
+        &self.ap
+    }
+
+    /// Settings (timeouts, stream rates).
+    pub fn settings(&self) -> &VehicleSettings {
+        &self.settings
+    }
+
+    /// The time of the last step, µs.
+    pub fn now_us(&self) -> u64 {
+        self.now_us
+    }
+
+    /// Current mode.
+    pub fn mode(&self) -> FlightMode {
+        self.mode
+    }
+
+    /// Failsafe flags.
+    pub fn health(&self) -> Health {
+        self.health
+    }
+
+    /// What the vehicle reports as its state.
+    pub fn system_state(&self) -> SystemState {
+        if self.health.sensor_lost || (self.ap.armed() && self.health.setpoint_lost) {
+            SystemState::Critical
+        } else if self.ap.armed() {
+            SystemState::Active
+        } else {
+            SystemState::Standby
+        }
+    }
+
+    fn emit(&mut self, severity: Severity, text: impl Into<String>) {
+        let mut text: String = text.into();
+        text.truncate(50);
+        if self.events.len() == MAX_EVENTS {
+            self.events.pop_front();
+        }
+        self.events.push_back(Event { severity, text });
+    }
+
+    /// Events since the last call, oldest first (at most 64 are kept).
+    pub fn drain_events(&mut self) -> Vec<Event> {
+        self.events.drain(..).collect()
+    }
+
+    /// Level at the current yaw (estimate, else the active reference's yaw).
+    fn level_here(&mut self) {
+        let yaw = self
+            .ap
+            .estimate()
+            .map(|e| e.euler_rad[2])
+            .unwrap_or(self.ap.reference_rad()[2]);
+        let _ = self.ap.set_reference([0.0, 0.0, yaw]);
+    }
+
+    /// Arms. Refused while the sensors are lost or before the first measurement, unless
+    /// `force` (MAVLink's force-arm, param2 = 21196) skips these pre-arm checks; `tern
+    /// sitl` force-arms before the first sample so that the flight starts at t = 0, as the
+    /// in-process simulation does.
+    pub fn arm(&mut self, force: bool) -> Result<(), &'static str> {
+        if self.ap.armed() {
+            return Ok(());
+        }
+        if !force && (self.health.sensor_lost || self.ap.estimate().is_none()) {
+            self.emit(Severity::Warning, "Arming denied: no attitude estimate");
+            return Err("no attitude estimate");
+        }
+        self.ap.arm();
+        // A fresh arm starts the setpoint timeout from now.
+        self.last_setpoint_us = Some(self.now_us);
+        self.health.setpoint_lost = false;
+        self.emit(Severity::Info, "Armed");
+        Ok(())
+    }
+
+    /// Disarms (motors to 0 N).
+    pub fn disarm(&mut self) {
+        if self.ap.armed() {
+            self.ap.disarm();
+            self.emit(Severity::Info, "Disarmed");
+        }
+    }
+
+    /// Whether the outputs are live.
+    pub fn armed(&self) -> bool {
+        self.ap.armed()
+    }
+
+    /// Changes mode; entering stabilized levels the vehicle at its yaw.
+    pub fn set_mode(&mut self, mode: FlightMode) {
+        if mode != self.mode {
+            self.mode = mode;
+            if mode == FlightMode::Stabilized {
+                self.level_here();
+            }
+            self.last_setpoint_us = Some(self.now_us);
+            self.emit(Severity::Info, format!("Mode {mode:?}"));
+        }
+    }
+
+    /// A new attitude setpoint `[φ, θ, ψ]` (rad) from the ground station.
+    pub fn set_attitude_target(
+        &mut self,
+        euler_rad: [f64; 3],
+    ) -> Result<ReferenceOutcome, SetpointError> {
+        if self.mode != FlightMode::Offboard {
+            return Err(SetpointError::WrongMode);
+        }
+        let outcome = self
+            .ap
+            .set_reference(euler_rad)
+            .map_err(SetpointError::Invalid)?;
+        self.last_setpoint_us = Some(self.now_us);
+        if self.health.setpoint_lost {
+            self.health.setpoint_lost = false;
+            self.emit(Severity::Info, "Setpoint stream resumed");
+        }
+        if let ReferenceOutcome::PitchClamped(p) = outcome {
+            self.emit(
+                Severity::Warning,
+                format!("Pitch setpoint clamped to {:.1} deg", p.to_degrees()),
+            );
+        }
+        Ok(outcome)
+    }
+
+    /// One control step at `now_us` (see [`Autopilot::step`]), with the failsafes:
+    /// - sensor loss (no measurement for `SENS_TIMEOUT_S`): reported (event, state
+    ///   CRITICAL) and the motors go to the safe state, the level hover split `m g / 4` on
+    ///   every motor (zero torque: the vehicle keeps its rates decaying by drag rather than
+    ///   acting on a stale estimate); cleared by the next measurement;
+    /// - setpoint loss in offboard (no setpoint for `SP_TIMEOUT_S`, 0 disables): the
+    ///   reference becomes level at the current yaw; cleared by the next setpoint.
+    pub fn step(&mut self, now_us: u64, measurement: Option<&Measurement>) -> StepOutput {
+        self.now_us = now_us;
+        if measurement.is_some_and(|m| m.is_finite()) {
+            self.last_measurement_us = Some(now_us);
+            if self.health.sensor_lost {
+                self.health.sensor_lost = false;
+                self.emit(Severity::Info, "Attitude sensor recovered");
+            }
+        }
+        let sensor_timeout_us = (self.settings.sensor_timeout_s * 1e6) as u64;
+        if let Some(t) = self.last_measurement_us {
+            if !self.health.sensor_lost && now_us.saturating_sub(t) > sensor_timeout_us {
+                self.health.sensor_lost = true;
+                self.emit(Severity::Critical, "Attitude sensor lost: motors level");
+            }
+        }
+        let sp_timeout_us = (self.settings.setpoint_timeout_s * 1e6) as u64;
+        if self.mode == FlightMode::Offboard && self.ap.armed() && sp_timeout_us > 0 {
+            if let Some(t) = self.last_setpoint_us {
+                if !self.health.setpoint_lost && now_us.saturating_sub(t) > sp_timeout_us {
+                    self.health.setpoint_lost = true;
+                    self.level_here();
+                    self.emit(Severity::Warning, "Setpoint timeout: levelling");
+                }
+            }
+        }
+        let mut out = self.ap.step(now_us, measurement);
+        if self.health.sensor_lost && out.armed {
+            let hover = self.ap.config().model.hover_thrust_n() / 4.0;
+            out.motor_cmd_n = [hover; 4];
+            let c = (hover / self.ap.config().model.motor.max_force_n) as f32;
+            out.controls = [c; 4];
+        }
+        out
+    }
+
+    /// Number of parameters.
+    pub fn param_count(&self) -> usize {
+        PARAMS.len()
+    }
+
+    /// Parameter `index`: its name and value.
+    pub fn param(&self, index: usize) -> Option<(&'static str, f32)> {
+        let v = params::get(self.ap.config(), &self.settings, index)?;
+        Some((PARAMS[index].name, v))
+    }
+
+    /// Sets parameter `name`; returns its index and the value now in force. Range-checked
+    /// and validated as a whole configuration; on error nothing changes.
+    pub fn set_param(&mut self, name: &str, value: f32) -> Result<(usize, f32), ParamError> {
+        let index = params::param_index(name).ok_or_else(|| ParamError::Unknown(name.into()))?;
+        let mut cfg = *self.ap.config();
+        let mut settings = self.settings;
+        let v = params::set(&mut cfg, &mut settings, index, value)?;
+        self.ap
+            .reconfigure(cfg)
+            .map_err(|e| ParamError::Rejected(e.to_string()))?;
+        self.settings = settings;
+        Ok((index, v))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::EstimatorKind;
+
+    fn meas(t: u64) -> Measurement {
+        Measurement {
+            time_us: t,
+            euler_rad: [0.0, 0.0, 0.4],
+            rates_rad_s: [0.0; 3],
+        }
+    }
+
+    fn flying() -> Vehicle {
+        let cfg = AutopilotConfig {
+            estimator: EstimatorKind::Raw,
+            ..Default::default()
+        };
+        let mut v = Vehicle::new(cfg, VehicleSettings::default(), 1).unwrap();
+        assert!(v.arm(false).is_err(), "no estimate yet");
+        v.step(0, Some(&meas(0)));
+        v.arm(false).unwrap();
+        v
+    }
+
+    #[test]
+    fn setpoint_timeout_levels_at_current_yaw_and_recovers() {
+        let mut v = flying();
+        v.set_attitude_target([0.3, 0.1, 0.0]).unwrap();
+        for k in 1..=250u64 {
+            v.step(k * 4000, Some(&meas(k * 4000)));
+        }
+        assert_eq!(v.autopilot().reference_rad(), [0.3, 0.1, 0.0]);
+        for k in 251..=300u64 {
+            v.step(k * 4000, Some(&meas(k * 4000)));
+        }
+        // 1.2 s after the setpoint: levelled at the estimated yaw (0.4 rad).
+        assert!(v.health().setpoint_lost);
+        assert_eq!(v.system_state(), SystemState::Critical);
+        let r = v.autopilot().reference_rad();
+        assert_eq!((r[0], r[1]), (0.0, 0.0));
+        assert!((r[2] - 0.4).abs() < 1e-3);
+        assert!(v
+            .drain_events()
+            .iter()
+            .any(|e| e.text.contains("Setpoint timeout")));
+        v.set_attitude_target([0.1, 0.0, 0.0]).unwrap();
+        assert!(!v.health().setpoint_lost);
+        assert_eq!(v.system_state(), SystemState::Active);
+    }
+
+    #[test]
+    fn sensor_loss_goes_to_the_safe_state_and_recovers() {
+        let mut v = flying();
+        v.set_attitude_target([0.3, 0.0, 0.0]).unwrap();
+        let out = v.step(4000, Some(&meas(4000)));
+        assert!(out.motor_cmd_n[3] > out.motor_cmd_n[1]);
+        let out = v.step(600_000, None);
+        assert!(v.health().sensor_lost);
+        let hover = tern_model::VehicleParams::default().hover_thrust_n() / 4.0;
+        assert_eq!(out.motor_cmd_n, [hover; 4]);
+        let out = v.step(604_000, Some(&meas(604_000)));
+        assert!(!v.health().sensor_lost);
+        assert_ne!(out.motor_cmd_n, [hover; 4]);
+    }
+
+    #[test]
+    fn params_validate_as_a_whole_and_stabilized_ignores_setpoints() {
+        let mut v = flying();
+        assert!(matches!(
+            v.set_param("NOPE", 1.0),
+            Err(ParamError::Unknown(_))
+        ));
+        // A motor maximum too weak to hover is in range but refused as a configuration.
+        assert!(matches!(
+            v.set_param("MOT_FMAX_N", 1.0),
+            Err(ParamError::Rejected(_))
+        ));
+        let (i, val) = v.set_param("LQR_Q_ANG", 42.0).unwrap();
+        assert_eq!(v.param(i), Some(("LQR_Q_ANG", val)));
+        v.set_mode(FlightMode::Stabilized);
+        assert_eq!(
+            v.set_attitude_target([0.2, 0.0, 0.0]),
+            Err(SetpointError::WrongMode)
+        );
+    }
+}

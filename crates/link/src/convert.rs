@@ -1,0 +1,204 @@
+//! MAVLink messages ↔ core types. Every field that arrives is validated here or in the
+//! core; nothing unchecked reaches the autopilot.
+
+use mavlink::dialects::common::*;
+use tern_model::{euler_from_wire_quat, Measurement, QuatError};
+
+/// The attitude sample of a measurement, as the plant sends it: angles and body rates in
+/// single precision, `time_boot_ms` the sample's simulation time.
+pub fn attitude_from_measurement(m: &Measurement) -> MavMessage {
+    MavMessage::ATTITUDE(ATTITUDE_DATA {
+        time_boot_ms: (m.time_us / 1000) as u32,
+        roll: m.euler_rad[0] as f32,
+        pitch: m.euler_rad[1] as f32,
+        yaw: m.euler_rad[2] as f32,
+        rollspeed: m.rates_rad_s[0] as f32,
+        pitchspeed: m.rates_rad_s[1] as f32,
+        yawspeed: m.rates_rad_s[2] as f32,
+    })
+}
+
+/// The measurement an ATTITUDE message carries (µs from its `time_boot_ms`). Values are
+/// passed as received; the autopilot core rejects and counts non-finite ones.
+pub fn measurement_from_attitude(a: &ATTITUDE_DATA) -> Measurement {
+    Measurement {
+        time_us: u64::from(a.time_boot_ms) * 1000,
+        euler_rad: [a.roll, a.pitch, a.yaw].map(f64::from),
+        rates_rad_s: [a.rollspeed, a.pitchspeed, a.yawspeed].map(f64::from),
+    }
+}
+
+/// The lockstep tick: SYSTEM_TIME whose `time_unix_usec` carries simulation time, µs
+/// since the start of the run (on the plant link only; it is not the Unix epoch).
+pub fn tick(sim_time_us: u64) -> MavMessage {
+    MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+        time_unix_usec: sim_time_us,
+        time_boot_ms: (sim_time_us / 1000) as u32,
+    })
+}
+
+/// HIL_ACTUATOR_CONTROLS for the plant: `controls[i]` is motor i+1 as a fraction (0..1)
+/// of its maximum force; `time_usec` echoes the simulation time of the step it answers.
+pub fn actuator_controls(
+    sim_time_us: u64,
+    controls: [f32; 4],
+    armed: bool,
+    lockstep: bool,
+) -> MavMessage {
+    let mut c = [0f32; 16];
+    c[..4].copy_from_slice(&controls);
+    MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+        time_usec: sim_time_us,
+        flags: if lockstep {
+            HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+        } else {
+            HilActuatorControlsFlags::empty()
+        },
+        controls: c,
+        mode: if armed {
+            MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        } else {
+            MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        },
+    })
+}
+
+/// The four motor controls of HIL_ACTUATOR_CONTROLS, each made finite and clamped to
+/// [0, 1] (NaN → 0: motor off).
+pub fn controls_from_actuators(h: &HIL_ACTUATOR_CONTROLS_DATA) -> [f32; 4] {
+    std::array::from_fn(|i| {
+        let c = h.controls[i];
+        if c.is_finite() {
+            c.clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    })
+}
+
+/// Why a SET_ATTITUDE_TARGET was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SetpointReject {
+    /// Addressed to another system or component.
+    WrongTarget,
+    /// `type_mask` says to ignore the attitude (rate-only setpoints are not supported).
+    AttitudeIgnored,
+    /// The quaternion has NaN or infinity.
+    NotFinite,
+    /// The quaternion is not unit within 1e-3.
+    NotUnit,
+}
+
+/// The attitude reference `[φ, θ, ψ]` (rad) of a SET_ATTITUDE_TARGET addressed to
+/// `(sysid, compid)`. `q` is (w, x, y, z), NED to FRD. Body rates and thrust are not used:
+/// Tern's outer loop regulates attitude with zero rate feedforward and holds the collective
+/// thrust at m g.
+pub fn setpoint_from_target(
+    t: &SET_ATTITUDE_TARGET_DATA,
+    sysid: u8,
+    compid: u8,
+) -> Result<[f64; 3], SetpointReject> {
+    if t.target_system != sysid || (t.target_component != compid && t.target_component != 0) {
+        return Err(SetpointReject::WrongTarget);
+    }
+    if t.type_mask
+        .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+    {
+        return Err(SetpointReject::AttitudeIgnored);
+    }
+    euler_from_wire_quat(t.q).map_err(|e| match e {
+        QuatError::NotFinite => SetpointReject::NotFinite,
+        QuatError::NotUnit => SetpointReject::NotUnit,
+    })
+}
+
+/// A SET_ATTITUDE_TARGET for `euler_rad`, as a ground station (or `tern sitl`) sends it.
+pub fn set_attitude_target(
+    time_boot_ms: u32,
+    euler_rad: [f64; 3],
+    sysid: u8,
+    compid: u8,
+) -> MavMessage {
+    MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+        time_boot_ms,
+        q: tern_model::wire_quat_from_euler(euler_rad),
+        body_roll_rate: 0.0,
+        body_pitch_rate: 0.0,
+        body_yaw_rate: 0.0,
+        thrust: 0.5,
+        target_system: sysid,
+        target_component: compid,
+        type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE,
+        thrust_body: [0.0; 3],
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn measurement_round_trip_is_exact_for_single_precision_values() {
+        let m = Measurement {
+            time_us: 1_200_000,
+            euler_rad: [0.5f32 as f64, -0.25, 3.0f32 as f64],
+            rates_rad_s: [0.125, -1.0, 0.0],
+        };
+        let MavMessage::ATTITUDE(a) = attitude_from_measurement(&m) else {
+            unreachable!()
+        };
+        assert_eq!(measurement_from_attitude(&a), m);
+    }
+
+    #[test]
+    fn setpoints_are_checked() {
+        let MavMessage::SET_ATTITUDE_TARGET(mut t) = set_attitude_target(0, [0.3, -0.2, 1.0], 1, 1)
+        else {
+            unreachable!()
+        };
+        let e = setpoint_from_target(&t, 1, 1).unwrap();
+        assert!(
+            (e[0] - 0.3).abs() < 1e-6 && (e[1] + 0.2).abs() < 1e-6 && (e[2] - 1.0).abs() < 1e-6
+        );
+        assert_eq!(
+            setpoint_from_target(&t, 2, 1),
+            Err(SetpointReject::WrongTarget)
+        );
+        t.target_component = 0;
+        assert!(
+            setpoint_from_target(&t, 1, 1).is_ok(),
+            "component 0 is broadcast"
+        );
+        t.q = [f32::NAN, 0.0, 0.0, 0.0];
+        assert_eq!(
+            setpoint_from_target(&t, 1, 1),
+            Err(SetpointReject::NotFinite)
+        );
+        t.q = [0.9, 0.0, 0.0, 0.0];
+        assert_eq!(setpoint_from_target(&t, 1, 1), Err(SetpointReject::NotUnit));
+        t.q = [1.0, 0.0, 0.0, 0.0];
+        t.type_mask |= AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE;
+        assert_eq!(
+            setpoint_from_target(&t, 1, 1),
+            Err(SetpointReject::AttitudeIgnored)
+        );
+    }
+
+    #[test]
+    fn actuator_controls_are_clamped_and_finite() {
+        let MavMessage::HIL_ACTUATOR_CONTROLS(mut h) =
+            actuator_controls(5, [0.2, 0.3, 0.4, 0.5], true, true)
+        else {
+            unreachable!()
+        };
+        assert_eq!(controls_from_actuators(&h), [0.2, 0.3, 0.4, 0.5]);
+        h.controls[0] = f32::NAN;
+        h.controls[1] = 7.0;
+        h.controls[2] = -1.0;
+        h.controls[3] = f32::INFINITY;
+        assert_eq!(controls_from_actuators(&h), [0.0, 1.0, 0.0, 0.0]);
+    }
+}

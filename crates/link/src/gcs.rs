@@ -1,0 +1,900 @@
+//! The vehicle as a ground station sees it, sans IO.
+//!
+//! [`GcsEndpoint::handle`] takes one decoded frame from a ground station and returns the
+//! messages to send back; [`GcsEndpoint::poll`] returns whatever telemetry is due at
+//! `now_us` (the link's clock, µs since the daemon started). Both drive a
+//! [`Vehicle`]; neither touches a socket.
+
+// MAVProxy and QGroundControl still send the deprecated REQUEST_DATA_STREAM and
+// REQUEST_AUTOPILOT_CAPABILITIES; a vehicle must still answer them.
+#![allow(deprecated)]
+
+use crate::codec::Frame;
+use crate::convert::{setpoint_from_target, SetpointReject};
+use crate::{AUTOPILOT_COMPID, VEHICLE_SYSID};
+use mavlink::dialects::common::*;
+use mavlink::types::CharArray;
+use mavlink::MavHeader;
+use std::collections::VecDeque;
+use tern_autopilot::{FlightMode, Severity, StepOutput, SystemState, Vehicle};
+use tern_model::euler_to_quat;
+
+/// PX4's custom main mode numbers (bits 16..23 of `custom_mode`), which MAVSDK and QGC
+/// decode: Tern's offboard and stabilized modes use PX4's numbers for the same ideas.
+pub const PX4_MAIN_MODE_OFFBOARD: u32 = 6;
+/// See [`PX4_MAIN_MODE_OFFBOARD`].
+pub const PX4_MAIN_MODE_STABILIZED: u32 = 7;
+
+/// Counters of what arrived and what was refused, per reason.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct GcsStats {
+    /// Frames handled.
+    pub frames: u64,
+    /// Messages addressed to another system or component.
+    pub wrong_target: u64,
+    /// SET_ATTITUDE_TARGET refused (bad quaternion, rate-only, wrong mode).
+    pub setpoint_rejected: u64,
+    /// SET_ATTITUDE_TARGET applied.
+    pub setpoint_applied: u64,
+    /// Commands answered UNSUPPORTED.
+    pub command_unsupported: u64,
+    /// PARAM_SET refused.
+    pub param_rejected: u64,
+    /// Messages we do not act on.
+    pub ignored: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stream {
+    Heartbeat,
+    SysStatus,
+    Attitude,
+    AttitudeQuaternion,
+    AttitudeTarget,
+    ServoOutput,
+    Observer,
+}
+
+const STREAMS: [Stream; 7] = [
+    Stream::Heartbeat,
+    Stream::SysStatus,
+    Stream::Attitude,
+    Stream::AttitudeQuaternion,
+    Stream::AttitudeTarget,
+    Stream::ServoOutput,
+    Stream::Observer,
+];
+
+impl Stream {
+    fn message_id(self) -> u32 {
+        match self {
+            Stream::Heartbeat => 0,
+            Stream::SysStatus => 1,
+            Stream::Attitude => 30,
+            Stream::AttitudeQuaternion => 31,
+            Stream::AttitudeTarget => 83,
+            Stream::ServoOutput => 36,
+            Stream::Observer => 251,
+        }
+    }
+
+    fn param(self) -> Option<&'static str> {
+        match self {
+            Stream::Heartbeat => None,
+            Stream::SysStatus => Some("SR_SYS_HZ"),
+            Stream::Attitude => Some("SR_ATT_HZ"),
+            Stream::AttitudeQuaternion => Some("SR_ATTQ_HZ"),
+            Stream::AttitudeTarget => Some("SR_ATTTGT_HZ"),
+            Stream::ServoOutput => Some("SR_SERVO_HZ"),
+            Stream::Observer => Some("SR_OBS_HZ"),
+        }
+    }
+
+    fn from_message_id(id: u32) -> Option<Stream> {
+        STREAMS.into_iter().find(|s| s.message_id() == id)
+    }
+}
+
+/// The ground-station side of the vehicle.
+pub struct GcsEndpoint {
+    next_due_us: [u64; 7],
+    param_queue: VecDeque<usize>,
+    last_output: Option<StepOutput>,
+    stats: GcsStats,
+    autopilot_type: MavAutopilot,
+    unknown_acks: VecDeque<UnsupportedAck>,
+}
+
+/// A COMMAND_ACK (UNSUPPORTED) owed for a command number the dialect does not know.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnsupportedAck {
+    /// The MAV_CMD number.
+    pub command: u16,
+    /// Whom to answer.
+    pub target_system: u8,
+    /// Whom to answer.
+    pub target_component: u8,
+}
+
+/// How many queued PARAM_VALUEs go out per poll (a gentle burst, as PX4 does).
+const PARAMS_PER_POLL: usize = 8;
+
+fn ack(h: &MavHeader, command: MavCmd, result: MavResult) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result,
+        progress: 0,
+        result_param2: 0,
+        target_system: h.system_id as u8,
+        target_component: h.component_id,
+    })
+}
+
+fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: CharArray::from(text),
+        id: 0,
+        chunk_seq: 0,
+    })
+}
+
+fn addressed_to_us(target_system: u8, target_component: u8) -> bool {
+    (target_system == VEHICLE_SYSID || target_system == 0)
+        && (target_component == AUTOPILOT_COMPID || target_component == 0)
+}
+
+impl Default for GcsEndpoint {
+    fn default() -> Self {
+        Self::new(MavAutopilot::MAV_AUTOPILOT_GENERIC)
+    }
+}
+
+impl GcsEndpoint {
+    /// An endpoint that announces itself as `autopilot` in its HEARTBEAT (GENERIC, or PX4
+    /// for clients such as MAVSDK that decode PX4 modes only for PX4).
+    pub fn new(autopilot: MavAutopilot) -> Self {
+        Self {
+            next_due_us: [0; 7],
+            param_queue: VecDeque::new(),
+            last_output: None,
+            stats: GcsStats::default(),
+            autopilot_type: autopilot,
+            unknown_acks: VecDeque::new(),
+        }
+    }
+
+    /// ACKs owed for unknown command numbers (at most 16 are kept).
+    pub fn take_unsupported_acks(&mut self) -> Vec<UnsupportedAck> {
+        self.unknown_acks.drain(..).collect()
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> GcsStats {
+        self.stats
+    }
+
+    /// Records the latest control step, for the telemetry that reports it.
+    pub fn observe(&mut self, out: &StepOutput) {
+        self.last_output = Some(*out);
+    }
+
+    fn interval_us(v: &Vehicle, s: Stream) -> Option<u64> {
+        let hz = match s.param() {
+            None => 1.0,
+            Some(name) => {
+                let i = tern_autopilot::params::param_index(name)?;
+                f64::from(v.param(i)?.1)
+            }
+        };
+        (hz > 0.0).then(|| (1e6 / hz) as u64)
+    }
+
+    fn set_rate(v: &mut Vehicle, s: Stream, hz: f32) -> bool {
+        match s.param() {
+            Some(name) => v.set_param(name, hz).is_ok(),
+            None => false,
+        }
+    }
+
+    /// Handles one frame from a ground station; returns the replies.
+    pub fn handle(&mut self, v: &mut Vehicle, frame: &Frame, now_us: u64) -> Vec<MavMessage> {
+        self.stats.frames += 1;
+        let (h, msg) = match frame {
+            Frame::UnknownCommand {
+                header,
+                command,
+                target_system,
+                target_component,
+            } => {
+                if !addressed_to_us(*target_system, *target_component) {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                self.stats.command_unsupported += 1;
+                // The dialect has no variant for this number; the daemon encodes the ACK
+                // with the raw number ([`crate::codec::encode_unsupported_ack`]).
+                if self.unknown_acks.len() < 16 {
+                    self.unknown_acks.push_back(UnsupportedAck {
+                        command: *command,
+                        target_system: header.system_id as u8,
+                        target_component: header.component_id,
+                    });
+                }
+                return vec![];
+            }
+            Frame::Message(h, m) => (h, m),
+        };
+        match msg {
+            MavMessage::SET_ATTITUDE_TARGET(t) => {
+                match setpoint_from_target(t, VEHICLE_SYSID, AUTOPILOT_COMPID) {
+                    Ok(euler) => match v.set_attitude_target(euler) {
+                        Ok(_) => self.stats.setpoint_applied += 1,
+                        Err(_) => self.stats.setpoint_rejected += 1,
+                    },
+                    Err(SetpointReject::WrongTarget) => self.stats.wrong_target += 1,
+                    Err(_) => self.stats.setpoint_rejected += 1,
+                }
+                vec![]
+            }
+            MavMessage::PARAM_REQUEST_LIST(p) => {
+                if !addressed_to_us(p.target_system, p.target_component) {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                self.param_queue = (0..v.param_count()).collect();
+                vec![]
+            }
+            MavMessage::PARAM_REQUEST_READ(p) => {
+                if !addressed_to_us(p.target_system, p.target_component) {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                let index = if p.param_index >= 0 {
+                    Some(p.param_index as usize)
+                } else {
+                    p.param_id
+                        .to_str()
+                        .ok()
+                        .and_then(|n| tern_autopilot::params::param_index(n.trim_end_matches('\0')))
+                };
+                match index.and_then(|i| self.param_value(v, i)) {
+                    Some(m) => vec![m],
+                    None => {
+                        self.stats.ignored += 1;
+                        vec![]
+                    }
+                }
+            }
+            MavMessage::PARAM_SET(p) => {
+                if !addressed_to_us(p.target_system, p.target_component) {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                let name = p
+                    .param_id
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
+                match v.set_param(&name, p.param_value) {
+                    Ok((i, _)) => self.param_value(v, i).into_iter().collect(),
+                    Err(e) => {
+                        self.stats.param_rejected += 1;
+                        let mut out = vec![statustext(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("{e}"),
+                        )];
+                        // Answer with the value in force, as the protocol asks.
+                        if let Some(i) = tern_autopilot::params::param_index(&name) {
+                            out.extend(self.param_value(v, i));
+                        }
+                        out
+                    }
+                }
+            }
+            MavMessage::COMMAND_LONG(c) => {
+                if !addressed_to_us(c.target_system, c.target_component) {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                self.command(v, h, c, now_us)
+            }
+            MavMessage::REQUEST_DATA_STREAM(r) => {
+                if !addressed_to_us(r.target_system, r.target_component) {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                let hz = if r.start_stop == 0 {
+                    0.0
+                } else {
+                    f32::from(r.req_message_rate).min(200.0)
+                };
+                let streams: &[Stream] = match r.req_stream_id {
+                    MavDataStream::MAV_DATA_STREAM_ALL => &STREAMS[1..],
+                    MavDataStream::MAV_DATA_STREAM_EXTENDED_STATUS => &[Stream::SysStatus],
+                    MavDataStream::MAV_DATA_STREAM_EXTRA1 => {
+                        &[Stream::Attitude, Stream::AttitudeQuaternion]
+                    }
+                    MavDataStream::MAV_DATA_STREAM_RAW_CONTROLLER => {
+                        &[Stream::AttitudeTarget, Stream::ServoOutput]
+                    }
+                    MavDataStream::MAV_DATA_STREAM_EXTRA3 => &[Stream::Observer],
+                    _ => &[],
+                };
+                for s in streams {
+                    Self::set_rate(v, *s, hz);
+                }
+                vec![]
+            }
+            MavMessage::TIMESYNC(t) => {
+                if t.tc1 == 0 {
+                    vec![MavMessage::TIMESYNC(TIMESYNC_DATA {
+                        tc1: (now_us as i64).saturating_mul(1000),
+                        ts1: t.ts1,
+                        target_system: h.system_id as u8,
+                        target_component: h.component_id,
+                    })]
+                } else {
+                    vec![]
+                }
+            }
+            MavMessage::HEARTBEAT(_) => vec![],
+            _ => {
+                self.stats.ignored += 1;
+                vec![]
+            }
+        }
+    }
+
+    fn command(
+        &mut self,
+        v: &mut Vehicle,
+        h: &MavHeader,
+        c: &COMMAND_LONG_DATA,
+        now_us: u64,
+    ) -> Vec<MavMessage> {
+        use MavCmd::*;
+        use MavResult::*;
+        let finite = [
+            c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+        ]
+        .iter()
+        .all(|p| p.is_finite() || p.is_nan());
+        if !finite {
+            return vec![ack(h, c.command, MAV_RESULT_DENIED)];
+        }
+        match c.command {
+            MAV_CMD_COMPONENT_ARM_DISARM => {
+                if c.param1 == 1.0 {
+                    match v.arm(c.param2 == 21196.0) {
+                        Ok(()) => vec![ack(h, c.command, MAV_RESULT_ACCEPTED)],
+                        Err(why) => vec![
+                            ack(h, c.command, MAV_RESULT_TEMPORARILY_REJECTED),
+                            statustext(
+                                MavSeverity::MAV_SEVERITY_WARNING,
+                                &format!("Arming denied: {why}"),
+                            ),
+                        ],
+                    }
+                } else if c.param1 == 0.0 {
+                    v.disarm();
+                    vec![ack(h, c.command, MAV_RESULT_ACCEPTED)]
+                } else {
+                    vec![ack(h, c.command, MAV_RESULT_DENIED)]
+                }
+            }
+            MAV_CMD_DO_SET_MODE => {
+                let custom = (c.param1 as u32) & 1 != 0;
+                let main = c.param2 as u32;
+                let mode = match (custom, main) {
+                    (true, PX4_MAIN_MODE_OFFBOARD) => Some(FlightMode::Offboard),
+                    (true, PX4_MAIN_MODE_STABILIZED) => Some(FlightMode::Stabilized),
+                    _ => None,
+                };
+                match mode {
+                    Some(m) => {
+                        v.set_mode(m);
+                        vec![ack(h, c.command, MAV_RESULT_ACCEPTED)]
+                    }
+                    None => vec![ack(h, c.command, MAV_RESULT_DENIED)],
+                }
+            }
+            MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let stream =
+                    Stream::from_message_id(c.param1 as u32).filter(|s| s.param().is_some());
+                let interval = c.param2;
+                let hz = if interval < 0.0 {
+                    Some(0.0)
+                } else if interval == 0.0 {
+                    Some(match stream.map(default_hz) {
+                        Some(d) => d,
+                        None => 0.0,
+                    })
+                } else if interval >= 1000.0 {
+                    Some(1e6 / interval)
+                } else {
+                    None
+                };
+                match (stream, hz) {
+                    (Some(s), Some(hz)) if Self::set_rate(v, s, hz) => {
+                        vec![ack(h, c.command, MAV_RESULT_ACCEPTED)]
+                    }
+                    _ => vec![ack(h, c.command, MAV_RESULT_DENIED)],
+                }
+            }
+            MAV_CMD_GET_MESSAGE_INTERVAL => match Stream::from_message_id(c.param1 as u32) {
+                Some(s) => {
+                    let us = Self::interval_us(v, s).map(|u| u as i32).unwrap_or(-1);
+                    vec![
+                        ack(h, c.command, MAV_RESULT_ACCEPTED),
+                        MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+                            interval_us: us,
+                            message_id: s.message_id() as u16,
+                        }),
+                    ]
+                }
+                None => vec![ack(h, c.command, MAV_RESULT_DENIED)],
+            },
+            MAV_CMD_REQUEST_MESSAGE => {
+                let id = c.param1 as u32;
+                let msg = if id == 148 {
+                    Some(self.autopilot_version())
+                } else {
+                    Stream::from_message_id(id).and_then(|s| self.render(v, s, now_us))
+                };
+                match msg {
+                    Some(m) => vec![ack(h, c.command, MAV_RESULT_ACCEPTED), m],
+                    None => vec![ack(h, c.command, MAV_RESULT_DENIED)],
+                }
+            }
+            MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                vec![
+                    ack(h, c.command, MAV_RESULT_ACCEPTED),
+                    self.autopilot_version(),
+                ]
+            }
+            _ => {
+                self.stats.command_unsupported += 1;
+                vec![ack(h, c.command, MAV_RESULT_UNSUPPORTED)]
+            }
+        }
+    }
+
+    fn param_value(&self, v: &Vehicle, index: usize) -> Option<MavMessage> {
+        let (name, value) = v.param(index)?;
+        Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: value,
+            param_count: v.param_count() as u16,
+            param_index: index as u16,
+            param_id: CharArray::from(name),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }))
+    }
+
+    /// AUTOPILOT_VERSION with Tern's capabilities.
+    pub fn autopilot_version(&self) -> MavMessage {
+        let ver: Vec<u32> = env!("CARGO_PKG_VERSION")
+            .split('.')
+            .map(|p| p.parse().unwrap_or(0))
+            .collect();
+        let sw = (ver.first().copied().unwrap_or(0) << 24)
+            | (ver.get(1).copied().unwrap_or(0) << 16)
+            | (ver.get(2).copied().unwrap_or(0) << 8)
+            | 0xFF; // FIRMWARE_VERSION_TYPE_OFFICIAL
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET,
+            uid: 0x5445_524E_0000_0001,
+            flight_sw_version: sw,
+            middleware_sw_version: 0,
+            os_sw_version: 0,
+            board_version: 0,
+            vendor_id: 0,
+            product_id: 0,
+            flight_custom_version: [0; 8],
+            middleware_custom_version: [0; 8],
+            os_custom_version: [0; 8],
+            uid2: [0; 18],
+        })
+    }
+
+    fn heartbeat(&self, v: &Vehicle) -> MavMessage {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        if v.armed() {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        let main = match v.mode() {
+            FlightMode::Offboard => {
+                base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+                PX4_MAIN_MODE_OFFBOARD
+            }
+            FlightMode::Stabilized => PX4_MAIN_MODE_STABILIZED,
+        };
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: main << 16,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: self.autopilot_type,
+            base_mode: base,
+            system_status: match v.system_state() {
+                SystemState::Standby => MavState::MAV_STATE_STANDBY,
+                SystemState::Active => MavState::MAV_STATE_ACTIVE,
+                SystemState::Critical => MavState::MAV_STATE_CRITICAL,
+            },
+            mavlink_version: 3,
+        })
+    }
+
+    fn render(&self, v: &Vehicle, s: Stream, now_us: u64) -> Option<MavMessage> {
+        let t_ms = (now_us / 1000) as u32;
+        let est = v.autopilot().estimate();
+        Some(match s {
+            Stream::Heartbeat => self.heartbeat(v),
+            Stream::SysStatus => {
+                let present = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
+                let hl = v.health();
+                let mut health = present;
+                if hl.sensor_lost {
+                    health.remove(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO);
+                    health.remove(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION);
+                }
+                if hl.setpoint_lost {
+                    health.remove(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION);
+                }
+                let mut enabled = present;
+                if !v.armed() {
+                    enabled.remove(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS);
+                }
+                let st = self.stats;
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: present,
+                    onboard_control_sensors_enabled: enabled,
+                    onboard_control_sensors_health: health,
+                    load: 0,
+                    voltage_battery: u16::MAX,
+                    current_battery: -1,
+                    battery_remaining: -1,
+                    drop_rate_comm: 0,
+                    errors_comm: (st.wrong_target + st.setpoint_rejected + st.param_rejected)
+                        .min(u64::from(u16::MAX)) as u16,
+                    ..Default::default()
+                })
+            }
+            Stream::Attitude => {
+                let e = est?;
+                MavMessage::ATTITUDE(ATTITUDE_DATA {
+                    time_boot_ms: t_ms,
+                    roll: e.euler_rad[0] as f32,
+                    pitch: e.euler_rad[1] as f32,
+                    yaw: e.euler_rad[2] as f32,
+                    rollspeed: e.rates_rad_s[0] as f32,
+                    pitchspeed: e.rates_rad_s[1] as f32,
+                    yawspeed: e.rates_rad_s[2] as f32,
+                })
+            }
+            Stream::AttitudeQuaternion => {
+                let e = est?;
+                let q = euler_to_quat(e.euler_rad).map(|x| x as f32);
+                MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                    time_boot_ms: t_ms,
+                    q1: q[0],
+                    q2: q[1],
+                    q3: q[2],
+                    q4: q[3],
+                    rollspeed: e.rates_rad_s[0] as f32,
+                    pitchspeed: e.rates_rad_s[1] as f32,
+                    yawspeed: e.rates_rad_s[2] as f32,
+                    repr_offset_q: [0.0; 4],
+                })
+            }
+            Stream::AttitudeTarget => {
+                let r = v.autopilot().reference_rad();
+                MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
+                    time_boot_ms: t_ms,
+                    q: euler_to_quat(r).map(|x| x as f32),
+                    body_roll_rate: 0.0,
+                    body_pitch_rate: 0.0,
+                    body_yaw_rate: 0.0,
+                    thrust: 0.5,
+                    type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                        | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                        | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+                })
+            }
+            Stream::ServoOutput => {
+                let c = self.last_output.map(|o| o.controls).unwrap_or([0.0; 4]);
+                let pwm = c.map(|x| 1000 + (x.clamp(0.0, 1.0) * 1000.0) as u16);
+                MavMessage::SERVO_OUTPUT_RAW(SERVO_OUTPUT_RAW_DATA {
+                    time_usec: (now_us & 0xFFFF_FFFF) as u32,
+                    servo1_raw: pwm[0],
+                    servo2_raw: pwm[1],
+                    servo3_raw: pwm[2],
+                    servo4_raw: pwm[3],
+                    ..Default::default()
+                })
+            }
+            // Sent as NAMED_VALUE_FLOATs by `poll`.
+            Stream::Observer => return None,
+        })
+    }
+
+    fn observer_values(&self, now_us: u64) -> Vec<MavMessage> {
+        let Some(o) = self.last_output else {
+            return vec![];
+        };
+        let innov = o
+            .health
+            .innovation_rad
+            .iter()
+            .map(|x| x * x)
+            .sum::<f64>()
+            .sqrt();
+        let t = (now_us / 1000) as u32;
+        [("PF_ESS", o.health.ess_fraction), ("PF_INNOV", innov)]
+            .iter()
+            .map(|(n, val)| {
+                MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                    time_boot_ms: t,
+                    value: *val as f32,
+                    name: CharArray::from(*n),
+                })
+            })
+            .collect()
+    }
+
+    /// Telemetry due at `now_us`, queued parameters, and the vehicle's events as
+    /// STATUSTEXT.
+    pub fn poll(&mut self, v: &mut Vehicle, now_us: u64) -> Vec<MavMessage> {
+        let mut out = Vec::new();
+        for (i, s) in STREAMS.into_iter().enumerate() {
+            let Some(iv) = Self::interval_us(v, s) else {
+                continue;
+            };
+            if now_us >= self.next_due_us[i] {
+                // Keep the phase, but never burst to catch up after a stall.
+                self.next_due_us[i] = (self.next_due_us[i] + iv).max(now_us + iv / 2);
+                if s == Stream::Observer {
+                    out.extend(self.observer_values(now_us));
+                } else if let Some(m) = self.render(v, s, now_us) {
+                    out.push(m);
+                }
+            }
+        }
+        for _ in 0..PARAMS_PER_POLL {
+            let Some(i) = self.param_queue.pop_front() else {
+                break;
+            };
+            out.extend(self.param_value(v, i));
+        }
+        for e in v.drain_events() {
+            let sev = match e.severity {
+                Severity::Info => MavSeverity::MAV_SEVERITY_INFO,
+                Severity::Warning => MavSeverity::MAV_SEVERITY_WARNING,
+                Severity::Critical => MavSeverity::MAV_SEVERITY_CRITICAL,
+            };
+            out.push(statustext(sev, &e.text));
+        }
+        out
+    }
+}
+
+fn default_hz(s: Stream) -> f32 {
+    let d = tern_autopilot::VehicleSettings::default().stream_hz;
+    (match s {
+        Stream::Heartbeat => 1.0,
+        Stream::SysStatus => d.sys_status,
+        Stream::Attitude => d.attitude,
+        Stream::AttitudeQuaternion => d.attitude_quaternion,
+        Stream::AttitudeTarget => d.attitude_target,
+        Stream::ServoOutput => d.servo_output,
+        Stream::Observer => d.observer,
+    }) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tern_autopilot::{AutopilotConfig, EstimatorKind, VehicleSettings};
+    use tern_model::Measurement;
+
+    fn gcs() -> MavHeader {
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        }
+    }
+
+    fn vehicle() -> Vehicle {
+        let cfg = AutopilotConfig {
+            estimator: EstimatorKind::Raw,
+            ..Default::default()
+        };
+        let mut v = Vehicle::new(cfg, VehicleSettings::default(), 1).unwrap();
+        v.step(
+            0,
+            Some(&Measurement {
+                time_us: 0,
+                euler_rad: [0.0; 3],
+                rates_rad_s: [0.0; 3],
+            }),
+        );
+        v
+    }
+
+    fn cmd(command: MavCmd, p1: f32, p2: f32) -> Frame {
+        Frame::Message(
+            gcs(),
+            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: p1,
+                param2: p2,
+                command,
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            }),
+        )
+    }
+
+    fn result_of(out: &[MavMessage]) -> Option<MavResult> {
+        out.iter().find_map(|m| match m {
+            MavMessage::COMMAND_ACK(a) => Some(a.result),
+            _ => None,
+        })
+    }
+
+    #[test]
+    fn every_command_gets_an_ack() {
+        let mut v = vehicle();
+        let mut g = GcsEndpoint::default();
+        use MavCmd::*;
+        let cases = [
+            (
+                MAV_CMD_COMPONENT_ARM_DISARM,
+                1.0,
+                0.0,
+                MavResult::MAV_RESULT_ACCEPTED,
+            ),
+            (
+                MAV_CMD_COMPONENT_ARM_DISARM,
+                0.0,
+                0.0,
+                MavResult::MAV_RESULT_ACCEPTED,
+            ),
+            (
+                MAV_CMD_DO_SET_MODE,
+                1.0,
+                7.0,
+                MavResult::MAV_RESULT_ACCEPTED,
+            ),
+            (MAV_CMD_DO_SET_MODE, 1.0, 3.0, MavResult::MAV_RESULT_DENIED),
+            (
+                MAV_CMD_SET_MESSAGE_INTERVAL,
+                30.0,
+                20_000.0,
+                MavResult::MAV_RESULT_ACCEPTED,
+            ),
+            (
+                MAV_CMD_SET_MESSAGE_INTERVAL,
+                9999.0,
+                20_000.0,
+                MavResult::MAV_RESULT_DENIED,
+            ),
+            (
+                MAV_CMD_REQUEST_MESSAGE,
+                148.0,
+                0.0,
+                MavResult::MAV_RESULT_ACCEPTED,
+            ),
+            (
+                MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                1.0,
+                0.0,
+                MavResult::MAV_RESULT_ACCEPTED,
+            ),
+            (
+                MAV_CMD_NAV_TAKEOFF,
+                0.0,
+                0.0,
+                MavResult::MAV_RESULT_UNSUPPORTED,
+            ),
+        ];
+        for (c, p1, p2, want) in cases {
+            let out = g.handle(&mut v, &cmd(c, p1, p2), 0);
+            assert_eq!(result_of(&out), Some(want), "{c:?} {p1} {p2}");
+        }
+        let i = tern_autopilot::params::param_index("SR_ATT_HZ").unwrap();
+        assert_eq!(v.param(i).unwrap().1, 50.0);
+    }
+
+    #[test]
+    fn param_list_streams_every_parameter_with_count_and_index() {
+        let mut v = vehicle();
+        let mut g = GcsEndpoint::default();
+        let req = Frame::Message(
+            gcs(),
+            MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+            }),
+        );
+        g.handle(&mut v, &req, 0);
+        let mut seen = vec![];
+        for k in 0..20 {
+            for m in g.poll(&mut v, k * 1000) {
+                if let MavMessage::PARAM_VALUE(p) = m {
+                    assert_eq!(p.param_count as usize, v.param_count());
+                    seen.push(p.param_index);
+                }
+            }
+        }
+        assert_eq!(seen, (0..v.param_count() as u16).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn wrong_target_and_bad_setpoints_are_counted_not_applied() {
+        let mut v = vehicle();
+        let mut g = GcsEndpoint::default();
+        let mut t = match crate::convert::set_attitude_target(0, [0.2, 0.0, 0.0], 1, 1) {
+            MavMessage::SET_ATTITUDE_TARGET(t) => t,
+            _ => unreachable!(),
+        };
+        g.handle(
+            &mut v,
+            &Frame::Message(gcs(), MavMessage::SET_ATTITUDE_TARGET(t.clone())),
+            0,
+        );
+        let r = v.autopilot().reference_rad();
+        assert!((r[0] - 0.2).abs() < 1e-6);
+        t.target_system = 7;
+        t.q = [1.0, 0.0, 0.0, 0.0];
+        g.handle(
+            &mut v,
+            &Frame::Message(gcs(), MavMessage::SET_ATTITUDE_TARGET(t.clone())),
+            0,
+        );
+        t.target_system = 1;
+        t.q = [f32::NAN, 0.0, 0.0, 0.0];
+        g.handle(
+            &mut v,
+            &Frame::Message(gcs(), MavMessage::SET_ATTITUDE_TARGET(t.clone())),
+            0,
+        );
+        assert_eq!(v.autopilot().reference_rad(), r, "previous reference kept");
+        let s = g.stats();
+        assert_eq!(
+            (s.setpoint_applied, s.wrong_target, s.setpoint_rejected),
+            (1, 1, 1)
+        );
+    }
+
+    #[test]
+    fn heartbeat_reports_mode_arming_and_state() {
+        let mut v = vehicle();
+        let mut g = GcsEndpoint::default();
+        let out = g.poll(&mut v, 0);
+        let hb = out.iter().find_map(|m| match m {
+            MavMessage::HEARTBEAT(h) => Some(h.clone()),
+            _ => None,
+        });
+        let hb = hb.unwrap();
+        assert_eq!(hb.custom_mode >> 16, PX4_MAIN_MODE_OFFBOARD);
+        assert!(!hb
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+        assert_eq!(hb.system_status, MavState::MAV_STATE_STANDBY);
+        v.arm(false).unwrap();
+        let hb = match g.render(&v, Stream::Heartbeat, 0) {
+            Some(MavMessage::HEARTBEAT(h)) => h,
+            _ => unreachable!(),
+        };
+        assert!(hb
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+        assert_eq!(hb.system_status, MavState::MAV_STATE_ACTIVE);
+    }
+}

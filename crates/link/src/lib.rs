@@ -1,0 +1,35 @@
+//! # tern-link: Tern's one crate that speaks MAVLink
+//!
+//! Everything MAVLink lives here, and nothing else does: the core crates never see a
+//! MAVLink struct. This crate is sans-IO too: it turns datagrams into core types and core
+//! types into datagrams, and the daemons (`tern-sitl`) move those bytes over sockets.
+//!
+//! - [`codec`]: MAVLink 2 frames in and out of datagrams (common dialect), with every
+//!   undecodable byte counted; a COMMAND_LONG with a command number the dialect does not
+//!   know is still surfaced, so it can be answered with UNSUPPORTED.
+//! - [`convert`]: ATTITUDE ↔ [`tern_model::Measurement`], HIL_ACTUATOR_CONTROLS ↔
+//!   normalised motor controls (`controls[i]` is motor i+1, 0..1 of its maximum force),
+//!   SET_ATTITUDE_TARGET → a validated attitude reference, and the lockstep tick
+//!   (SYSTEM_TIME carrying simulation time).
+//! - [`peers`]: the bounded, expiring table of ground stations that sent valid MAVLink.
+//! - [`addr`]: `udpin:HOST:PORT` / `udpout:HOST:PORT` endpoint strings.
+//! - [`gcs`]: the vehicle as a ground station sees it ([`gcs::GcsEndpoint`]): HEARTBEAT,
+//!   SYS_STATUS, AUTOPILOT_VERSION, the parameter protocol, COMMAND_LONG with a
+//!   COMMAND_ACK for every command, REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL, TIMESYNC,
+//!   STATUSTEXT, and the telemetry streams, driven by the [`tern_autopilot::Vehicle`].
+
+pub mod addr;
+pub mod codec;
+pub mod convert;
+pub mod gcs;
+pub mod peers;
+
+pub use mavlink::dialects::common::MavMessage;
+pub use mavlink::MavHeader;
+
+/// Our MAVLink system id (the vehicle).
+pub const VEHICLE_SYSID: u8 = 1;
+/// The autopilot's component id (MAV_COMP_ID_AUTOPILOT1).
+pub const AUTOPILOT_COMPID: u8 = 1;
+/// The plant's system id on the plant link (a simulator, not a vehicle).
+pub const PLANT_SYSID: u8 = 250;

@@ -1,0 +1,80 @@
+//! Command-line pieces shared by `tern`, `tern-plant` and `tern-autopilot`.
+
+use clap::ValueEnum;
+use std::path::PathBuf;
+use tern_autopilot::EstimatorKind;
+use tern_sim::{Overrides, Scenario, ScenarioError};
+
+/// Observer choice on the command line.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum EstimatorArg {
+    /// Particle filter (the chapter's observer).
+    Pf,
+    /// Raw measurement, predicted between samples (no filter).
+    Raw,
+}
+
+/// Time mode on the command line.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum ModeArg {
+    /// The simulator owns time (default).
+    Lockstep,
+    /// Paced by the wall clock.
+    Realtime,
+}
+
+impl From<ModeArg> for crate::plant::Mode {
+    fn from(m: ModeArg) -> Self {
+        match m {
+            ModeArg::Lockstep => crate::plant::Mode::Lockstep,
+            ModeArg::Realtime => crate::plant::Mode::Realtime,
+        }
+    }
+}
+
+/// A scenario file and the overrides every command accepts.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ScenarioArgs {
+    /// Scenario file (TOML), e.g. sitl/scenarios/paper-1.toml.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// First seed (default: the scenario's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Sensor rate, Hz (overrides the scenario's).
+    #[arg(long)]
+    pub sensor_hz: Option<u32>,
+    /// Observer (overrides the scenario's).
+    #[arg(long, value_enum)]
+    pub estimator: Option<EstimatorArg>,
+    /// Particle count (overrides the scenario's).
+    #[arg(long)]
+    pub particles: Option<usize>,
+}
+
+impl ScenarioArgs {
+    /// Loads the scenario with the overrides applied and validated.
+    pub fn load(&self) -> Result<Scenario, ScenarioError> {
+        Scenario::load_with(
+            &self.scenario,
+            &Overrides {
+                sensor_hz: self.sensor_hz,
+                estimator: self.estimator.map(|e| match e {
+                    EstimatorArg::Pf => EstimatorKind::Pf,
+                    EstimatorArg::Raw => EstimatorKind::Raw,
+                }),
+                particles: self.particles,
+            },
+        )
+    }
+
+    /// The seed to use.
+    pub fn seed_or(&self, scn: &Scenario) -> u64 {
+        self.seed.unwrap_or(scn.seed)
+    }
+}
+
+/// Parses an endpoint string for clap (`udpin:`, `udpout:`, or `HOST:PORT`).
+pub fn endpoint(s: &str) -> Result<tern_link::addr::Endpoint, String> {
+    tern_link::addr::parse(s, true)
+}

@@ -1,0 +1,283 @@
+//! The `tern-autopilot` daemon.
+
+use crate::plant::Mode;
+use crate::truth::TruthMsg;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+use tern_autopilot::{AutopilotConfig, StepOutput, Vehicle, VehicleSettings};
+use tern_link::codec::{self, Frame};
+use tern_link::gcs::GcsEndpoint;
+use tern_link::peers::PeerTable;
+use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
+use tern_model::Measurement;
+use tokio::net::UdpSocket;
+
+/// Settings of the daemon.
+#[derive(Debug, Clone)]
+pub struct AutopilotOptions {
+    /// The autopilot's configuration (its own model copy, LQR, observer).
+    pub config: AutopilotConfig,
+    /// Timeouts and stream rates.
+    pub settings: VehicleSettings,
+    /// Seed of the observer's randomness (derive it as `tern sim` does to compare runs).
+    pub seed: u64,
+    /// Plant link: where to listen for the plant.
+    pub plant_bind: SocketAddr,
+    /// GCS link: where to listen for ground stations.
+    pub gcs_bind: SocketAddr,
+    /// Ground stations to stream to even before they speak (e.g. 127.0.0.1:14550).
+    pub gcs_peers: Vec<SocketAddr>,
+    /// Lockstep (step on the plant's ticks) or real time (step on our own clock).
+    pub mode: Mode,
+    /// Control period in real time.
+    pub control_period: Duration,
+    /// Where to send the estimate after each measurement (scoring), if anywhere.
+    pub record: Option<SocketAddr>,
+    /// Announce MAV_AUTOPILOT_PX4 instead of GENERIC in the heartbeat (for MAVSDK).
+    pub px4_compat: bool,
+    /// Arm at start-up, as soon as possible (for unattended SITL).
+    pub arm_on_start: bool,
+}
+
+/// Most learned ground stations.
+pub const MAX_PEERS: usize = 16;
+/// A learned ground station is forgotten after this long without a valid message.
+pub const PEER_EXPIRY_US: u64 = 10_000_000;
+
+struct Shell {
+    vehicle: Vehicle,
+    gcs: GcsEndpoint,
+    peers: PeerTable,
+    gcs_sock: UdpSocket,
+    gcs_seq: u8,
+    start: Instant,
+    record_sock: Option<(UdpSocket, SocketAddr)>,
+    arm_on_start: bool,
+}
+
+impl Shell {
+    fn now_us(&self) -> u64 {
+        crate::elapsed_us(self.start)
+    }
+
+    async fn send_gcs(&mut self, msgs: Vec<MavMessage>) {
+        if msgs.is_empty() {
+            return;
+        }
+        let mut d = Vec::with_capacity(msgs.len() * 40);
+        for (i, m) in msgs.iter().enumerate() {
+            codec::encode_into(&mut d, VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, m);
+            self.gcs_seq = self.gcs_seq.wrapping_add(1);
+            // Keep datagrams well under a typical MTU.
+            if d.len() > 1200 || i + 1 == msgs.len() {
+                for to in self.peers.targets().collect::<Vec<_>>() {
+                    let _ = self.gcs_sock.send_to(&d, to).await;
+                }
+                d.clear();
+            }
+        }
+    }
+
+    async fn on_gcs_datagram(&mut self, bytes: &[u8], from: SocketAddr) {
+        let decoded = codec::decode(bytes);
+        if decoded.frames.is_empty() {
+            return;
+        }
+        let now = self.now_us();
+        self.peers.heard(from, now);
+        let mut replies = Vec::new();
+        for f in &decoded.frames {
+            replies.extend(self.gcs.handle(&mut self.vehicle, f, now));
+        }
+        for ack in self.gcs.take_unsupported_acks() {
+            let d =
+                codec::encode_unsupported_ack(VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, &ack);
+            self.gcs_seq = self.gcs_seq.wrapping_add(1);
+            let _ = self.gcs_sock.send_to(&d, from).await;
+        }
+        self.send_gcs(replies).await;
+    }
+
+    async fn poll_telemetry(&mut self) {
+        let now = self.now_us();
+        self.peers.expire(now);
+        let msgs = self.gcs.poll(&mut self.vehicle, now);
+        self.send_gcs(msgs).await;
+    }
+
+    fn step(&mut self, now_us: u64, m: Option<&Measurement>) -> StepOutput {
+        if self.arm_on_start && !self.vehicle.armed() && self.vehicle.arm(false).is_ok() {
+            self.arm_on_start = false;
+        }
+        let out = self.vehicle.step(now_us, m);
+        self.gcs.observe(&out);
+        if let (Some((s, to)), Some(_), Some(e)) = (&self.record_sock, m, out.estimate) {
+            let msg = TruthMsg::Estimate {
+                t_us: now_us,
+                estimate: e.to_array(),
+            };
+            let _ = s.try_send_to(&msg.to_bytes(), *to);
+        }
+        out
+    }
+}
+
+/// Runs the daemon until Ctrl-C / SIGTERM (then exits cleanly). Prints the ready line.
+pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
+    let vehicle = Vehicle::new(opts.config, opts.settings, opts.seed).map_err(|e| e.to_string())?;
+    let plant_sock = UdpSocket::bind(opts.plant_bind)
+        .await
+        .map_err(|e| format!("bind plant link {}: {e}", opts.plant_bind))?;
+    let gcs_sock = UdpSocket::bind(opts.gcs_bind)
+        .await
+        .map_err(|e| format!("bind GCS link {}: {e}", opts.gcs_bind))?;
+    let record_sock = match opts.record {
+        Some(to) => Some((
+            UdpSocket::bind("127.0.0.1:0")
+                .await
+                .map_err(|e| e.to_string())?,
+            to,
+        )),
+        None => None,
+    };
+    println!(
+        "tern-autopilot ready plant={} gcs={}",
+        plant_sock.local_addr().map_err(|e| e.to_string())?,
+        gcs_sock.local_addr().map_err(|e| e.to_string())?
+    );
+    let autopilot_type = if opts.px4_compat {
+        mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4
+    } else {
+        mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_GENERIC
+    };
+    let mut shell = Shell {
+        vehicle,
+        gcs: GcsEndpoint::new(autopilot_type),
+        peers: PeerTable::new(opts.gcs_peers.clone(), MAX_PEERS, PEER_EXPIRY_US),
+        gcs_sock,
+        gcs_seq: 0,
+        start: Instant::now(),
+        record_sock,
+        arm_on_start: opts.arm_on_start,
+    };
+    let mut telemetry = tokio::time::interval(Duration::from_millis(10));
+    telemetry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut control = tokio::time::interval(opts.control_period);
+    control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut plant_buf = vec![0u8; 2048];
+    let mut gcs_buf = vec![0u8; 2048];
+    let mut plant_peer: Option<SocketAddr> = None;
+    let mut pending: Option<Measurement> = None;
+    // Lockstep: the last tick answered and its answer, re-sent on a duplicate tick.
+    let mut last_tick: Option<(u64, Vec<u8>)> = None;
+    let mut last_measurement_us: Option<u64> = None;
+    let mut plant_seq = 0u8;
+    let shutdown = shutdown_signal();
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            r = plant_sock.recv_from(&mut plant_buf) => {
+                let Ok((n, from)) = r else { continue };
+                let decoded = codec::decode(&plant_buf[..n]);
+                for f in decoded.frames {
+                    let Frame::Message(_, msg) = f else { continue };
+                    match msg {
+                        MavMessage::ATTITUDE(a) => {
+                            plant_peer = Some(from);
+                            let m = convert::measurement_from_attitude(&a);
+                            // Out-of-order samples are dropped here; NaN is counted by the core.
+                            if last_measurement_us.is_none_or(|t| m.time_us > t) {
+                                last_measurement_us = Some(m.time_us);
+                                pending = Some(m);
+                            }
+                        }
+                        MavMessage::SYSTEM_TIME(t) if opts.mode == Mode::Lockstep => {
+                            plant_peer = Some(from);
+                            let t_us = t.time_unix_usec;
+                            if let Some((last, answer)) = &last_tick {
+                                if *last == t_us {
+                                    // A re-request: same answer, no second step.
+                                    pending = None;
+                                    let _ = plant_sock.send_to(answer, from).await;
+                                    continue;
+                                }
+                                if t_us < *last {
+                                    pending = None;
+                                    continue;
+                                }
+                            }
+                            let out = shell.step(t_us, pending.take().as_ref());
+                            let answer = codec::encode(
+                                VEHICLE_SYSID,
+                                AUTOPILOT_COMPID,
+                                plant_seq,
+                                &convert::actuator_controls(t_us, out.controls, out.armed, true),
+                            );
+                            plant_seq = plant_seq.wrapping_add(1);
+                            let _ = plant_sock.send_to(&answer, from).await;
+                            last_tick = Some((t_us, answer));
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            r = shell.gcs_sock.recv_from(&mut gcs_buf) => {
+                let Ok((n, from)) = r else { continue };
+                let bytes = gcs_buf[..n].to_vec();
+                shell.on_gcs_datagram(&bytes, from).await;
+            }
+            _ = control.tick(), if opts.mode == Mode::Realtime => {
+                let now = shell.now_us();
+                let out = shell.step(now, pending.take().as_ref());
+                if let Some(to) = plant_peer {
+                    let d = codec::encode(
+                        VEHICLE_SYSID,
+                        AUTOPILOT_COMPID,
+                        plant_seq,
+                        &convert::actuator_controls(now, out.controls, out.armed, false),
+                    );
+                    plant_seq = plant_seq.wrapping_add(1);
+                    let _ = plant_sock.send_to(&d, to).await;
+                }
+            }
+            _ = telemetry.tick() => shell.poll_telemetry().await,
+        }
+    }
+    // Clean shutdown: motors to 0 on the plant link, a last word to the ground stations.
+    if let Some(to) = plant_peer {
+        let d = codec::encode(
+            VEHICLE_SYSID,
+            AUTOPILOT_COMPID,
+            plant_seq,
+            &convert::actuator_controls(u64::MAX, [0.0; 4], false, false),
+        );
+        let _ = plant_sock.send_to(&d, to).await;
+    }
+    shell.vehicle.disarm();
+    shell.poll_telemetry().await;
+    Ok(())
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}

@@ -1,0 +1,111 @@
+//! `tern-autopilot`: the autopilot daemon (see `tern_sitl::autopilot`).
+
+use clap::Parser;
+use std::process::ExitCode;
+use std::time::Duration;
+use tern_autopilot::{AutopilotConfig, VehicleSettings};
+use tern_link::addr::Endpoint;
+use tern_sitl::args::{endpoint, EstimatorArg, ModeArg};
+use tern_sitl::autopilot::{run, AutopilotOptions};
+
+/// The Tern autopilot: particle filter, FL+LQR and mixer, a MAVLink vehicle to ground
+/// stations.
+#[derive(Parser)]
+#[command(name = "tern-autopilot", version)]
+struct Args {
+    /// Scenario file whose [autopilot] section (and rates) configure us; without one,
+    /// Table 8.1 and the paper's settings at 250 Hz.
+    #[arg(long)]
+    scenario: Option<std::path::PathBuf>,
+    /// Run seed (the observer's stream is derived from it as in `tern sim`).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Observer (overrides the scenario's).
+    #[arg(long, value_enum)]
+    estimator: Option<EstimatorArg>,
+    /// Particle count (overrides the scenario's).
+    #[arg(long)]
+    particles: Option<usize>,
+    /// Plant link: where the plant reaches us.
+    #[arg(long, value_parser = endpoint, default_value = "udpin:0.0.0.0:14560")]
+    plant: Endpoint,
+    /// GCS link: where ground stations reach us.
+    #[arg(long, value_parser = endpoint, default_value = "udpin:0.0.0.0:18570")]
+    gcs: Endpoint,
+    /// Ground stations to stream to before they speak (repeatable).
+    #[arg(long = "gcs-peer", value_parser = endpoint, default_value = "udpout:127.0.0.1:14550")]
+    gcs_peers: Vec<Endpoint>,
+    /// Lockstep (step on the plant's ticks) or real time (step on our own clock).
+    #[arg(long, value_enum, default_value = "lockstep")]
+    mode: ModeArg,
+    /// Where to send the estimate after each measurement (JSON, for scoring).
+    #[arg(long, value_parser = endpoint)]
+    record: Option<Endpoint>,
+    /// Announce MAV_AUTOPILOT_PX4 in the heartbeat (MAVSDK decodes PX4 modes only then).
+    #[arg(long)]
+    px4_compat: bool,
+    /// Arm as soon as the first measurement arrives.
+    #[arg(long)]
+    arm_on_start: bool,
+}
+
+#[tokio::main(flavor = "current_thread")]
+async fn main() -> ExitCode {
+    tern_sitl::init_logging();
+    let a = Args::parse();
+    let (config, control_hz, seed) = match &a.scenario {
+        Some(path) => {
+            let sa = tern_sitl::args::ScenarioArgs {
+                scenario: path.clone(),
+                seed: a.seed,
+                sensor_hz: None,
+                estimator: a.estimator,
+                particles: a.particles,
+            };
+            match sa.load() {
+                Ok(s) => (s.autopilot_config(), s.control_hz, sa.seed_or(&s)),
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+        }
+        None => {
+            let mut c = AutopilotConfig::default();
+            if let Some(e) = a.estimator {
+                c.estimator = match e {
+                    EstimatorArg::Pf => tern_autopilot::EstimatorKind::Pf,
+                    EstimatorArg::Raw => tern_autopilot::EstimatorKind::Raw,
+                };
+            }
+            if let Some(n) = a.particles {
+                c.pf.particles = n;
+            }
+            if let Err(e) = c.validate() {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+            (c, 250, a.seed.unwrap_or(0))
+        }
+    };
+    let opts = AutopilotOptions {
+        config,
+        settings: VehicleSettings::default(),
+        seed: tern_sim::derive_seed(seed, tern_sim::AUTOPILOT_STREAM),
+        plant_bind: a.plant.addr(),
+        gcs_bind: a.gcs.addr(),
+        gcs_peers: a.gcs_peers.iter().map(|e| e.addr()).collect(),
+        mode: a.mode.into(),
+        control_period: Duration::from_micros(1_000_000 / u64::from(control_hz.max(1))),
+        record: a.record.map(|e| e.addr()),
+        px4_compat: a.px4_compat,
+        arm_on_start: a.arm_on_start,
+    };
+    match run(opts).await {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,75 @@
+//! `tern-plant`: the simulated vehicle as a daemon (see `tern_sitl::plant`).
+
+use clap::Parser;
+use std::process::ExitCode;
+use std::time::Duration;
+use tern_link::addr::Endpoint;
+use tern_sitl::args::{endpoint, ModeArg, ScenarioArgs};
+use tern_sitl::plant::{run, PlantOptions};
+
+/// The Tern plant: attitude dynamics, motors and noisy sensors, over MAVLink.
+#[derive(Parser)]
+#[command(name = "tern-plant", version)]
+struct Args {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// The autopilot's plant link (udpout:HOST:PORT).
+    #[arg(long, value_parser = endpoint, default_value = "udpout:127.0.0.1:14560")]
+    autopilot: Endpoint,
+    /// Our socket (udpin:HOST:PORT; port 0 picks one).
+    #[arg(long, value_parser = endpoint, default_value = "udpin:0.0.0.0:0")]
+    bind: Endpoint,
+    /// Where ground truth goes (JSON datagrams), e.g. udpout:127.0.0.1:9000.
+    #[arg(long, value_parser = endpoint)]
+    truth: Option<Endpoint>,
+    /// Lockstep (the simulator owns time) or real time.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    mode: ModeArg,
+    /// Lockstep: advance only up to horizons received on the truth channel.
+    #[arg(long)]
+    gated: bool,
+    /// Lockstep: re-send a tick after this many ms without its answer.
+    #[arg(long, default_value_t = 200)]
+    answer_timeout_ms: u64,
+    /// Real time: keep flying after the scenario's duration, until stopped.
+    #[arg(long)]
+    forever: bool,
+}
+
+#[tokio::main(flavor = "current_thread")]
+async fn main() -> ExitCode {
+    tern_sitl::init_logging();
+    let a = Args::parse();
+    let scn = match a.scenario.load() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let opts = PlantOptions {
+        seed: a.scenario.seed_or(&scn),
+        scenario: scn,
+        autopilot: a.autopilot.addr(),
+        bind: a.bind.addr(),
+        truth: a.truth.map(|t| t.addr()),
+        mode: a.mode.into(),
+        gated: a.gated,
+        answer_timeout: Duration::from_millis(a.answer_timeout_ms.max(1)),
+        max_retries: 50,
+        forever: a.forever,
+    };
+    tokio::select! {
+        r = run(opts) => match r {
+            Ok(rep) => {
+                tracing::info!(steps = rep.steps, retries = rep.retries, "plant done");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(1)
+            }
+        },
+        _ = tern_sitl::autopilot::shutdown_signal() => ExitCode::SUCCESS,
+    }
+}

@@ -1,0 +1,44 @@
+//! # tern-sitl: the daemons and the SITL harness
+//!
+//! The thin shells around the pure cores. They move bytes and time, and decide nothing:
+//!
+//! - [`plant`]: the `tern-plant` daemon. It owns simulation time in lockstep (it sends a
+//!   tick, and a measurement when one is due, then waits for the actuator answer to that
+//!   tick before integrating; a lost answer is re-requested after a timeout), or paces
+//!   itself by the wall clock in real time. Ground truth leaves on a separate JSON channel
+//!   ([`truth`]) for scoring, never towards the autopilot.
+//! - [`autopilot`]: the `tern-autopilot` daemon: the [`tern_autopilot::Vehicle`] between a
+//!   plant link (ATTITUDE in, HIL_ACTUATOR_CONTROLS out) and a GCS link (a ground station's
+//!   view, [`tern_link::gcs::GcsEndpoint`]).
+//! - [`orchestrate`]: `tern sitl`, which starts both daemons as child processes, flies a
+//!   scenario through them in lockstep as a ground station would, and scores it with the
+//!   same metrics as `tern sim`; and `tern step`, which scripts attitude steps against any
+//!   MAVLink vehicle.
+//!
+//! Both daemons print one line `tern-<name> ready KEY=ADDR ...` on stdout once their
+//! sockets are bound (they bind port 0 when asked), which is how the harness and the tests
+//! find them and know they are up: no sleeps.
+
+pub mod args;
+pub mod autopilot;
+pub mod orchestrate;
+pub mod plant;
+pub mod step;
+pub mod truth;
+
+/// Microseconds of a monotonic clock since `start`.
+pub fn elapsed_us(start: std::time::Instant) -> u64 {
+    start.elapsed().as_micros() as u64
+}
+
+/// Installs the `tracing` subscriber for a daemon or the CLI (stderr, `RUST_LOG`, default
+/// `warn`).
+pub fn init_logging() {
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .try_init();
+}

@@ -1,0 +1,385 @@
+//! `tern sitl`: both daemons as child processes, a scenario flown through them in lockstep
+//! as a ground station would fly it, scored with `tern sim`'s metrics.
+//!
+//! The plant is *gated*: it integrates only up to horizons this harness grants on the
+//! truth channel. Before each horizon the harness sends the scenario's reference as
+//! SET_ATTITUDE_TARGET and confirms it took effect (a REQUEST_MESSAGE for ATTITUDE_TARGET
+//! in the same datagram is answered only after the setpoint was handled), so the
+//! reference changes at exactly the simulation time the scenario says: the flight is
+//! the in-process flight, bit for bit. Horizons are 0.1 s of simulation apart, which also
+//! keeps the setpoint stream well inside the vehicle's setpoint timeout.
+
+use crate::args::ScenarioArgs;
+use crate::truth::TruthMsg;
+use mavlink::dialects::common::{MavCmd, MavResult, COMMAND_LONG_DATA};
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+use tern_link::codec::{self, Frame};
+use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
+use tern_model::{Measurement, State};
+use tern_sim::{ControlRow, RunRecord, Sample, Scenario};
+use tokio::io::{AsyncBufReadExt, BufReader};
+use tokio::net::UdpSocket;
+use tokio::process::{Child, Command};
+
+/// Our identity as a ground station.
+pub const GCS_SYSID: u8 = 255;
+/// Our component id (MAV_COMP_ID_MISSIONPLANNER).
+pub const GCS_COMPID: u8 = 190;
+/// Simulation time between two horizons, µs.
+pub const CHUNK_US: u64 = 100_000;
+
+/// What one SITL flight produced.
+#[derive(Debug, Clone)]
+pub struct SitlFlight {
+    /// The flight, in the in-process record's shape.
+    pub record: RunRecord,
+    /// Ticks the plant had to re-send.
+    pub retries: u64,
+    /// Wall time of the flight (daemons up to last row), s.
+    pub wall_s: f64,
+}
+
+/// Where the daemon binaries are: next to the running executable (cargo puts `tern`,
+/// `tern-plant` and `tern-autopilot` in one target folder), else on PATH.
+pub fn daemon_path(name: &str) -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(|d| d.join(name)))
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| PathBuf::from(name))
+}
+
+async fn spawn_ready(bin: &Path, args: &[String], what: &str) -> Result<(Child, String), String> {
+    let mut child = Command::new(bin)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .kill_on_drop(true)
+        .spawn()
+        .map_err(|e| format!("cannot start {}: {e}", bin.display()))?;
+    let stdout = child.stdout.take().ok_or("no stdout")?;
+    let mut lines = BufReader::new(stdout).lines();
+    let line = tokio::time::timeout(Duration::from_secs(20), lines.next_line())
+        .await
+        .map_err(|_| format!("{what} did not report ready within 20 s"))?
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| format!("{what} exited before it was ready"))?;
+    if !line.contains(" ready ") {
+        return Err(format!("{what}: unexpected first line {line:?}"));
+    }
+    // Keep draining its stdout so the child never blocks on a full pipe.
+    tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
+    Ok((child, line))
+}
+
+/// The value of `key=` in a ready line.
+pub fn ready_field(line: &str, key: &str) -> Option<SocketAddr> {
+    line.split_whitespace()
+        .find_map(|w| w.strip_prefix(&format!("{key}=")))
+        .and_then(|a| a.parse().ok())
+}
+
+fn command(cmd: MavCmd, p1: f32, p2: f32) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p1,
+        param2: p2,
+        command: cmd,
+        target_system: VEHICLE_SYSID,
+        target_component: AUTOPILOT_COMPID,
+        ..Default::default()
+    })
+}
+
+/// A ground-station socket with a sequence number.
+pub struct GcsClient {
+    /// The socket.
+    pub sock: UdpSocket,
+    /// The vehicle's GCS address.
+    pub vehicle: SocketAddr,
+    seq: u8,
+}
+
+impl GcsClient {
+    /// Binds 127.0.0.1:0 towards `vehicle`.
+    pub async fn new(sock: UdpSocket, vehicle: SocketAddr) -> Self {
+        Self {
+            sock,
+            vehicle,
+            seq: 0,
+        }
+    }
+
+    /// Sends messages in one datagram.
+    pub async fn send(&mut self, msgs: &[MavMessage]) -> Result<(), String> {
+        let mut d = Vec::new();
+        for m in msgs {
+            codec::encode_into(&mut d, GCS_SYSID, GCS_COMPID, self.seq, m);
+            self.seq = self.seq.wrapping_add(1);
+        }
+        self.sock
+            .send_to(&d, self.vehicle)
+            .await
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    }
+
+    /// Sends `msgs` until a COMMAND_ACK for `cmd` arrives (5 tries, 1 s each); returns
+    /// its result.
+    pub async fn request(&mut self, msgs: &[MavMessage], cmd: MavCmd) -> Result<MavResult, String> {
+        let mut buf = vec![0u8; 4096];
+        for _ in 0..5 {
+            self.send(msgs).await?;
+            let deadline = tokio::time::Instant::now() + Duration::from_secs(1);
+            while let Ok(r) = tokio::time::timeout_at(deadline, self.sock.recv_from(&mut buf)).await
+            {
+                let Ok((n, _)) = r else { continue };
+                for f in codec::decode(&buf[..n]).frames {
+                    if let Frame::Message(_, MavMessage::COMMAND_ACK(a)) = f {
+                        if a.command == cmd {
+                            return Ok(a.result);
+                        }
+                    }
+                }
+            }
+        }
+        Err(format!("no COMMAND_ACK for {cmd:?}"))
+    }
+
+    /// Waits for the vehicle's HEARTBEAT (up to `timeout`).
+    pub async fn wait_heartbeat(&mut self, timeout: Duration) -> Result<(), String> {
+        let mut buf = vec![0u8; 4096];
+        let deadline = tokio::time::Instant::now() + timeout;
+        // A heartbeat of ours makes the vehicle learn us, in case it streams nowhere yet.
+        self.send(&[gcs_heartbeat()]).await?;
+        while let Ok(r) = tokio::time::timeout_at(deadline, self.sock.recv_from(&mut buf)).await {
+            let Ok((n, _)) = r else { continue };
+            if codec::decode(&buf[..n])
+                .frames
+                .iter()
+                .any(|f| matches!(f, Frame::Message(h, MavMessage::HEARTBEAT(_)) if h.system_id == u32::from(VEHICLE_SYSID)))
+            {
+                return Ok(());
+            }
+        }
+        Err("no HEARTBEAT from the vehicle".into())
+    }
+}
+
+/// A ground station's HEARTBEAT.
+pub fn gcs_heartbeat() -> MavMessage {
+    use mavlink::dialects::common::*;
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_GCS,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+fn override_flags(args: &ScenarioArgs, with_sensor: bool) -> Vec<String> {
+    let mut v = vec![
+        "--scenario".to_string(),
+        args.scenario.display().to_string(),
+    ];
+    if let (true, Some(hz)) = (with_sensor, args.sensor_hz) {
+        v.extend(["--sensor-hz".into(), hz.to_string()]);
+    }
+    if let Some(e) = args.estimator {
+        v.extend(["--estimator".into(), format!("{e:?}").to_lowercase()]);
+    }
+    if let Some(n) = args.particles {
+        v.extend(["--particles".into(), n.to_string()]);
+    }
+    v
+}
+
+/// Flies `scn` (loaded from `args`) once with `seed` through the two daemons in lockstep.
+pub async fn fly(args: &ScenarioArgs, scn: &Scenario, seed: u64) -> Result<SitlFlight, String> {
+    let local = |_: ()| UdpSocket::bind("127.0.0.1:0");
+    let truth_sock = local(()).await.map_err(|e| e.to_string())?;
+    let record_sock = local(()).await.map_err(|e| e.to_string())?;
+    let gcs_sock = local(()).await.map_err(|e| e.to_string())?;
+    let addr = |s: &UdpSocket| s.local_addr().map(|a| a.to_string()).unwrap_or_default();
+    let mut ap_args = override_flags(args, false);
+    ap_args.extend([
+        "--seed".into(),
+        seed.to_string(),
+        "--plant".into(),
+        "udpin:127.0.0.1:0".into(),
+        "--gcs".into(),
+        "udpin:127.0.0.1:0".into(),
+        "--gcs-peer".into(),
+        format!("udpout:{}", addr(&gcs_sock)),
+        "--record".into(),
+        format!("udpout:{}", addr(&record_sock)),
+        "--mode".into(),
+        "lockstep".into(),
+    ]);
+    let (_autopilot, ready) =
+        spawn_ready(&daemon_path("tern-autopilot"), &ap_args, "tern-autopilot").await?;
+    let plant_link = ready_field(&ready, "plant").ok_or("autopilot ready line has no plant=")?;
+    let gcs_addr = ready_field(&ready, "gcs").ok_or("autopilot ready line has no gcs=")?;
+    let mut gcs = GcsClient::new(gcs_sock, gcs_addr).await;
+    gcs.wait_heartbeat(Duration::from_secs(10)).await?;
+    // Force-arm (21196): the flight starts at t = 0, before the first sample, as in-process.
+    let r = gcs
+        .request(
+            &[command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0)],
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        )
+        .await?;
+    if r != MavResult::MAV_RESULT_ACCEPTED {
+        return Err(format!("arming refused: {r:?}"));
+    }
+    let mut plant_args = override_flags(args, true);
+    plant_args.extend([
+        "--seed".into(),
+        seed.to_string(),
+        "--autopilot".into(),
+        format!("udpout:{plant_link}"),
+        "--bind".into(),
+        "udpin:127.0.0.1:0".into(),
+        "--truth".into(),
+        format!("udpout:{}", addr(&truth_sock)),
+        "--gated".into(),
+        "--mode".into(),
+        "lockstep".into(),
+    ]);
+    let started = Instant::now();
+    let (_plant, ready) =
+        spawn_ready(&daemon_path("tern-plant"), &plant_args, "tern-plant").await?;
+    let plant_truth = ready_field(&ready, "truth").ok_or("plant ready line has no truth=")?;
+
+    let dt_us = scn.control_period_us();
+    let steps = scn.control_steps();
+    let end_us = steps * dt_us;
+    let mut boundaries: Vec<u64> = (0..)
+        .map(|k| k * CHUNK_US)
+        .take_while(|t| *t < end_us)
+        .collect();
+    for r in &scn.reference {
+        // A reference step takes effect at the first control step at or after it.
+        let t = ((r.t_s * 1e6 / dt_us as f64).ceil() as u64) * dt_us;
+        if t < end_us {
+            boundaries.push(t);
+        }
+    }
+    boundaries.sort_unstable();
+    boundaries.dedup();
+    boundaries.push(end_us);
+
+    let mut rows: Vec<(u64, [f64; 6], Option<[f64; 6]>, [f64; 4], [f32; 4])> =
+        Vec::with_capacity(steps as usize);
+    let mut estimates: HashMap<u64, [f64; 6]> = HashMap::new();
+    let mut tbuf = vec![0u8; 8192];
+    let mut rbuf = vec![0u8; 8192];
+    let mut retries = 0;
+    let mut done = false;
+    let mut next = 0usize; // boundaries[next] is the pause we wait for
+    let mut granted: Option<u64> = None;
+    let stall = Duration::from_secs(30);
+    while !done {
+        tokio::select! {
+            r = truth_sock.recv_from(&mut tbuf) => {
+                let Ok((n, _)) = r else { continue };
+                match TruthMsg::from_bytes(&tbuf[..n]) {
+                    Some(TruthMsg::Row { t_us, truth, meas, applied_n, controls }) => {
+                        rows.push((t_us, truth, meas, applied_n, controls));
+                    }
+                    Some(TruthMsg::Paused { t_us }) => {
+                        if next < boundaries.len() - 1 && t_us == boundaries[next] {
+                            let t0 = boundaries[next];
+                            let reference = scn.reference_at(t0 as f64 * 1e-6);
+                            let sp = convert::set_attitude_target((t0 / 1000) as u32, reference, VEHICLE_SYSID, AUTOPILOT_COMPID);
+                            let rq = command(MavCmd::MAV_CMD_REQUEST_MESSAGE, 83.0, 0.0);
+                            let res = gcs.request(&[sp, rq], MavCmd::MAV_CMD_REQUEST_MESSAGE).await?;
+                            if res != MavResult::MAV_RESULT_ACCEPTED {
+                                return Err(format!("setpoint confirmation refused: {res:?}"));
+                            }
+                            let t1 = boundaries[next + 1];
+                            granted = Some(t1);
+                            next += 1;
+                        }
+                        if let Some(t1) = granted {
+                            // Also answers a repeated pause whose grant was lost.
+                            let _ = truth_sock.send_to(&TruthMsg::RunUntil { t_us: t1 }.to_bytes(), plant_truth).await;
+                        }
+                    }
+                    Some(TruthMsg::Done { retries: r, .. }) => {
+                        retries = r;
+                        done = true;
+                    }
+                    _ => {}
+                }
+            }
+            r = record_sock.recv_from(&mut rbuf) => {
+                let Ok((n, _)) = r else { continue };
+                if let Some(TruthMsg::Estimate { t_us, estimate }) = TruthMsg::from_bytes(&rbuf[..n]) {
+                    estimates.insert(t_us, estimate);
+                }
+            }
+            _ = tokio::time::sleep(stall) => return Err("SITL stalled: no truth for 30 s".into()),
+        }
+    }
+    // Estimates may trail the last row by a datagram: drain what is already queued.
+    while let Ok(Ok((n, _))) =
+        tokio::time::timeout(Duration::from_millis(200), record_sock.recv_from(&mut rbuf)).await
+    {
+        if let Some(TruthMsg::Estimate { t_us, estimate }) = TruthMsg::from_bytes(&rbuf[..n]) {
+            estimates.insert(t_us, estimate);
+        }
+        if estimates.len() as u64 >= steps / scn.steps_per_sample() {
+            break;
+        }
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    if rows.len() as u64 != steps {
+        return Err(format!(
+            "truth channel lost rows: {} of {steps}",
+            rows.len()
+        ));
+    }
+    rows.sort_by_key(|r| r.0);
+    let fmax = scn.autopilot_config().model.motor.max_force_n;
+    let mut record = RunRecord::default();
+    for (t_us, truth, meas, applied_n, controls) in rows {
+        let truth = State::from_array(truth);
+        let measurement = meas.map(|m| Measurement {
+            time_us: t_us,
+            euler_rad: [m[0], m[1], m[2]],
+            rates_rad_s: [m[3], m[4], m[5]],
+        });
+        let estimate = estimates.get(&t_us).map(|e| State::from_array(*e));
+        if let (Some(m), Some(e)) = (measurement, estimate) {
+            record.samples.push(Sample {
+                t_s: t_us as f64 * 1e-6,
+                truth,
+                measurement: m,
+                estimate: e,
+            });
+        } else if measurement.is_some() {
+            return Err(format!("no estimate recorded for the sample at {t_us} µs"));
+        }
+        record.rows.push(ControlRow {
+            t_s: t_us as f64 * 1e-6,
+            truth,
+            measurement,
+            estimate,
+            reference_rad: scn.reference_at(t_us as f64 * 1e-6),
+            motor_cmd_n: controls.map(|c| f64::from(c) * fmax),
+            motor_applied_n: applied_n,
+            saturation: Default::default(),
+        });
+    }
+    Ok(SitlFlight {
+        record,
+        retries,
+        wall_s,
+    })
+}

@@ -1,0 +1,286 @@
+//! The `tern-plant` daemon.
+
+use crate::truth::TruthMsg;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+use tern_link::codec::{self, Frame};
+use tern_link::convert;
+use tern_link::{MavMessage, PLANT_SYSID};
+use tern_model::State;
+use tern_plant::Plant;
+use tern_sim::{derive_seed, Scenario};
+use tokio::net::UdpSocket;
+
+/// How time advances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// The simulator owns time: each step waits for the actuator answer to its tick.
+    Lockstep,
+    /// Paced by the wall clock; the latest command received is used.
+    Realtime,
+}
+
+/// Settings of one plant run.
+#[derive(Debug, Clone)]
+pub struct PlantOptions {
+    /// What to fly.
+    pub scenario: Scenario,
+    /// Run seed (the plant's noise stream is derived from it as in `tern sim`).
+    pub seed: u64,
+    /// Where the autopilot's plant link listens.
+    pub autopilot: SocketAddr,
+    /// Local address of the plant's socket (port 0 for any).
+    pub bind: SocketAddr,
+    /// Where truth goes, if anywhere.
+    pub truth: Option<SocketAddr>,
+    /// Lockstep or real time.
+    pub mode: Mode,
+    /// Lockstep only: wait for `RunUntil` horizons on the truth channel.
+    pub gated: bool,
+    /// Lockstep: re-send a tick after this long without its answer.
+    pub answer_timeout: Duration,
+    /// Lockstep: give up after this many re-sends of one tick.
+    pub max_retries: u32,
+    /// Run past the scenario's duration until killed (real time; for containers).
+    pub forever: bool,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlantReport {
+    /// Control steps flown.
+    pub steps: u64,
+    /// Ticks re-sent (lockstep).
+    pub retries: u64,
+}
+
+fn state6(s: &State) -> [f64; 6] {
+    s.to_array()
+}
+
+/// Runs the plant until the scenario ends (or forever). Prints the ready line first.
+pub async fn run(opts: PlantOptions) -> Result<PlantReport, String> {
+    let scn = &opts.scenario;
+    let mut plant = Plant::new(
+        scn.plant,
+        scn.noise,
+        State::new(scn.initial.euler_rad, scn.initial.rates_rad_s),
+        scn.physics_period_us(),
+        derive_seed(opts.seed, tern_sim::PLANT_STREAM),
+    )
+    .map_err(|e| e.to_string())?;
+    let sock = UdpSocket::bind(opts.bind)
+        .await
+        .map_err(|e| format!("bind {}: {e}", opts.bind))?;
+    let truth_sock = match opts.truth {
+        Some(_) => Some(
+            UdpSocket::bind("127.0.0.1:0")
+                .await
+                .map_err(|e| format!("truth socket: {e}"))?,
+        ),
+        None => None,
+    };
+    println!(
+        "tern-plant ready link={} truth={}",
+        sock.local_addr().map_err(|e| e.to_string())?,
+        truth_sock
+            .as_ref()
+            .and_then(|s| s.local_addr().ok())
+            .map(|a| a.to_string())
+            .unwrap_or_else(|| "-".into())
+    );
+    let send_truth = |msg: &TruthMsg| {
+        if let (Some(s), Some(to)) = (&truth_sock, opts.truth) {
+            let _ = s.try_send_to(&msg.to_bytes(), to);
+        }
+    };
+    match opts.mode {
+        Mode::Lockstep => {
+            lockstep(&opts, &mut plant, &sock, truth_sock.as_ref(), &send_truth).await
+        }
+        Mode::Realtime => realtime(&opts, &mut plant, &sock, &send_truth).await,
+    }
+}
+
+async fn lockstep(
+    opts: &PlantOptions,
+    plant: &mut Plant,
+    sock: &UdpSocket,
+    truth_sock: Option<&UdpSocket>,
+    send_truth: &dyn Fn(&TruthMsg),
+) -> Result<PlantReport, String> {
+    let scn = &opts.scenario;
+    let dt_us = scn.control_period_us();
+    let per_sample = scn.steps_per_sample();
+    let steps = scn.control_steps();
+    let mut horizon_us = if opts.gated { 0 } else { u64::MAX };
+    let mut retries = 0u64;
+    let mut seq = 0u8;
+    let mut buf = vec![0u8; 2048];
+    for k in 0..steps {
+        let t_us = k * dt_us;
+        while t_us >= horizon_us {
+            horizon_us = wait_for_horizon(truth_sock, send_truth, t_us).await?;
+        }
+        let truth = plant.truth();
+        let meas = (k % per_sample == 0).then(|| plant.sample());
+        let mut datagram = Vec::with_capacity(96);
+        if let Some(m) = &meas {
+            codec::encode_into(
+                &mut datagram,
+                PLANT_SYSID,
+                1,
+                seq,
+                &convert::attitude_from_measurement(m),
+            );
+            seq = seq.wrapping_add(1);
+        }
+        codec::encode_into(&mut datagram, PLANT_SYSID, 1, seq, &convert::tick(t_us));
+        seq = seq.wrapping_add(1);
+        let mut tries = 0u32;
+        let controls = 'answer: loop {
+            sock.send_to(&datagram, opts.autopilot)
+                .await
+                .map_err(|e| format!("send to autopilot: {e}"))?;
+            let deadline = tokio::time::Instant::now() + opts.answer_timeout;
+            loop {
+                match tokio::time::timeout_at(deadline, sock.recv_from(&mut buf)).await {
+                    Err(_) => break,
+                    Ok(Err(_)) => continue,
+                    Ok(Ok((n, _))) => {
+                        for f in codec::decode(&buf[..n]).frames {
+                            if let Frame::Message(_, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
+                                if h.time_usec == t_us {
+                                    break 'answer convert::controls_from_actuators(&h);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            tries += 1;
+            retries += 1;
+            if tries > opts.max_retries {
+                return Err(format!(
+                    "no actuator answer for t = {t_us} µs after {tries} tries"
+                ));
+            }
+        };
+        send_truth(&TruthMsg::Row {
+            t_us,
+            truth: state6(&truth.state),
+            meas: meas.map(|m| {
+                [m.euler_rad, m.rates_rad_s]
+                    .concat()
+                    .try_into()
+                    .unwrap_or([0.0; 6])
+            }),
+            applied_n: truth.applied_forces_n,
+            controls,
+        });
+        plant.set_controls(controls);
+        plant.advance(dt_us);
+    }
+    send_truth(&TruthMsg::Done { steps, retries });
+    Ok(PlantReport { steps, retries })
+}
+
+/// Reports the pause and waits for the next horizon; re-reports every second and gives up
+/// after 60 s of silence.
+async fn wait_for_horizon(
+    truth_sock: Option<&UdpSocket>,
+    send_truth: &dyn Fn(&TruthMsg),
+    t_us: u64,
+) -> Result<u64, String> {
+    let Some(s) = truth_sock else {
+        return Ok(u64::MAX);
+    };
+    let mut buf = vec![0u8; 1024];
+    for _ in 0..60 {
+        send_truth(&TruthMsg::Paused { t_us });
+        if let Ok(Ok((n, _))) =
+            tokio::time::timeout(Duration::from_secs(1), s.recv_from(&mut buf)).await
+        {
+            if let Some(TruthMsg::RunUntil { t_us: h }) = TruthMsg::from_bytes(&buf[..n]) {
+                if h > t_us {
+                    return Ok(h);
+                }
+            }
+        }
+    }
+    Err("no horizon from the truth channel for 60 s".into())
+}
+
+async fn realtime(
+    opts: &PlantOptions,
+    plant: &mut Plant,
+    sock: &UdpSocket,
+    send_truth: &dyn Fn(&TruthMsg),
+) -> Result<PlantReport, String> {
+    let scn = &opts.scenario;
+    let dt_us = scn.control_period_us();
+    let per_sample = scn.steps_per_sample();
+    let steps = if opts.forever {
+        u64::MAX
+    } else {
+        scn.control_steps()
+    };
+    let mut controls = [0f32; 4];
+    let hover = (scn.plant.hover_thrust_n() / 4.0 / scn.plant.motor.max_force_n) as f32;
+    controls.fill(hover);
+    let mut last_cmd_time: Option<u64> = None;
+    let mut seq = 0u8;
+    let mut buf = vec![0u8; 2048];
+    let start = Instant::now();
+    let mut tick = tokio::time::interval(Duration::from_micros(dt_us));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let mut k = 0u64;
+    while k < steps {
+        tokio::select! {
+            _ = tick.tick() => {
+                let t_us = k * dt_us;
+                let truth = plant.truth();
+                let meas = (k % per_sample == 0).then(|| plant.sample());
+                if let Some(m) = &meas {
+                    let mut d = Vec::with_capacity(64);
+                    // In real time the sample is stamped with the wall clock it was taken at.
+                    let mut stamped = *m;
+                    stamped.time_us = crate::elapsed_us(start);
+                    codec::encode_into(&mut d, PLANT_SYSID, 1, seq, &convert::attitude_from_measurement(&stamped));
+                    seq = seq.wrapping_add(1);
+                    let _ = sock.send_to(&d, opts.autopilot).await;
+                }
+                send_truth(&TruthMsg::Row {
+                    t_us,
+                    truth: state6(&truth.state),
+                    meas: meas.map(|m| [m.euler_rad, m.rates_rad_s].concat().try_into().unwrap_or([0.0; 6])),
+                    applied_n: truth.applied_forces_n,
+                    controls,
+                });
+                plant.set_controls(controls);
+                plant.advance(dt_us);
+                k += 1;
+            }
+            r = sock.recv_from(&mut buf) => {
+                let Ok((n, _)) = r else { continue };
+                for f in codec::decode(&buf[..n]).frames {
+                    if let Frame::Message(_, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
+                        // Reordered or duplicated answers never roll the command back.
+                        if last_cmd_time.is_none_or(|t| h.time_usec > t) {
+                            last_cmd_time = Some(h.time_usec);
+                            controls = convert::controls_from_actuators(&h);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    send_truth(&TruthMsg::Done {
+        steps: k,
+        retries: 0,
+    });
+    Ok(PlantReport {
+        steps: k,
+        retries: 0,
+    })
+}
