@@ -149,6 +149,7 @@ fn sitl(args: SimArgs) -> ExitCode {
             return ExitCode::from(1);
         }
     };
+    let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
     let bar = progress(args.seeds, &scn.name);
     let result: Result<Summary, String> = rt.block_on(async {
         let ideal = run(&tern_sim::ideal(&scn), seed, false).map_err(|e| e.to_string())?;
@@ -156,7 +157,7 @@ fn sitl(args: SimArgs) -> ExitCode {
         for i in 0..args.seeds as u64 {
             // Ctrl-C drops the flight, and with it the daemons (killed on drop).
             let flight = tokio::select! {
-                f = tern_sitl::orchestrate::fly(&args.scenario, &scn, seed + i) => f?,
+                f = tern_sitl::orchestrate::fly(&daemons, &args.scenario, &scn, seed + i) => f?,
                 _ = tern_sitl::autopilot::shutdown_signal() => return Err("interrupted".to_string()),
             };
             tracing::info!(wall_s = flight.wall_s, retries = flight.retries, "SITL flight done");

@@ -13,6 +13,7 @@
 //!   for the noise (`y − x`), the estimate (`x̂ − x`) and the tracking (`x − x_ideal`);
 //! - [`monte_carlo`]: many seeds in parallel (rayon), averaged in seed order so the result
 //!   does not depend on the thread count;
+//! - [`stepinfo`]: rise time, overshoot, settling time and steady-state error of a step;
 //! - [`report`]: the tables in the paper's layout beside the paper's numbers
 //!   ([`paper::paper_row`]), the JSON summary and the CSV time series.
 //!
@@ -25,6 +26,7 @@ pub mod paper;
 pub mod report;
 mod run;
 mod scenario;
+pub mod stepinfo;
 
 pub use metrics::{ErrorStats, RunMetrics};
 pub use montecarlo::{monte_carlo, Summary};

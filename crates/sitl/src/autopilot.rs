@@ -105,7 +105,7 @@ impl Shell {
         self.send_gcs(msgs).await;
     }
 
-    fn step(&mut self, now_us: u64, m: Option<&Measurement>) -> StepOutput {
+    async fn step(&mut self, now_us: u64, m: Option<&Measurement>) -> StepOutput {
         if self.arm_on_start && !self.vehicle.armed() && self.vehicle.arm(false).is_ok() {
             self.arm_on_start = false;
         }
@@ -116,7 +116,7 @@ impl Shell {
                 t_us: now_us,
                 estimate: e.to_array(),
             };
-            let _ = s.try_send_to(&msg.to_bytes(), *to);
+            let _ = s.send_to(&msg.to_bytes(), *to).await;
         }
         out
     }
@@ -172,10 +172,14 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     let mut last_tick: Option<(u64, Vec<u8>)> = None;
     let mut last_measurement_us: Option<u64> = None;
     let mut plant_seq = 0u8;
+    // Real time: (time of the last sample in the plant's clock, our clock when it came).
+    let mut sensor_clock: Option<(u64, u64)> = None;
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
+            // Samples first: a control tick that is due at the same time waits.
+            biased;
             _ = &mut shutdown => break,
             r = plant_sock.recv_from(&mut plant_buf) => {
                 let Ok((n, from)) = r else { continue };
@@ -187,10 +191,28 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                             plant_peer = Some(from);
                             let m = convert::measurement_from_attitude(&a);
                             // Out-of-order samples are dropped here; NaN is counted by the core.
-                            if last_measurement_us.is_none_or(|t| m.time_us > t) {
-                                last_measurement_us = Some(m.time_us);
-                                pending = Some(m);
+                            if last_measurement_us.is_some_and(|t| m.time_us <= t) {
+                                continue;
                             }
+                            last_measurement_us = Some(m.time_us);
+                            if opts.mode == Mode::Lockstep {
+                                pending = Some(m);
+                                continue;
+                            }
+                            // Real time: answer the sample at once, stamped with its own time
+                            // (the plant's clock), and restart the control period from here.
+                            let now = shell.now_us();
+                            sensor_clock = Some((m.time_us, now));
+                            let out = shell.step(now, Some(&m)).await;
+                            let d = codec::encode(
+                                VEHICLE_SYSID,
+                                AUTOPILOT_COMPID,
+                                plant_seq,
+                                &convert::actuator_controls(m.time_us, out.controls, out.armed, false),
+                            );
+                            plant_seq = plant_seq.wrapping_add(1);
+                            let _ = plant_sock.send_to(&d, from).await;
+                            control.reset();
                         }
                         MavMessage::SYSTEM_TIME(t) if opts.mode == Mode::Lockstep => {
                             plant_peer = Some(from);
@@ -207,7 +229,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                                     continue;
                                 }
                             }
-                            let out = shell.step(t_us, pending.take().as_ref());
+                            let out = shell.step(t_us, pending.take().as_ref()).await;
                             let answer = codec::encode(
                                 VEHICLE_SYSID,
                                 AUTOPILOT_COMPID,
@@ -229,13 +251,16 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
             }
             _ = control.tick(), if opts.mode == Mode::Realtime => {
                 let now = shell.now_us();
-                let out = shell.step(now, pending.take().as_ref());
+                let out = shell.step(now, None).await;
                 if let Some(to) = plant_peer {
+                    // Stamped in the plant's clock: the last sample's time plus what has
+                    // passed here since it arrived (so the plant's ordering check holds).
+                    let stamp = sensor_clock.map_or(now, |(t, at)| t + now.saturating_sub(at).max(1));
                     let d = codec::encode(
                         VEHICLE_SYSID,
                         AUTOPILOT_COMPID,
                         plant_seq,
-                        &convert::actuator_controls(now, out.controls, out.armed, false),
+                        &convert::actuator_controls(stamp, out.controls, out.armed, false),
                     );
                     plant_seq = plant_seq.wrapping_add(1);
                     let _ = plant_sock.send_to(&d, to).await;

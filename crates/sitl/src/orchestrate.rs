@@ -43,8 +43,27 @@ pub struct SitlFlight {
     pub wall_s: f64,
 }
 
-/// Where the daemon binaries are: next to the running executable (cargo puts `tern`,
-/// `tern-plant` and `tern-autopilot` in one target folder), else on PATH.
+/// The two daemon executables.
+#[derive(Debug, Clone)]
+pub struct Daemons {
+    /// `tern-plant`.
+    pub plant: PathBuf,
+    /// `tern-autopilot`.
+    pub autopilot: PathBuf,
+}
+
+impl Daemons {
+    /// Next to the running executable (cargo puts `tern`, `tern-plant` and
+    /// `tern-autopilot` in one target folder), else on PATH.
+    pub fn beside_current_exe() -> Self {
+        Self {
+            plant: daemon_path("tern-plant"),
+            autopilot: daemon_path("tern-autopilot"),
+        }
+    }
+}
+
+/// Where a daemon binary is: next to the running executable, else on PATH.
 pub fn daemon_path(name: &str) -> PathBuf {
     std::env::current_exe()
         .ok()
@@ -200,7 +219,12 @@ fn override_flags(args: &ScenarioArgs, with_sensor: bool) -> Vec<String> {
 }
 
 /// Flies `scn` (loaded from `args`) once with `seed` through the two daemons in lockstep.
-pub async fn fly(args: &ScenarioArgs, scn: &Scenario, seed: u64) -> Result<SitlFlight, String> {
+pub async fn fly(
+    daemons: &Daemons,
+    args: &ScenarioArgs,
+    scn: &Scenario,
+    seed: u64,
+) -> Result<SitlFlight, String> {
     let local = |_: ()| UdpSocket::bind("127.0.0.1:0");
     let truth_sock = local(()).await.map_err(|e| e.to_string())?;
     let record_sock = local(()).await.map_err(|e| e.to_string())?;
@@ -221,8 +245,7 @@ pub async fn fly(args: &ScenarioArgs, scn: &Scenario, seed: u64) -> Result<SitlF
         "--mode".into(),
         "lockstep".into(),
     ]);
-    let (_autopilot, ready) =
-        spawn_ready(&daemon_path("tern-autopilot"), &ap_args, "tern-autopilot").await?;
+    let (_autopilot, ready) = spawn_ready(&daemons.autopilot, &ap_args, "tern-autopilot").await?;
     let plant_link = ready_field(&ready, "plant").ok_or("autopilot ready line has no plant=")?;
     let gcs_addr = ready_field(&ready, "gcs").ok_or("autopilot ready line has no gcs=")?;
     let mut gcs = GcsClient::new(gcs_sock, gcs_addr).await;
@@ -252,9 +275,10 @@ pub async fn fly(args: &ScenarioArgs, scn: &Scenario, seed: u64) -> Result<SitlF
         "lockstep".into(),
     ]);
     let started = Instant::now();
-    let (_plant, ready) =
-        spawn_ready(&daemon_path("tern-plant"), &plant_args, "tern-plant").await?;
+    tracing::debug!("autopilot up and armed");
+    let (_plant, ready) = spawn_ready(&daemons.plant, &plant_args, "tern-plant").await?;
     let plant_truth = ready_field(&ready, "truth").ok_or("plant ready line has no truth=")?;
+    tracing::debug!(after_s = started.elapsed().as_secs_f64(), "plant up");
 
     let dt_us = scn.control_period_us();
     let steps = scn.control_steps();
@@ -298,7 +322,9 @@ pub async fn fly(args: &ScenarioArgs, scn: &Scenario, seed: u64) -> Result<SitlF
                             let reference = scn.reference_at(t0 as f64 * 1e-6);
                             let sp = convert::set_attitude_target((t0 / 1000) as u32, reference, VEHICLE_SYSID, AUTOPILOT_COMPID);
                             let rq = command(MavCmd::MAV_CMD_REQUEST_MESSAGE, 83.0, 0.0);
+                            let q0 = Instant::now();
                             let res = gcs.request(&[sp, rq], MavCmd::MAV_CMD_REQUEST_MESSAGE).await?;
+                            tracing::trace!(us = q0.elapsed().as_micros() as u64, "setpoint confirmed");
                             if res != MavResult::MAV_RESULT_ACCEPTED {
                                 return Err(format!("setpoint confirmation refused: {res:?}"));
                             }
@@ -327,15 +353,17 @@ pub async fn fly(args: &ScenarioArgs, scn: &Scenario, seed: u64) -> Result<SitlF
             _ = tokio::time::sleep(stall) => return Err("SITL stalled: no truth for 30 s".into()),
         }
     }
-    // Estimates may trail the last row by a datagram: drain what is already queued.
-    while let Ok(Ok((n, _))) =
-        tokio::time::timeout(Duration::from_millis(200), record_sock.recv_from(&mut rbuf)).await
-    {
+    // Estimates may trail the last row by a datagram: take the ones still on the way.
+    let samples = steps.div_ceil(scn.steps_per_sample()) as usize;
+    while estimates.len() < samples {
+        let Ok(Ok((n, _))) =
+            tokio::time::timeout(Duration::from_millis(500), record_sock.recv_from(&mut rbuf))
+                .await
+        else {
+            break;
+        };
         if let Some(TruthMsg::Estimate { t_us, estimate }) = TruthMsg::from_bytes(&rbuf[..n]) {
             estimates.insert(t_us, estimate);
-        }
-        if estimates.len() as u64 >= steps / scn.steps_per_sample() {
-            break;
         }
     }
     let wall_s = started.elapsed().as_secs_f64();

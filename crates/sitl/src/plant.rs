@@ -89,16 +89,28 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, String> {
             .map(|a| a.to_string())
             .unwrap_or_else(|| "-".into())
     );
-    let send_truth = |msg: &TruthMsg| {
-        if let (Some(s), Some(to)) = (&truth_sock, opts.truth) {
-            let _ = s.try_send_to(&msg.to_bytes(), to);
-        }
+    let truth = TruthOut {
+        sock: truth_sock,
+        to: opts.truth,
     };
     match opts.mode {
-        Mode::Lockstep => {
-            lockstep(&opts, &mut plant, &sock, truth_sock.as_ref(), &send_truth).await
+        Mode::Lockstep => lockstep(&opts, &mut plant, &sock, &truth).await,
+        Mode::Realtime => realtime(&opts, &mut plant, &sock, &truth).await,
+    }
+}
+
+/// The truth channel's sending end (awaited sends: a datagram is never dropped for a
+/// socket whose readiness is not known yet).
+struct TruthOut {
+    sock: Option<UdpSocket>,
+    to: Option<SocketAddr>,
+}
+
+impl TruthOut {
+    async fn send(&self, msg: &TruthMsg) {
+        if let (Some(s), Some(to)) = (&self.sock, self.to) {
+            let _ = s.send_to(&msg.to_bytes(), to).await;
         }
-        Mode::Realtime => realtime(&opts, &mut plant, &sock, &send_truth).await,
     }
 }
 
@@ -106,8 +118,7 @@ async fn lockstep(
     opts: &PlantOptions,
     plant: &mut Plant,
     sock: &UdpSocket,
-    truth_sock: Option<&UdpSocket>,
-    send_truth: &dyn Fn(&TruthMsg),
+    truth_out: &TruthOut,
 ) -> Result<PlantReport, String> {
     let scn = &opts.scenario;
     let dt_us = scn.control_period_us();
@@ -120,7 +131,7 @@ async fn lockstep(
     for k in 0..steps {
         let t_us = k * dt_us;
         while t_us >= horizon_us {
-            horizon_us = wait_for_horizon(truth_sock, send_truth, t_us).await?;
+            horizon_us = wait_for_horizon(truth_out, t_us).await?;
         }
         let truth = plant.truth();
         let meas = (k % per_sample == 0).then(|| plant.sample());
@@ -166,38 +177,36 @@ async fn lockstep(
                 ));
             }
         };
-        send_truth(&TruthMsg::Row {
-            t_us,
-            truth: state6(&truth.state),
-            meas: meas.map(|m| {
-                [m.euler_rad, m.rates_rad_s]
-                    .concat()
-                    .try_into()
-                    .unwrap_or([0.0; 6])
-            }),
-            applied_n: truth.applied_forces_n,
-            controls,
-        });
+        truth_out
+            .send(&TruthMsg::Row {
+                t_us,
+                truth: state6(&truth.state),
+                meas: meas.map(|m| {
+                    [m.euler_rad, m.rates_rad_s]
+                        .concat()
+                        .try_into()
+                        .unwrap_or([0.0; 6])
+                }),
+                applied_n: truth.applied_forces_n,
+                controls,
+            })
+            .await;
         plant.set_controls(controls);
         plant.advance(dt_us);
     }
-    send_truth(&TruthMsg::Done { steps, retries });
+    truth_out.send(&TruthMsg::Done { steps, retries }).await;
     Ok(PlantReport { steps, retries })
 }
 
 /// Reports the pause and waits for the next horizon; re-reports every second and gives up
 /// after 60 s of silence.
-async fn wait_for_horizon(
-    truth_sock: Option<&UdpSocket>,
-    send_truth: &dyn Fn(&TruthMsg),
-    t_us: u64,
-) -> Result<u64, String> {
-    let Some(s) = truth_sock else {
+async fn wait_for_horizon(truth: &TruthOut, t_us: u64) -> Result<u64, String> {
+    let Some(s) = &truth.sock else {
         return Ok(u64::MAX);
     };
     let mut buf = vec![0u8; 1024];
     for _ in 0..60 {
-        send_truth(&TruthMsg::Paused { t_us });
+        truth.send(&TruthMsg::Paused { t_us }).await;
         if let Ok(Ok((n, _))) =
             tokio::time::timeout(Duration::from_secs(1), s.recv_from(&mut buf)).await
         {
@@ -215,7 +224,7 @@ async fn realtime(
     opts: &PlantOptions,
     plant: &mut Plant,
     sock: &UdpSocket,
-    send_truth: &dyn Fn(&TruthMsg),
+    truth_out: &TruthOut,
 ) -> Result<PlantReport, String> {
     let scn = &opts.scenario;
     let dt_us = scn.control_period_us();
@@ -250,13 +259,13 @@ async fn realtime(
                     seq = seq.wrapping_add(1);
                     let _ = sock.send_to(&d, opts.autopilot).await;
                 }
-                send_truth(&TruthMsg::Row {
+                truth_out.send(&TruthMsg::Row {
                     t_us,
                     truth: state6(&truth.state),
                     meas: meas.map(|m| [m.euler_rad, m.rates_rad_s].concat().try_into().unwrap_or([0.0; 6])),
                     applied_n: truth.applied_forces_n,
                     controls,
-                });
+                }).await;
                 plant.set_controls(controls);
                 plant.advance(dt_us);
                 k += 1;
@@ -275,10 +284,12 @@ async fn realtime(
             }
         }
     }
-    send_truth(&TruthMsg::Done {
-        steps: k,
-        retries: 0,
-    });
+    truth_out
+        .send(&TruthMsg::Done {
+            steps: k,
+            retries: 0,
+        })
+        .await;
     Ok(PlantReport {
         steps: k,
         retries: 0,

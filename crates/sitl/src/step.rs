@@ -1,11 +1,398 @@
-//! `tern step`: attitude steps against any MAVLink vehicle.
-#![allow(missing_docs)]
+//! `tern step`: attitude steps against any MAVLink vehicle (Tern's first).
+//!
+//! Connects, optionally arms, streams SET_ATTITUDE_TARGET at a fixed rate (≥ 10 Hz) with the
+//! step schedule, records every ATTITUDE the vehicle sends, and reports per step and axis
+//! the rise time, overshoot, settling time (2 % band, at least 0.5°) and steady-state error.
+
+use crate::orchestrate::GcsClient;
+use mavlink::dialects::common::{MavCmd, MavResult, COMMAND_LONG_DATA};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+use tern_link::addr::Endpoint;
+use tern_link::codec::{self, Frame};
+use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
+use tern_sim::stepinfo::{step_info, StepInfo};
+use tokio::net::UdpSocket;
 
 /// Arguments of `tern step`.
-#[derive(clap::Args, Debug)]
-pub struct StepArgs {}
+#[derive(clap::Args, Debug, Clone)]
+pub struct StepArgs {
+    /// The vehicle: `udpout:HOST:PORT` (send to it, e.g. Tern's 127.0.0.1:18570) or
+    /// `udpin:HOST:PORT` (listen where it streams, e.g. 0.0.0.0:14550).
+    #[arg(long, value_parser = crate::args::endpoint, default_value = "udpout:127.0.0.1:18570")]
+    pub connect: Endpoint,
+    /// Arm before the first step (and disarm at the end).
+    #[arg(long)]
+    pub arm: bool,
+    /// A step: `T:roll=DEG,pitch=DEG,yaw=DEG` (T in s from the start; omitted axes 0).
+    #[arg(long = "at", value_parser = parse_at)]
+    pub at: Vec<Step>,
+    /// Steps from a TOML file: `[[step]]` tables with `t_s`, `roll_deg`, `pitch_deg`,
+    /// `yaw_deg`.
+    #[arg(long)]
+    pub steps: Option<PathBuf>,
+    /// Length of the run, s (default: 5 s after the last step).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Setpoint stream rate, Hz (at least 10).
+    #[arg(long, default_value_t = 20.0)]
+    pub rate_hz: f64,
+    /// Write every ATTITUDE received (and the active setpoint) to this CSV.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Target system id.
+    #[arg(long, default_value_t = VEHICLE_SYSID)]
+    pub target_system: u8,
+}
+
+/// One attitude step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Step {
+    /// When, s from the start.
+    pub t_s: f64,
+    /// Roll, deg.
+    #[serde(default)]
+    pub roll_deg: f64,
+    /// Pitch, deg.
+    #[serde(default)]
+    pub pitch_deg: f64,
+    /// Yaw, deg.
+    #[serde(default)]
+    pub yaw_deg: f64,
+}
+
+impl Step {
+    fn rad(&self) -> [f64; 3] {
+        [self.roll_deg, self.pitch_deg, self.yaw_deg].map(f64::to_radians)
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StepFile {
+    step: Vec<Step>,
+}
+
+/// Parses `T:roll=DEG,pitch=DEG,yaw=DEG`.
+pub fn parse_at(s: &str) -> Result<Step, String> {
+    let (t, rest) = s.split_once(':').ok_or("expected T:axis=DEG,...")?;
+    let mut st = Step {
+        t_s: t.trim().parse().map_err(|_| format!("bad time {t:?}"))?,
+        roll_deg: 0.0,
+        pitch_deg: 0.0,
+        yaw_deg: 0.0,
+    };
+    for kv in rest.split(',').filter(|p| !p.trim().is_empty()) {
+        let (k, v) = kv.split_once('=').ok_or_else(|| format!("bad {kv:?}"))?;
+        let v: f64 = v.trim().parse().map_err(|_| format!("bad angle {v:?}"))?;
+        match k.trim() {
+            "roll" => st.roll_deg = v,
+            "pitch" => st.pitch_deg = v,
+            "yaw" => st.yaw_deg = v,
+            other => return Err(format!("unknown axis {other:?} (roll, pitch, yaw)")),
+        }
+    }
+    if !(st.t_s.is_finite() && st.t_s >= 0.0)
+        || ![st.roll_deg, st.pitch_deg, st.yaw_deg]
+            .iter()
+            .all(|v| v.is_finite())
+    {
+        return Err("time and angles must be finite, time >= 0".into());
+    }
+    Ok(st)
+}
+
+/// The figures of one step.
+#[derive(Debug, Clone, Serialize)]
+pub struct StepReport {
+    /// The step.
+    pub step: Step,
+    /// Roll, pitch, yaw figures (angles in deg); `None` for an axis that did not step.
+    pub axes: [Option<StepInfo>; 3],
+}
+
+/// Figures of every step in `log` (t s, [φ, θ, ψ] rad), each over its window up to the
+/// next step (or the end).
+pub fn analyse(steps: &[Step], log: &[(f64, [f64; 3])], end_s: f64) -> Vec<StepReport> {
+    let mut out = Vec::new();
+    for (i, s) in steps.iter().enumerate() {
+        let t1 = steps.get(i + 1).map_or(end_s, |n| n.t_s);
+        let window: Vec<&(f64, [f64; 3])> =
+            log.iter().filter(|(t, _)| *t >= s.t_s && *t < t1).collect();
+        let before = log
+            .iter()
+            .rev()
+            .find(|(t, _)| *t < s.t_s)
+            .or(window.first().copied());
+        let target = s.rad();
+        let prev = if i == 0 {
+            None
+        } else {
+            Some(steps[i - 1].rad())
+        };
+        let axes = std::array::from_fn(|a| {
+            // An axis steps when its setpoint changes (the first step: from where it was).
+            if prev.is_some_and(|p| (p[a] - target[a]).abs() < 1e-9) {
+                return None;
+            }
+            let y0 = before?.1[a].to_degrees();
+            if prev.is_none() && (y0 - target[a].to_degrees()).abs() < 1.0 {
+                return None;
+            }
+            let samples: Vec<(f64, f64)> = window
+                .iter()
+                .map(|(t, e)| (t - s.t_s, e[a].to_degrees()))
+                .collect();
+            step_info(&samples, y0, target[a].to_degrees(), 0.02, 0.5)
+        });
+        out.push(StepReport { step: *s, axes });
+    }
+    out
+}
+
+async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64), String> {
+    let (sock, vehicle) = match a.connect {
+        Endpoint::Out(addr) => (
+            UdpSocket::bind("0.0.0.0:0")
+                .await
+                .map_err(|e| e.to_string())?,
+            Some(addr),
+        ),
+        Endpoint::In(addr) => (
+            UdpSocket::bind(addr).await.map_err(|e| e.to_string())?,
+            None,
+        ),
+    };
+    let vehicle = match vehicle {
+        Some(v) => v,
+        None => {
+            // Listen for the vehicle's heartbeat to learn where it is.
+            let mut buf = vec![0u8; 4096];
+            let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+            loop {
+                let (n, from) = tokio::time::timeout_at(deadline, sock.recv_from(&mut buf))
+                    .await
+                    .map_err(|_| "no vehicle heartbeat within 10 s".to_string())?
+                    .map_err(|e| e.to_string())?;
+                if codec::decode(&buf[..n])
+                    .frames
+                    .iter()
+                    .any(|f| matches!(f, Frame::Message(_, MavMessage::HEARTBEAT(_))))
+                {
+                    break from;
+                }
+            }
+        }
+    };
+    let mut gcs = GcsClient::new(sock, vehicle).await;
+    gcs.wait_heartbeat(Duration::from_secs(10)).await?;
+    let arm_cmd = |p1: f32| {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p1,
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: a.target_system,
+            target_component: AUTOPILOT_COMPID,
+            ..Default::default()
+        })
+    };
+    let end_s = a
+        .duration
+        .unwrap_or_else(|| steps.last().map_or(0.0, |s| s.t_s) + 5.0);
+    if a.arm {
+        // The vehicle may need a first measurement before it accepts: retry for 5 s.
+        let t0 = Instant::now();
+        loop {
+            let r = gcs
+                .request(&[arm_cmd(1.0)], MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)
+                .await?;
+            if r == MavResult::MAV_RESULT_ACCEPTED {
+                break;
+            }
+            if t0.elapsed() > Duration::from_secs(5) {
+                return Err(format!("arming refused: {r:?}"));
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    }
+    let period = Duration::from_secs_f64(1.0 / a.rate_hz.max(10.0));
+    let mut tick = tokio::time::interval(period);
+    let start = Instant::now();
+    let mut log = Vec::new();
+    let mut buf = vec![0u8; 4096];
+    let mut csv = match &a.csv {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).map_err(|e| e.to_string())?,
+        )),
+        None => None,
+    };
+    if let Some(w) = csv.as_mut() {
+        writeln!(
+            w,
+            "t_s,roll_deg,pitch_deg,yaw_deg,sp_roll_deg,sp_pitch_deg,sp_yaw_deg"
+        )
+        .map_err(|e| e.to_string())?;
+    }
+    let active = |t: f64| {
+        steps
+            .iter()
+            .rev()
+            .find(|s| s.t_s <= t)
+            .map_or([0.0; 3], |s| s.rad())
+    };
+    while start.elapsed().as_secs_f64() < end_s {
+        tokio::select! {
+            _ = tick.tick() => {
+                let t = start.elapsed().as_secs_f64();
+                let sp = convert::set_attitude_target((t * 1e3) as u32, active(t), a.target_system, AUTOPILOT_COMPID);
+                gcs.send(&[sp]).await?;
+            }
+            r = gcs.sock.recv_from(&mut buf) => {
+                let Ok((n, _)) = r else { continue };
+                for f in codec::decode(&buf[..n]).frames {
+                    if let Frame::Message(h, MavMessage::ATTITUDE(att)) = f {
+                        if h.system_id != u32::from(a.target_system) {
+                            continue;
+                        }
+                        let t = start.elapsed().as_secs_f64();
+                        let e = [att.roll, att.pitch, att.yaw].map(f64::from);
+                        if let Some(w) = csv.as_mut() {
+                            let sp = active(t).map(f64::to_degrees);
+                            let _ = writeln!(w, "{t:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}",
+                                e[0].to_degrees(), e[1].to_degrees(), e[2].to_degrees(), sp[0], sp[1], sp[2]);
+                        }
+                        log.push((t, e));
+                    }
+                }
+            }
+        }
+    }
+    if a.arm {
+        let _ = gcs
+            .request(&[arm_cmd(0.0)], MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)
+            .await;
+    }
+    if let Some(mut w) = csv {
+        w.flush().map_err(|e| e.to_string())?;
+    }
+    Ok((log, end_s))
+}
+
+fn fmt_opt(v: Option<f64>, unit: &str) -> String {
+    v.map_or("-".to_string(), |x| format!("{x:.3}{unit}"))
+}
 
 /// Runs `tern step`.
-pub fn main(_a: StepArgs) -> std::process::ExitCode {
-    std::process::ExitCode::from(1)
+pub fn main(a: StepArgs) -> ExitCode {
+    let mut steps = a.at.clone();
+    if let Some(p) = &a.steps {
+        match std::fs::read_to_string(p)
+            .map_err(|e| e.to_string())
+            .and_then(|t| toml::from_str::<StepFile>(&t).map_err(|e| e.to_string()))
+        {
+            Ok(f) => steps.extend(f.step),
+            Err(e) => {
+                eprintln!("error: {}: {e}", p.display());
+                return ExitCode::from(2);
+            }
+        }
+    }
+    if steps.is_empty() {
+        eprintln!("error: no steps: give --at T:roll=DEG,... or --steps FILE");
+        return ExitCode::from(2);
+    }
+    steps.sort_by(|x, y| x.t_s.total_cmp(&y.t_s));
+    let rt = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let (log, end_s) = match rt.block_on(run(&a, &steps)) {
+        Ok(x) => x,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let reports = analyse(&steps, &log, end_s);
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({ "samples": log.len(), "steps": reports })
+        );
+    } else {
+        println!("{} ATTITUDE samples", log.len());
+        for r in &reports {
+            println!(
+                "step at {:.2} s to roll {:.1}°, pitch {:.1}°, yaw {:.1}°",
+                r.step.t_s, r.step.roll_deg, r.step.pitch_deg, r.step.yaw_deg
+            );
+            for (name, ax) in ["roll", "pitch", "yaw"].iter().zip(&r.axes) {
+                match ax {
+                    Some(i) => println!(
+                        "  {name:<6} rise {:>9}  overshoot {:>6.1} %  settling {:>9}  steady-state error {:>7.3}°",
+                        fmt_opt(i.rise_time_s, " s"),
+                        i.overshoot_pct,
+                        fmt_opt(i.settling_time_s, " s"),
+                        i.steady_state_error
+                    ),
+                    None => println!("  {name:<6} (no step)"),
+                }
+            }
+        }
+    }
+    ExitCode::SUCCESS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn at_specs_parse_and_bad_ones_are_refused() {
+        let s = parse_at("1.5:roll=20,yaw=-10").unwrap();
+        assert_eq!(
+            (s.t_s, s.roll_deg, s.pitch_deg, s.yaw_deg),
+            (1.5, 20.0, 0.0, -10.0)
+        );
+        assert!(parse_at("x:roll=1").is_err());
+        assert!(parse_at("1:bank=1").is_err());
+        assert!(parse_at("1:roll=nan").is_err());
+    }
+
+    #[test]
+    fn analysis_finds_a_first_order_step() {
+        let steps = [Step {
+            t_s: 1.0,
+            roll_deg: 20.0,
+            pitch_deg: 0.0,
+            yaw_deg: 0.0,
+        }];
+        let log: Vec<(f64, [f64; 3])> = (0..600)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let r = if t < 1.0 {
+                    0.0
+                } else {
+                    20f64.to_radians() * (1.0 - (-(t - 1.0) / 0.3).exp())
+                };
+                (t, [r, 0.0, 0.0])
+            })
+            .collect();
+        let rep = analyse(&steps, &log, 6.0);
+        let roll = rep[0].axes[0].unwrap();
+        assert!((roll.rise_time_s.unwrap() - 0.3 * 9f64.ln()).abs() < 0.02);
+        assert!(rep[0].axes[1].is_none() && rep[0].axes[2].is_none());
+    }
 }
