@@ -9,6 +9,8 @@ use mavlink::{MavHeader, MavlinkReader, MavlinkVersion, Message};
 pub const MAX_FRAMES_PER_DATAGRAM: usize = 32;
 
 /// What one frame of a datagram was.
+// Frames live for one datagram; boxing the common variant would cost an allocation each.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Frame {
     /// A CRC-valid, decodable message.

@@ -407,10 +407,7 @@ impl GcsEndpoint {
                 let hz = if interval < 0.0 {
                     Some(0.0)
                 } else if interval == 0.0 {
-                    Some(match stream.map(default_hz) {
-                        Some(d) => d,
-                        None => 0.0,
-                    })
+                    Some(stream.map(default_hz).unwrap_or(0.0))
                 } else if interval >= 1000.0 {
                     Some(1e6 / interval)
                 } else {

@@ -32,6 +32,9 @@ pub const GCS_COMPID: u8 = 190;
 /// Simulation time between two horizons, µs.
 pub const CHUNK_US: u64 = 100_000;
 
+/// One truth row: time µs, state, measurement, applied forces, controls.
+type TruthRow = (u64, [f64; 6], Option<[f64; 6]>, [f64; 4], [f32; 4]);
+
 /// What one SITL flight produced.
 #[derive(Debug, Clone)]
 pub struct SitlFlight {
@@ -298,8 +301,7 @@ pub async fn fly(
     boundaries.dedup();
     boundaries.push(end_us);
 
-    let mut rows: Vec<(u64, [f64; 6], Option<[f64; 6]>, [f64; 4], [f32; 4])> =
-        Vec::with_capacity(steps as usize);
+    let mut rows: Vec<TruthRow> = Vec::with_capacity(steps as usize);
     let mut estimates: HashMap<u64, [f64; 6]> = HashMap::new();
     let mut tbuf = vec![0u8; 8192];
     let mut rbuf = vec![0u8; 8192];

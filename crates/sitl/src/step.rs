@@ -99,11 +99,10 @@ pub fn parse_at(s: &str) -> Result<Step, String> {
             other => return Err(format!("unknown axis {other:?} (roll, pitch, yaw)")),
         }
     }
-    if !(st.t_s.is_finite() && st.t_s >= 0.0)
-        || ![st.roll_deg, st.pitch_deg, st.yaw_deg]
-            .iter()
-            .all(|v| v.is_finite())
-    {
+    let finite = [st.roll_deg, st.pitch_deg, st.yaw_deg]
+        .iter()
+        .all(|v| v.is_finite());
+    if !(st.t_s.is_finite() && st.t_s >= 0.0 && finite) {
         return Err("time and angles must be finite, time >= 0".into());
     }
     Ok(st)
