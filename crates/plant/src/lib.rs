@@ -205,7 +205,8 @@ mod tests {
         assert_eq!(plant.time_us(), 2_000_000);
         assert_eq!(plant.truth().state, State::new([0.1, 0.2, 0.3], [0.0; 3]));
         let m = plant.sample();
-        assert_eq!(m.euler_rad, [0.1, 0.2, 0.3]);
+        // Noise-free, the sensor reports the truth in single precision.
+        assert_eq!(m.euler_rad, [0.1, 0.2, 0.3].map(to_wire_f32));
     }
 
     #[test]
