@@ -106,7 +106,10 @@ impl Shell {
     }
 
     async fn step(&mut self, now_us: u64, m: Option<&Measurement>) -> StepOutput {
-        if self.arm_on_start && !self.vehicle.armed() && self.vehicle.arm(false).is_ok() {
+        if self.arm_on_start
+            && self.vehicle.autopilot().estimate().is_some()
+            && self.vehicle.arm(false).is_ok()
+        {
             self.arm_on_start = false;
         }
         let out = self.vehicle.step(now_us, m);

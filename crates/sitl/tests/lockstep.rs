@@ -55,3 +55,165 @@ fn lockstep_sitl_equals_in_process_paper_1() {
 fn lockstep_sitl_equals_in_process_paper_2_at_50_hz() {
     check("paper-2", 200, 50, 3);
 }
+
+mod wire {
+    //! The lockstep exchange itself, with the test playing the other side.
+
+    use std::net::SocketAddr;
+    use std::process::Stdio;
+    use std::time::Duration;
+    use tern_link::codec::{self, Frame};
+    use tern_link::{convert, MavMessage};
+    use tern_model::Measurement;
+    use tern_sitl::orchestrate::ready_field;
+    use tokio::io::{AsyncBufReadExt, BufReader};
+    use tokio::net::UdpSocket;
+    use tokio::process::{Child, Command};
+
+    async fn start(bin: &str, args: &[&str]) -> (Child, String) {
+        let mut child = Command::new(bin)
+            .args(args)
+            .stdout(Stdio::piped())
+            .kill_on_drop(true)
+            .spawn()
+            .unwrap();
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let ready = tokio::time::timeout(Duration::from_secs(20), lines.next_line())
+            .await
+            .expect("ready in time")
+            .unwrap()
+            .unwrap();
+        (child, ready)
+    }
+
+    fn tick_datagram(t_us: u64, with_sample: bool) -> Vec<u8> {
+        let mut d = Vec::new();
+        if with_sample {
+            let m = Measurement {
+                time_us: t_us,
+                euler_rad: [0.2, -0.1, 0.3],
+                rates_rad_s: [0.0; 3],
+            };
+            codec::encode_into(&mut d, 250, 1, 0, &convert::attitude_from_measurement(&m));
+        }
+        codec::encode_into(&mut d, 250, 1, 1, &convert::tick(t_us));
+        d
+    }
+
+    async fn answer(sock: &UdpSocket, to: SocketAddr, d: &[u8], t_us: u64) -> Vec<u8> {
+        sock.send_to(d, to).await.unwrap();
+        let mut buf = vec![0u8; 2048];
+        loop {
+            let (n, _) = tokio::time::timeout(Duration::from_secs(5), sock.recv_from(&mut buf))
+                .await
+                .expect("an answer in time")
+                .unwrap();
+            let hit = codec::decode(&buf[..n]).frames.iter().any(|f| {
+                matches!(f, Frame::Message(_, MavMessage::HIL_ACTUATOR_CONTROLS(h)) if h.time_usec == t_us)
+            });
+            if hit {
+                return buf[..n].to_vec();
+            }
+        }
+    }
+
+    /// A re-requested tick gets the very same answer and does not step the autopilot
+    /// twice: the next answer equals that of an autopilot that saw no duplicate.
+    #[test]
+    fn a_duplicate_tick_is_answered_again_without_a_second_step() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let args = [
+                "--plant",
+                "udpin:127.0.0.1:0",
+                "--gcs",
+                "udpin:127.0.0.1:0",
+                "--gcs-peer",
+                "udpout:127.0.0.1:9",
+                "--particles",
+                "200",
+                "--arm-on-start",
+            ];
+            let mut answers = Vec::new();
+            for duplicate in [false, true] {
+                let (_ap, ready) = start(env!("CARGO_BIN_EXE_tern-autopilot"), &args).await;
+                let to = ready_field(&ready, "plant").unwrap();
+                let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+                let a0 = answer(&sock, to, &tick_datagram(0, true), 0).await;
+                if duplicate {
+                    let again = answer(&sock, to, &tick_datagram(0, true), 0).await;
+                    assert_eq!(again, a0, "same bytes for a re-requested tick");
+                }
+                let a1 = answer(&sock, to, &tick_datagram(4000, false), 4000).await;
+                answers.push(a1);
+            }
+            // Sequence numbers aside (byte 4), the answers to the next tick are identical.
+            let strip = |mut v: Vec<u8>| {
+                v[4] = 0;
+                let n = v.len();
+                v.truncate(n - 2); // the CRC covers the sequence number
+                v
+            };
+            assert_eq!(strip(answers[0].clone()), strip(answers[1].clone()));
+        });
+    }
+
+    /// The plant re-sends a tick whose answer does not come, and goes on once it does.
+    #[test]
+    fn the_plant_re_requests_a_lost_answer_and_never_hangs() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let me = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+            let scn = concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../sitl/scenarios/paper-1.toml"
+            );
+            let autopilot = format!("udpout:{}", me.local_addr().unwrap());
+            let (_plant, _) = start(
+                env!("CARGO_BIN_EXE_tern-plant"),
+                &[
+                    "--scenario",
+                    scn,
+                    "--autopilot",
+                    &autopilot,
+                    "--bind",
+                    "udpin:127.0.0.1:0",
+                    "--answer-timeout-ms",
+                    "50",
+                ],
+            )
+            .await;
+            let mut buf = vec![0u8; 2048];
+            let mut ticks = Vec::new();
+            // Ignore the first tick; answer everything after; stop at t = 8 ms.
+            while ticks.last() != Some(&8000) {
+                let (n, from) =
+                    tokio::time::timeout(Duration::from_secs(5), me.recv_from(&mut buf))
+                        .await
+                        .expect("the plant keeps asking")
+                        .unwrap();
+                for f in codec::decode(&buf[..n]).frames {
+                    if let Frame::Message(_, MavMessage::SYSTEM_TIME(t)) = f {
+                        ticks.push(t.time_unix_usec);
+                        if ticks.len() > 1 {
+                            let a = convert::actuator_controls(
+                                t.time_unix_usec,
+                                [0.245; 4],
+                                true,
+                                true,
+                            );
+                            me.send_to(&codec::encode(1, 1, 0, &a), from).await.unwrap();
+                        }
+                    }
+                }
+            }
+            assert_eq!(ticks, vec![0, 0, 4000, 8000]);
+        });
+    }
+}
