@@ -5,60 +5,11 @@ import socket
 import struct
 import time
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav
 
-SYS, COMP = 1, 1
-
-
-def recv(gcs, types, timeout, cond=lambda m: True):
-    """The first message of `types` satisfying `cond` within `timeout` s, else None."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        m = gcs.recv_match(type=types, blocking=True, timeout=max(0.01, deadline - time.monotonic()))
-        if m is not None and m.get_srcSystem() == SYS and cond(m):
-            return m
-    return None
-
-
-def quat(roll, pitch, yaw):
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
-
-
-def send_setpoint(gcs, q, target=SYS, mask=0b0000_0111):
-    gcs.mav.set_attitude_target_send(0, target, COMP, mask, q, 0, 0, 0, 0.5)
-
-
-def wait_ack(gcs, command, timeout=3):
-    return recv(gcs, "COMMAND_ACK", timeout, lambda m: m.command == command)
-
-
-def arm(gcs):
-    for _ in range(20):
-        gcs.mav.command_long_send(SYS, COMP, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        ack = wait_ack(gcs, mav.MAV_CMD_COMPONENT_ARM_DISARM)
-        if ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED:
-            return True
-    return False
-
-
-def fly_to(gcs, roll_deg, within_deg, timeout):
-    """Streams a roll setpoint at 20 Hz until ATTITUDE is within `within_deg`."""
-    q = quat(math.radians(roll_deg), 0, 0)
-    deadline = time.monotonic() + timeout
-    next_sp = 0.0
-    while time.monotonic() < deadline:
-        if time.monotonic() >= next_sp:
-            send_setpoint(gcs, q)
-            next_sp = time.monotonic() + 0.05
-        m = recv(gcs, "ATTITUDE", 0.05)
-        if m is not None and abs(math.degrees(m.roll) - roll_deg) <= within_deg:
-            return m
-    return None
+from mavhelpers import (  # noqa: E402
+    COMP, SYS, arm, download_params, fly_to, quat, recv, send_setpoint, wait_ack,
+)
 
 
 def test_heartbeat_params_arm_and_a_roll_step(vehicle):
@@ -79,15 +30,7 @@ def test_heartbeat_params_arm_and_a_roll_step(vehicle):
     assert ver.capabilities & mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
 
     # Download every parameter: count and indices right, names at most 16 chars.
-    gcs.mav.param_request_list_send(SYS, COMP)
-    params, count = {}, None
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and (count is None or len(params) < count):
-        m = recv(gcs, "PARAM_VALUE", 1)
-        if m is None:
-            continue
-        count = m.param_count
-        params[m.param_index] = (m.param_id, m.param_value)
+    params, count = download_params(gcs)
     assert count is not None and count >= 20
     assert sorted(params) == list(range(count))
     assert all(len(name) <= 16 for name, _ in params.values())

@@ -272,6 +272,12 @@ impl Autopilot {
         })
     }
 
+    /// Forgets the last measurement's time (the sensor's clock restarted), so that newer
+    /// samples with smaller time stamps are accepted again.
+    pub fn reset_sensor_clock(&mut self) {
+        self.last_measurement_us = None;
+    }
+
     /// Counts of refused input.
     pub fn rejections(&self) -> Rejections {
         self.rejections

@@ -39,7 +39,7 @@ impl Default for VehicleSettings {
     fn default() -> Self {
         Self {
             setpoint_timeout_s: 1.0,
-            sensor_timeout_s: 0.5,
+            sensor_timeout_s: 0.3,
             stream_hz: StreamRates {
                 attitude: 50.0,
                 attitude_quaternion: 10.0,

@@ -78,6 +78,7 @@ pub struct Vehicle {
     last_measurement_us: Option<u64>,
     now_us: u64,
     events: VecDeque<Event>,
+    param_generation: u64,
 }
 
 impl Vehicle {
@@ -96,6 +97,7 @@ impl Vehicle {
             last_measurement_us: None,
             now_us: 0,
             events: VecDeque::new(),
+            param_generation: 0,
         })
     }
 
@@ -295,7 +297,25 @@ impl Vehicle {
             .reconfigure(cfg)
             .map_err(|e| ParamError::Rejected(e.to_string()))?;
         self.settings = settings;
+        self.param_generation += 1;
         Ok((index, v))
+    }
+
+    /// Counts successful parameter writes (a daemon persists the table when it changes).
+    pub fn param_generation(&self) -> u64 {
+        self.param_generation
+    }
+
+    /// Every parameter as `(name, value)`, in index order.
+    pub fn params(&self) -> Vec<(&'static str, f32)> {
+        (0..self.param_count()).filter_map(|i| self.param(i)).collect()
+    }
+
+    /// The sensor (plant) started again with its clock back at zero: forget the last
+    /// sample's time so that its samples are not refused as stale, and say so.
+    pub fn sensor_restarted(&mut self) {
+        self.ap.reset_sensor_clock();
+        self.emit(Severity::Warning, "Attitude sensor restarted");
     }
 }
 

@@ -2,7 +2,10 @@
 
 use crate::plant::Mode;
 use crate::truth::TruthMsg;
+use std::collections::BTreeMap;
+use std::io::Write;
 use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use tern_autopilot::{AutopilotConfig, StepOutput, Vehicle, VehicleSettings};
 use tern_link::codec::{self, Frame};
@@ -37,7 +40,56 @@ pub struct AutopilotOptions {
     pub px4_compat: bool,
     /// Arm at start-up, as soon as possible (for unattended SITL).
     pub arm_on_start: bool,
+    /// Parameter file: loaded at start, rewritten (atomically) after every change.
+    pub params_file: Option<PathBuf>,
 }
+
+/// Loads `NAME = value` lines (TOML) into the vehicle; returns how many applied. Values
+/// that are unknown or refused are skipped with a warning, as a real autopilot does with a
+/// stale parameter file.
+pub fn load_params(v: &mut Vehicle, path: &Path) -> Result<usize, String> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(format!("{}: {e}", path.display())),
+    };
+    let table: BTreeMap<String, f64> =
+        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut applied = 0;
+    for (name, value) in table {
+        match v.set_param(&name, value as f32) {
+            Ok(_) => applied += 1,
+            Err(e) => tracing::warn!(%name, %e, "parameter in {} skipped", path.display()),
+        }
+    }
+    Ok(applied)
+}
+
+/// Writes every parameter to `path` atomically: a temporary file in the same folder,
+/// flushed to disk, then renamed over the old one (a crash leaves the old or the new file,
+/// never half of one).
+pub fn save_params(v: &Vehicle, path: &Path) -> std::io::Result<()> {
+    let mut text = String::from("# Tern autopilot parameters (written by tern-autopilot)\n");
+    for (name, value) in v.params() {
+        text.push_str(&format!("{name} = {value:?}\n"));
+    }
+    let tmp = path.with_extension("tmp");
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(text.as_bytes())?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)?;
+    if let Some(dir) = path.parent() {
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+    }
+    Ok(())
+}
+
+/// A sample this far (µs) behind the last one means the plant started again.
+pub const PLANT_RESTART_US: u64 = 1_000_000;
 
 /// Most learned ground stations.
 pub const MAX_PEERS: usize = 16;
@@ -53,6 +105,8 @@ struct Shell {
     start: Instant,
     record_sock: Option<(UdpSocket, SocketAddr)>,
     arm_on_start: bool,
+    params_file: Option<PathBuf>,
+    params_saved: u64,
 }
 
 impl Shell {
@@ -89,6 +143,7 @@ impl Shell {
         for f in &decoded.frames {
             replies.extend(self.gcs.handle(&mut self.vehicle, f, now));
         }
+        self.persist_params();
         for ack in self.gcs.take_unsupported_acks() {
             let d =
                 codec::encode_unsupported_ack(VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, &ack);
@@ -96,6 +151,17 @@ impl Shell {
             let _ = self.gcs_sock.send_to(&d, from).await;
         }
         self.send_gcs(replies).await;
+    }
+
+    fn persist_params(&mut self) {
+        if let Some(path) = &self.params_file {
+            if self.vehicle.param_generation() != self.params_saved {
+                match save_params(&self.vehicle, path) {
+                    Ok(()) => self.params_saved = self.vehicle.param_generation(),
+                    Err(e) => tracing::error!(%e, "cannot write {}", path.display()),
+                }
+            }
+        }
     }
 
     async fn poll_telemetry(&mut self) {
@@ -127,7 +193,13 @@ impl Shell {
 
 /// Runs the daemon until Ctrl-C / SIGTERM (then exits cleanly). Prints the ready line.
 pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
-    let vehicle = Vehicle::new(opts.config, opts.settings, opts.seed).map_err(|e| e.to_string())?;
+    let mut vehicle =
+        Vehicle::new(opts.config, opts.settings, opts.seed).map_err(|e| e.to_string())?;
+    if let Some(path) = &opts.params_file {
+        let n = load_params(&mut vehicle, path)?;
+        tracing::info!(n, "parameters loaded from {}", path.display());
+    }
+    let params_saved = vehicle.param_generation();
     let plant_sock = UdpSocket::bind(opts.plant_bind)
         .await
         .map_err(|e| format!("bind plant link {}: {e}", opts.plant_bind))?;
@@ -162,6 +234,8 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         start: Instant::now(),
         record_sock,
         arm_on_start: opts.arm_on_start,
+        params_file: opts.params_file.clone(),
+        params_saved,
     };
     let mut telemetry = tokio::time::interval(Duration::from_millis(10));
     telemetry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -193,6 +267,13 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                         MavMessage::ATTITUDE(a) => {
                             plant_peer = Some(from);
                             let m = convert::measurement_from_attitude(&a);
+                            // A clock far behind the last sample's: the plant restarted.
+                            if last_measurement_us.is_some_and(|t| m.time_us + PLANT_RESTART_US < t) {
+                                tracing::warn!("plant clock went back: plant restarted");
+                                last_measurement_us = None;
+                                last_tick = None;
+                                shell.vehicle.sensor_restarted();
+                            }
                             // Out-of-order samples are dropped here; NaN is counted by the core.
                             if last_measurement_us.is_some_and(|t| m.time_us <= t) {
                                 continue;

@@ -47,12 +47,23 @@ struct Args {
     /// Arm as soon as the first measurement arrives.
     #[arg(long)]
     arm_on_start: bool,
+    /// Parameter file (TOML `NAME = value`): loaded at start, rewritten atomically after
+    /// every change, so parameters survive a restart (put it on a volume in a container).
+    #[arg(long)]
+    params: Option<std::path::PathBuf>,
+    /// Health check instead of running: exit 0 if a vehicle at this GCS address answers
+    /// with a HEARTBEAT within 2 s, else 1 (for container health checks and scripts).
+    #[arg(long, value_parser = endpoint)]
+    health: Option<Endpoint>,
 }
 
 #[tokio::main(flavor = "current_thread")]
 async fn main() -> ExitCode {
     tern_sitl::init_logging();
     let a = Args::parse();
+    if let Some(target) = a.health {
+        return health(target.addr()).await;
+    }
     let (config, control_hz, seed) = match &a.scenario {
         Some(path) => {
             let sa = tern_sitl::args::ScenarioArgs {
@@ -100,11 +111,27 @@ async fn main() -> ExitCode {
         record: a.record.map(|e| e.addr()),
         px4_compat: a.px4_compat,
         arm_on_start: a.arm_on_start,
+        params_file: a.params.clone(),
     };
     match run(opts).await {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+async fn health(target: std::net::SocketAddr) -> ExitCode {
+    let bind = if target.ip().is_loopback() { "127.0.0.1:0" } else { "0.0.0.0:0" };
+    let Ok(sock) = tokio::net::UdpSocket::bind(bind).await else {
+        return ExitCode::from(1);
+    };
+    let mut gcs = tern_sitl::orchestrate::GcsClient::new(sock, target).await;
+    match gcs.wait_heartbeat(Duration::from_secs(2)).await {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("unhealthy: {e}");
             ExitCode::from(1)
         }
     }
