@@ -308,7 +308,9 @@ impl Vehicle {
 
     /// Every parameter as `(name, value)`, in index order.
     pub fn params(&self) -> Vec<(&'static str, f32)> {
-        (0..self.param_count()).filter_map(|i| self.param(i)).collect()
+        (0..self.param_count())
+            .filter_map(|i| self.param(i))
+            .collect()
     }
 
     /// The sensor (plant) started again with its clock back at zero: forget the last

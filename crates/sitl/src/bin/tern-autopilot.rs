@@ -123,7 +123,11 @@ async fn main() -> ExitCode {
 }
 
 async fn health(target: std::net::SocketAddr) -> ExitCode {
-    let bind = if target.ip().is_loopback() { "127.0.0.1:0" } else { "0.0.0.0:0" };
+    let bind = if target.ip().is_loopback() {
+        "127.0.0.1:0"
+    } else {
+        "0.0.0.0:0"
+    };
     let Ok(sock) = tokio::net::UdpSocket::bind(bind).await else {
         return ExitCode::from(1);
     };
