@@ -1,5 +1,6 @@
 //! MAVLink 2 frames in and out of UDP datagrams.
 
+use crate::signing::{SignReject, SigningState, RADIO_STATUS_ID};
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
 use mavlink::{MavHeader, MavlinkReader, MavlinkVersion, Message};
@@ -37,11 +38,19 @@ pub struct Decoded {
     pub undecodable: u32,
     /// Frames beyond [`MAX_FRAMES_PER_DATAGRAM`].
     pub excess: u32,
+    /// Frames refused by signing: unsigned, bad signature, replayed, stale new stream.
+    pub sign_rejects: [u32; 4],
 }
 
 /// Decodes every MAVLink (1 or 2) frame of a datagram; bytes that are no frame are
 /// skipped. Never panics, whatever the bytes.
 pub fn decode(datagram: &[u8]) -> Decoded {
+    decode_with(datagram, None, 0)
+}
+
+/// [`decode`], with every frame checked by `signing` at `now` (signing units) first when a
+/// key is set: only signed, fresh frames get through (and unsigned RADIO_STATUS).
+pub fn decode_with(datagram: &[u8], mut signing: Option<&mut SigningState>, now: u64) -> Decoded {
     let mut out = Decoded::default();
     let mut reader = MavlinkReader::new(datagram);
     // Every iteration consumes at least one frame's bytes or ends the datagram.
@@ -61,6 +70,28 @@ pub fn decode(datagram: &[u8]) -> Decoded {
                     mavlink::MAVLinkMessageRaw::V1(_) => MavlinkVersion::V1,
                     mavlink::MAVLinkMessageRaw::V2(_) => MavlinkVersion::V2,
                 };
+                if let Some(st) = signing.as_deref_mut() {
+                    let verdict = match &raw {
+                        mavlink::MAVLinkMessageRaw::V2(r)
+                            if r.incompatibility_flags() & mavlink::consts::v2::IFLAG_SIGNED
+                                == 0
+                                && r.message_id() == RADIO_STATUS_ID =>
+                        {
+                            Ok(())
+                        }
+                        mavlink::MAVLinkMessageRaw::V2(r) => st.verify(r, now),
+                        mavlink::MAVLinkMessageRaw::V1(r)
+                            if u32::from(r.message_id()) == RADIO_STATUS_ID =>
+                        {
+                            Ok(())
+                        }
+                        mavlink::MAVLinkMessageRaw::V1(_) => Err(SignReject::Unsigned),
+                    };
+                    if let Err(why) = verdict {
+                        out.sign_rejects[why as usize] += 1;
+                        continue;
+                    }
+                }
                 match MavMessage::parse(version, raw.message_id(), raw.payload()) {
                     Ok(msg) => out.frames.push(Frame::Message(header, msg)),
                     Err(_) if raw.message_id() == 76 => {

@@ -42,6 +42,8 @@ pub struct GcsStats {
     pub param_rejected: u64,
     /// Messages we do not act on.
     pub ignored: u64,
+    /// Frames refused by signing (unsigned, bad signature, replay, stale stream).
+    pub sign_rejected: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -167,6 +169,11 @@ impl GcsEndpoint {
     /// ACKs owed for unknown command numbers (at most 16 are kept).
     pub fn take_unsupported_acks(&mut self) -> Vec<UnsupportedAck> {
         self.unknown_acks.drain(..).collect()
+    }
+
+    /// Counts frames the link layer refused by signing.
+    pub fn note_sign_rejects(&mut self, n: u64) {
+        self.stats.sign_rejected += n;
     }
 
     /// Counters.
@@ -340,6 +347,14 @@ impl GcsEndpoint {
                 }
             }
             MavMessage::HEARTBEAT(_) => vec![],
+            MavMessage::SETUP_SIGNING(_) => {
+                // Keys are provisioned out of band; a network peer never sets them.
+                self.stats.ignored += 1;
+                vec![statustext(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "SETUP_SIGNING refused over the network",
+                )]
+            }
             _ => {
                 self.stats.ignored += 1;
                 vec![]
@@ -556,7 +571,10 @@ impl GcsEndpoint {
                     current_battery: -1,
                     battery_remaining: -1,
                     drop_rate_comm: 0,
-                    errors_comm: (st.wrong_target + st.setpoint_rejected + st.param_rejected)
+                    errors_comm: (st.wrong_target
+                        + st.setpoint_rejected
+                        + st.param_rejected
+                        + st.sign_rejected)
                         .min(u64::from(u16::MAX)) as u16,
                     ..Default::default()
                 })
@@ -631,16 +649,24 @@ impl GcsEndpoint {
             .sum::<f64>()
             .sqrt();
         let t = (now_us / 1000) as u32;
-        [("PF_ESS", o.health.ess_fraction), ("PF_INNOV", innov)]
-            .iter()
-            .map(|(n, val)| {
-                MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
-                    time_boot_ms: t,
-                    value: *val as f32,
-                    name: CharArray::from(*n),
-                })
+        let rejected = (self.stats.wrong_target
+            + self.stats.setpoint_rejected
+            + self.stats.param_rejected
+            + self.stats.sign_rejected) as f64;
+        [
+            ("PF_ESS", o.health.ess_fraction),
+            ("PF_INNOV", innov),
+            ("RX_REJECT", rejected),
+        ]
+        .iter()
+        .map(|(n, val)| {
+            MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                time_boot_ms: t,
+                value: *val as f32,
+                name: CharArray::from(*n),
             })
-            .collect()
+        })
+        .collect()
     }
 
     /// Telemetry due at `now_us`, queued parameters, and the vehicle's events as

@@ -23,6 +23,7 @@ pub mod codec;
 pub mod convert;
 pub mod gcs;
 pub mod peers;
+pub mod signing;
 
 pub use mavlink::dialects::common::MavMessage;
 pub use mavlink::MavHeader;

@@ -1,5 +1,6 @@
 //! The `tern-autopilot` daemon.
 
+use crate::orchestrate::signing_now;
 use crate::plant::Mode;
 use crate::truth::TruthMsg;
 use std::collections::BTreeMap;
@@ -11,6 +12,7 @@ use tern_autopilot::{AutopilotConfig, StepOutput, Vehicle, VehicleSettings};
 use tern_link::codec::{self, Frame};
 use tern_link::gcs::GcsEndpoint;
 use tern_link::peers::PeerTable;
+use tern_link::signing::{SigningKey, SigningSnapshot, SigningState};
 use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
 use tern_model::Measurement;
 use tokio::net::UdpSocket;
@@ -42,6 +44,39 @@ pub struct AutopilotOptions {
     pub arm_on_start: bool,
     /// Parameter file: loaded at start, rewritten (atomically) after every change.
     pub params_file: Option<PathBuf>,
+    /// MAVLink 2 signing on the GCS link: the key, and where its timestamps persist.
+    pub signing: Option<SigningOptions>,
+}
+
+/// Signing settings of the GCS link.
+#[derive(Debug, Clone)]
+pub struct SigningOptions {
+    /// The key (never logged).
+    pub key: SigningKey,
+    /// Our link id in outgoing signatures.
+    pub link_id: u8,
+    /// Timestamp file (JSON), loaded at start and rewritten atomically every second.
+    pub state_file: Option<PathBuf>,
+}
+
+/// Timestamps restored after a restart are advanced by this much (signing units, 10 µs):
+/// twice the persistence period, so nothing accepted before a crash can be replayed.
+pub const SIGNING_RESTORE_MARGIN: u64 = 200_000;
+
+fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)?;
+    if let Some(dir) = path.parent() {
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+    }
+    Ok(())
 }
 
 /// Loads `NAME = value` lines (TOML) into the vehicle; returns how many applied. Values
@@ -73,19 +108,7 @@ pub fn save_params(v: &Vehicle, path: &Path) -> std::io::Result<()> {
     for (name, value) in v.params() {
         text.push_str(&format!("{name} = {value:?}\n"));
     }
-    let tmp = path.with_extension("tmp");
-    {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(text.as_bytes())?;
-        f.sync_all()?;
-    }
-    std::fs::rename(&tmp, path)?;
-    if let Some(dir) = path.parent() {
-        if let Ok(d) = std::fs::File::open(dir) {
-            let _ = d.sync_all();
-        }
-    }
-    Ok(())
+    write_atomically(path, text.as_bytes())
 }
 
 /// A sample this far (µs) behind the last one means the plant started again.
@@ -107,6 +130,10 @@ struct Shell {
     arm_on_start: bool,
     params_file: Option<PathBuf>,
     params_saved: u64,
+    signing: Option<(SigningState, Option<PathBuf>)>,
+    signing_saved: Option<SigningSnapshot>,
+    signing_saved_at: u64,
+    sign_reject_logged: u64,
 }
 
 impl Shell {
@@ -119,8 +146,21 @@ impl Shell {
             return;
         }
         let mut d = Vec::with_capacity(msgs.len() * 40);
+        let now = signing_now();
         for (i, m) in msgs.iter().enumerate() {
-            codec::encode_into(&mut d, VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, m);
+            match &mut self.signing {
+                Some((st, _)) => {
+                    let h = mavlink::MavHeader {
+                        system_id: u32::from(VEHICLE_SYSID),
+                        component_id: AUTOPILOT_COMPID,
+                        sequence: self.gcs_seq,
+                    };
+                    st.sign_into(&mut d, h, m, now);
+                }
+                None => {
+                    codec::encode_into(&mut d, VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, m)
+                }
+            }
             self.gcs_seq = self.gcs_seq.wrapping_add(1);
             // Keep datagrams well under a typical MTU.
             if d.len() > 1200 || i + 1 == msgs.len() {
@@ -133,7 +173,27 @@ impl Shell {
     }
 
     async fn on_gcs_datagram(&mut self, bytes: &[u8], from: SocketAddr) {
-        let decoded = codec::decode(bytes);
+        let decoded = match &mut self.signing {
+            Some((st, _)) => codec::decode_with(bytes, Some(st), signing_now()),
+            None => codec::decode(bytes),
+        };
+        let rejected: u32 = decoded.sign_rejects.iter().sum();
+        if rejected > 0 {
+            self.gcs.note_sign_rejects(u64::from(rejected));
+            let total = self.gcs.stats().sign_rejected;
+            // Logged at the first and then every 1000th, so a flood cannot flood the log.
+            if total / 1000 != self.sign_reject_logged / 1000 || self.sign_reject_logged == 0 {
+                tracing::warn!(
+                    unsigned = decoded.sign_rejects[0],
+                    bad_signature = decoded.sign_rejects[1],
+                    replay = decoded.sign_rejects[2],
+                    stale_stream = decoded.sign_rejects[3],
+                    total,
+                    "GCS frames refused by signing"
+                );
+                self.sign_reject_logged = total;
+            }
+        }
         if decoded.frames.is_empty() {
             return;
         }
@@ -164,7 +224,28 @@ impl Shell {
         }
     }
 
+    fn persist_signing(&mut self, force: bool) {
+        let now = self.now_us();
+        let Some((st, Some(path))) = &self.signing else {
+            return;
+        };
+        if !force && now.saturating_sub(self.signing_saved_at) < 1_000_000 {
+            return;
+        }
+        self.signing_saved_at = now;
+        let snap = st.snapshot();
+        if self.signing_saved.as_ref() == Some(&snap) {
+            return;
+        }
+        let bytes = serde_json::to_vec(&snap).unwrap_or_default();
+        match write_atomically(path, &bytes) {
+            Ok(()) => self.signing_saved = Some(snap),
+            Err(e) => tracing::error!(%e, "cannot write {}", path.display()),
+        }
+    }
+
     async fn poll_telemetry(&mut self) {
+        self.persist_signing(false);
         let now = self.now_us();
         self.peers.expire(now);
         let msgs = self.gcs.poll(&mut self.vehicle, now);
@@ -200,6 +281,23 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         tracing::info!(n, "parameters loaded from {}", path.display());
     }
     let params_saved = vehicle.param_generation();
+    let signing = match &opts.signing {
+        Some(so) => {
+            let mut st = SigningState::new(so.key.clone(), so.link_id);
+            if let Some(path) = &so.state_file {
+                match std::fs::read(path) {
+                    Ok(b) => match serde_json::from_slice::<SigningSnapshot>(&b) {
+                        Ok(snap) => st.restore(&snap, SIGNING_RESTORE_MARGIN),
+                        Err(e) => return Err(format!("{}: {e}", path.display())),
+                    },
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(e) => return Err(format!("{}: {e}", path.display())),
+                }
+            }
+            Some((st, so.state_file.clone()))
+        }
+        None => None,
+    };
     let plant_sock = UdpSocket::bind(opts.plant_bind)
         .await
         .map_err(|e| format!("bind plant link {}: {e}", opts.plant_bind))?;
@@ -236,6 +334,10 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         arm_on_start: opts.arm_on_start,
         params_file: opts.params_file.clone(),
         params_saved,
+        signing,
+        signing_saved: None,
+        signing_saved_at: 0,
+        sign_reject_logged: 0,
     };
     let mut telemetry = tokio::time::interval(Duration::from_millis(10));
     telemetry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -365,6 +467,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     }
     shell.vehicle.disarm();
     shell.poll_telemetry().await;
+    shell.persist_signing(true);
     Ok(())
 }
 

@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 use tern_link::codec::{self, Frame};
+use tern_link::signing::{SigningKey, SigningState};
 use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
 use tern_model::{Measurement, State};
 use tern_sim::{ControlRow, RunRecord, Sample, Scenario};
@@ -116,30 +117,58 @@ fn command(cmd: MavCmd, p1: f32, p2: f32) -> MavMessage {
     })
 }
 
-/// A ground-station socket with a sequence number.
+/// A ground-station socket with a sequence number, signing when given a key.
 pub struct GcsClient {
     /// The socket.
     pub sock: UdpSocket,
     /// The vehicle's GCS address.
     pub vehicle: SocketAddr,
     seq: u8,
+    signing: Option<SigningState>,
+}
+
+/// Now in MAVLink signing units, from the system clock.
+pub fn signing_now() -> u64 {
+    let unix_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0);
+    tern_link::signing::timestamp_from_unix_us(unix_us)
 }
 
 impl GcsClient {
-    /// Binds 127.0.0.1:0 towards `vehicle`.
+    /// A client on `sock` towards `vehicle`.
     pub async fn new(sock: UdpSocket, vehicle: SocketAddr) -> Self {
         Self {
             sock,
             vehicle,
             seq: 0,
+            signing: None,
         }
+    }
+
+    /// Signs everything sent with `key` (link id `link_id`).
+    pub fn with_signing(mut self, key: SigningKey, link_id: u8) -> Self {
+        self.signing = Some(SigningState::new(key, link_id));
+        self
     }
 
     /// Sends messages in one datagram.
     pub async fn send(&mut self, msgs: &[MavMessage]) -> Result<(), String> {
         let mut d = Vec::new();
+        let now = signing_now();
         for m in msgs {
-            codec::encode_into(&mut d, GCS_SYSID, GCS_COMPID, self.seq, m);
+            match &mut self.signing {
+                Some(st) => {
+                    let h = mavlink::MavHeader {
+                        system_id: u32::from(GCS_SYSID),
+                        component_id: GCS_COMPID,
+                        sequence: self.seq,
+                    };
+                    st.sign_into(&mut d, h, m, now);
+                }
+                None => codec::encode_into(&mut d, GCS_SYSID, GCS_COMPID, self.seq, m),
+            }
             self.seq = self.seq.wrapping_add(1);
         }
         self.sock

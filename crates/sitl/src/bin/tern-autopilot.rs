@@ -51,6 +51,19 @@ struct Args {
     /// every change, so parameters survive a restart (put it on a volume in a container).
     #[arg(long)]
     params: Option<std::path::PathBuf>,
+    /// MAVLink 2 signing on the GCS link with the key in this file (32 raw bytes or 64
+    /// hex digits): unsigned and badly signed frames are dropped, outgoing ones signed.
+    #[arg(long, conflicts_with = "signing_passphrase")]
+    signing_key: Option<std::path::PathBuf>,
+    /// Signing with the key SHA-256(PASSPHRASE), as MAVProxy's `signing setup` derives it.
+    #[arg(long)]
+    signing_passphrase: Option<String>,
+    /// Where the signing timestamps persist across restarts (JSON, rewritten each second).
+    #[arg(long)]
+    signing_state: Option<std::path::PathBuf>,
+    /// Our link id in outgoing signatures.
+    #[arg(long, default_value_t = 1)]
+    signing_link_id: u8,
     /// Health check instead of running: exit 0 if a vehicle at this GCS address answers
     /// with a HEARTBEAT within 2 s, else 1 (for container health checks and scripts).
     #[arg(long, value_parser = endpoint)]
@@ -62,7 +75,14 @@ async fn main() -> ExitCode {
     tern_sitl::init_logging();
     let a = Args::parse();
     if let Some(target) = a.health {
-        return health(target.addr()).await;
+        let key = match signing_key(&a) {
+            Ok(k) => k,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        };
+        return health(target.addr(), key).await;
     }
     let (config, control_hz, seed) = match &a.scenario {
         Some(path) => {
@@ -112,6 +132,17 @@ async fn main() -> ExitCode {
         px4_compat: a.px4_compat,
         arm_on_start: a.arm_on_start,
         params_file: a.params.clone(),
+        signing: match signing_key(&a) {
+            Ok(k) => k.map(|key| tern_sitl::autopilot::SigningOptions {
+                key,
+                link_id: a.signing_link_id,
+                state_file: a.signing_state.clone(),
+            }),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        },
     };
     match run(opts).await {
         Ok(()) => ExitCode::SUCCESS,
@@ -122,7 +153,10 @@ async fn main() -> ExitCode {
     }
 }
 
-async fn health(target: std::net::SocketAddr) -> ExitCode {
+async fn health(
+    target: std::net::SocketAddr,
+    key: Option<tern_link::signing::SigningKey>,
+) -> ExitCode {
     let bind = if target.ip().is_loopback() {
         "127.0.0.1:0"
     } else {
@@ -132,11 +166,30 @@ async fn health(target: std::net::SocketAddr) -> ExitCode {
         return ExitCode::from(1);
     };
     let mut gcs = tern_sitl::orchestrate::GcsClient::new(sock, target).await;
+    if let Some(k) = key {
+        gcs = gcs.with_signing(k, 250);
+    }
     match gcs.wait_heartbeat(Duration::from_secs(2)).await {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("unhealthy: {e}");
             ExitCode::from(1)
         }
+    }
+}
+
+fn signing_key(a: &Args) -> Result<Option<tern_link::signing::SigningKey>, String> {
+    use tern_link::signing::SigningKey;
+    if let Some(p) = &a.signing_passphrase {
+        return Ok(Some(SigningKey::from_passphrase(p)));
+    }
+    match &a.signing_key {
+        Some(path) => {
+            let b = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            SigningKey::from_file_contents(&b)
+                .map(Some)
+                .map_err(|e| format!("{}: {e}", path.display()))
+        }
+        None => Ok(None),
     }
 }
