@@ -14,6 +14,9 @@ pub struct VehicleSettings {
     pub setpoint_timeout_s: f64,
     /// Sensor (plant) timeout, s: the vehicle reports sensor loss after it.
     pub sensor_timeout_s: f64,
+    /// Ground-station heartbeat timeout, s (0 disables, the default): when armed and no
+    /// GCS heartbeat came for this long, the vehicle switches to stabilized (level).
+    pub gcs_timeout_s: f64,
     /// Telemetry rates, Hz, by stream (0 stops a stream).
     pub stream_hz: StreamRates,
 }
@@ -40,6 +43,7 @@ impl Default for VehicleSettings {
         Self {
             setpoint_timeout_s: 1.0,
             sensor_timeout_s: 0.3,
+            gcs_timeout_s: 0.0,
             stream_hz: StreamRates {
                 attitude: 50.0,
                 attitude_quaternion: 10.0,
@@ -124,6 +128,9 @@ specs! {
     "ATT_MAX_PITCH", 1.0, 89.0, false, "gimbal guard on pitch, deg";
     "SP_TIMEOUT_S", 0.0, 60.0, false, "setpoint stream timeout, s (0 disables)";
     "SENS_TIMEOUT_S", 0.01, 60.0, false, "sensor (plant) timeout, s";
+    "GCS_TIMEOUT_S", 0.0, 600.0, false, "GCS heartbeat timeout, s (0 disables)";
+    "PF_GATE_SIG", 0.0, 100.0, false, "PF divergence gate, standard deviations (0 disables)";
+    "PF_GATE_N", 1.0, 100.0, true, "PF consecutive gated updates before re-initialising";
     "SR_ATT_HZ", 0.0, 500.0, false, "ATTITUDE stream rate, Hz";
     "SR_ATTQ_HZ", 0.0, 500.0, false, "ATTITUDE_QUATERNION stream rate, Hz";
     "SR_ATTTGT_HZ", 0.0, 500.0, false, "ATTITUDE_TARGET stream rate, Hz";
@@ -157,6 +164,9 @@ pub fn get(cfg: &AutopilotConfig, s: &VehicleSettings, index: usize) -> Option<f
         "ATT_MAX_PITCH" => cfg.max_pitch_deg,
         "SP_TIMEOUT_S" => s.setpoint_timeout_s,
         "SENS_TIMEOUT_S" => s.sensor_timeout_s,
+        "GCS_TIMEOUT_S" => s.gcs_timeout_s,
+        "PF_GATE_SIG" => cfg.pf.gate_sigma,
+        "PF_GATE_N" => f64::from(cfg.pf.gate_count),
         "SR_ATT_HZ" => s.stream_hz.attitude,
         "SR_ATTQ_HZ" => s.stream_hz.attitude_quaternion,
         "SR_ATTTGT_HZ" => s.stream_hz.attitude_target,
@@ -218,6 +228,9 @@ pub fn set(
         "ATT_MAX_PITCH" => cfg.max_pitch_deg = v,
         "SP_TIMEOUT_S" => s.setpoint_timeout_s = v,
         "SENS_TIMEOUT_S" => s.sensor_timeout_s = v,
+        "GCS_TIMEOUT_S" => s.gcs_timeout_s = v,
+        "PF_GATE_SIG" => cfg.pf.gate_sigma = v,
+        "PF_GATE_N" => cfg.pf.gate_count = value as u32,
         "SR_ATT_HZ" => s.stream_hz.attitude = v,
         "SR_ATTQ_HZ" => s.stream_hz.attitude_quaternion = v,
         "SR_ATTTGT_HZ" => s.stream_hz.attitude_target = v,

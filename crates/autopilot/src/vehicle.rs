@@ -64,6 +64,8 @@ pub struct Health {
     pub sensor_lost: bool,
     /// The setpoint stream stopped (offboard only).
     pub setpoint_lost: bool,
+    /// No ground-station heartbeat within `GCS_TIMEOUT_S` (when enabled).
+    pub gcs_lost: bool,
 }
 
 const MAX_EVENTS: usize = 64;
@@ -79,6 +81,8 @@ pub struct Vehicle {
     now_us: u64,
     events: VecDeque<Event>,
     param_generation: u64,
+    last_gcs_heartbeat_us: Option<u64>,
+    observer_reinits: u64,
 }
 
 impl Vehicle {
@@ -98,6 +102,8 @@ impl Vehicle {
             now_us: 0,
             events: VecDeque::new(),
             param_generation: 0,
+            last_gcs_heartbeat_us: None,
+            observer_reinits: 0,
         })
     }
 
@@ -128,7 +134,9 @@ impl Vehicle {
 
     /// What the vehicle reports as its state.
     pub fn system_state(&self) -> SystemState {
-        if self.health.sensor_lost || (self.ap.armed() && self.health.setpoint_lost) {
+        if self.health.sensor_lost
+            || (self.ap.armed() && (self.health.setpoint_lost || self.health.gcs_lost))
+        {
             SystemState::Critical
         } else if self.ap.armed() {
             SystemState::Active
@@ -206,6 +214,16 @@ impl Vehicle {
         }
     }
 
+    /// A HEARTBEAT arrived from a ground station: call only for senders of type GCS with
+    /// another system id than the vehicle's (a spoofed own id never counts).
+    pub fn gcs_heartbeat(&mut self) {
+        self.last_gcs_heartbeat_us = Some(self.now_us);
+        if self.health.gcs_lost {
+            self.health.gcs_lost = false;
+            self.emit(Severity::Info, "GCS heartbeat regained");
+        }
+    }
+
     /// A new attitude setpoint `[φ, θ, ψ]` (rad) from the ground station.
     pub fn set_attitude_target(
         &mut self,
@@ -265,7 +283,23 @@ impl Vehicle {
                 }
             }
         }
+        let gcs_timeout_us = (self.settings.gcs_timeout_s * 1e6) as u64;
+        if gcs_timeout_us > 0 && self.ap.armed() && !self.health.gcs_lost {
+            if let Some(t) = self.last_gcs_heartbeat_us {
+                if now_us.saturating_sub(t) > gcs_timeout_us {
+                    self.health.gcs_lost = true;
+                    // Hold level; the ground station picks OFFBOARD again when it is
+                    // back, so the mode never flaps with a flaky link.
+                    self.set_mode(FlightMode::Stabilized);
+                    self.emit(Severity::Critical, "GCS heartbeat lost: holding level");
+                }
+            }
+        }
         let mut out = self.ap.step(now_us, measurement);
+        if out.health.reinits > self.observer_reinits {
+            self.observer_reinits = out.health.reinits;
+            self.emit(Severity::Warning, "Observer diverged: re-initialised");
+        }
         if self.health.sensor_lost && out.armed {
             let hover = self.ap.config().model.hover_thrust_n() / 4.0;
             out.motor_cmd_n = [hover; 4];
@@ -385,6 +419,32 @@ mod tests {
         let out = v.step(604_000, Some(&meas(604_000)));
         assert!(!v.health().sensor_lost);
         assert_ne!(out.motor_cmd_n, [hover; 4]);
+    }
+
+    #[test]
+    fn gcs_heartbeat_loss_holds_level_and_does_not_flap_back() {
+        let mut v = flying();
+        v.set_param("GCS_TIMEOUT_S", 1.0).unwrap();
+        v.step(4000, Some(&meas(4000)));
+        // Disabled until a GCS heartbeat was seen at all.
+        v.step(2_000_000, Some(&meas(2_000_000)));
+        assert!(!v.health().gcs_lost);
+        v.gcs_heartbeat();
+        v.set_attitude_target([0.3, 0.0, 0.0]).unwrap();
+        v.step(2_500_000, Some(&meas(2_500_000)));
+        assert_eq!(v.mode(), FlightMode::Offboard);
+        v.step(3_100_000, Some(&meas(3_100_000)));
+        assert!(v.health().gcs_lost);
+        assert_eq!(v.mode(), FlightMode::Stabilized);
+        assert_eq!(v.system_state(), SystemState::Critical);
+        let r = v.autopilot().reference_rad();
+        assert_eq!((r[0], r[1]), (0.0, 0.0));
+        v.gcs_heartbeat();
+        assert!(!v.health().gcs_lost);
+        assert_eq!(v.mode(), FlightMode::Stabilized, "no flapping back to offboard");
+        let texts: Vec<String> = v.drain_events().into_iter().map(|e| e.text).collect();
+        assert!(texts.iter().any(|t| t.contains("GCS heartbeat lost")));
+        assert!(texts.iter().any(|t| t.contains("regained")));
     }
 
     #[test]

@@ -37,6 +37,12 @@ pub struct PfConfig {
     pub shrinkage: f64,
     /// Longest RK4 step of the propagation, s.
     pub max_step_s: f64,
+    /// Divergence gate: an update whose largest angle innovation exceeds this many
+    /// standard deviations of the angle likelihood counts as a miss (0 disables).
+    pub gate_sigma: f64,
+    /// Consecutive misses (or ESS collapses below two particles) that make the filter
+    /// re-initialise from the measurement.
+    pub gate_count: u32,
 }
 
 impl Default for PfConfig {
@@ -50,6 +56,8 @@ impl Default for PfConfig {
             resample_threshold: 0.5,
             shrinkage: 0.9,
             max_step_s: 0.005,
+            gate_sigma: 6.0,
+            gate_count: 3,
         }
     }
 }
@@ -85,7 +93,12 @@ impl PfConfig {
                 format!("must be in (0, 1] (got {})", self.shrinkage),
             ));
         }
-        require_positive("max_step_s", self.max_step_s)
+        require_positive("max_step_s", self.max_step_s)?;
+        require_non_negative("gate_sigma", self.gate_sigma)?;
+        if self.gate_count == 0 {
+            return Err(FieldError::new("gate_count", "must be >= 1"));
+        }
+        Ok(())
     }
 }
 
@@ -109,6 +122,7 @@ pub struct ParticleFilter {
     since_update_s: f64,
     estimate: State,
     health: ObserverHealth,
+    misses: u32,
 }
 
 impl ParticleFilter {
@@ -134,6 +148,7 @@ impl ParticleFilter {
                 ess_fraction: 1.0,
                 ..Default::default()
             },
+            misses: 0,
         })
     }
 
@@ -331,6 +346,20 @@ impl Observer for ParticleFilter {
         }
         self.health.innovation_rad =
             std::array::from_fn(|k| wrap_pi(m.euler_rad[k] - self.estimate.euler_rad[k]));
+        // Divergence: innovations far outside what the noise explains, several in a row.
+        let sigma = self.cfg.angle_likelihood.variance().sqrt();
+        let worst = self.health.innovation_rad.iter().fold(0.0f64, |a, e| a.max(e.abs()));
+        if self.cfg.gate_sigma > 0.0 && worst > self.cfg.gate_sigma * sigma {
+            self.misses += 1;
+        } else {
+            self.misses = 0;
+        }
+        if self.misses >= self.cfg.gate_count {
+            self.misses = 0;
+            self.health.reinits += 1;
+            self.initialize(m);
+            return;
+        }
         self.add_process_noise();
         let lik = self.cfg.angle_likelihood;
         let inv_2vr = 0.5 / self.cfg.rate_variance_rad2_s2;
@@ -368,6 +397,16 @@ impl Observer for ParticleFilter {
         }
         let ess = 1.0 / sum_sq;
         self.health.ess_fraction = ess / n as f64;
+        if ess < 2.0 && n >= 4 {
+            // Collapse onto one particle: counts as a miss too.
+            self.misses += 1;
+            if self.misses >= self.cfg.gate_count {
+                self.misses = 0;
+                self.health.reinits += 1;
+                self.initialize(m);
+                return;
+            }
+        }
         self.refresh_estimate();
         if ess < self.cfg.resample_threshold * n as f64 {
             self.resample();
@@ -520,6 +559,30 @@ mod tests {
             assert!(e.is_finite(), "{e:?}");
             assert!(pf.health().ess_fraction.is_finite());
         }
+    }
+
+    #[test]
+    fn a_diverged_filter_re_initialises_from_the_measurement() {
+        let p = VehicleParams::default();
+        let mut pf = ParticleFilter::new(p, PfConfig::default(), 4).unwrap();
+        let m = |t: u64, roll: f64| Measurement {
+            time_us: t,
+            euler_rad: [roll, 0.0, 0.0],
+            rates_rad_s: [0.0; 3],
+        };
+        for k in 0..20 {
+            pf.update(&m(k, 0.0));
+            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
+        }
+        assert_eq!(pf.health().reinits, 0);
+        // The attitude "jumps" by 2 rad (a sensor swap, a bad model): after three gated
+        // updates the filter starts again from the measurement.
+        for k in 20..23 {
+            pf.update(&m(k, 2.0));
+            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
+        }
+        assert_eq!(pf.health().reinits, 1);
+        assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.5);
     }
 
     #[test]

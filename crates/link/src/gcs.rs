@@ -346,7 +346,12 @@ impl GcsEndpoint {
                     vec![]
                 }
             }
-            MavMessage::HEARTBEAT(_) => vec![],
+            MavMessage::HEARTBEAT(hb) => {
+                if hb.mavtype == MavType::MAV_TYPE_GCS && h.system_id != u32::from(VEHICLE_SYSID) {
+                    v.gcs_heartbeat();
+                }
+                vec![]
+            }
             MavMessage::SETUP_SIGNING(_) => {
                 // Keys are provisioned out of band; a network peer never sets them.
                 self.stats.ignored += 1;
