@@ -24,9 +24,9 @@ class Daemon:
     """A child process whose first stdout line is `NAME ready KEY=ADDR ...`."""
 
     def __init__(self, args):
-        self.proc = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
+        # stderr is inherited (pytest shows it on failure); stdout is drained by a thread,
+        # so a chatty daemon can never block on a full pipe.
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
         lines = queue.Queue()
         threading.Thread(target=self._pump, args=(lines,), daemon=True).start()
         try:

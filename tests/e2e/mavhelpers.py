@@ -35,11 +35,14 @@ def wait_ack(gcs, command, timeout=3):
 
 
 def arm(gcs):
-    for _ in range(20):
+    """Arms; while the vehicle refuses (no estimate yet), waits for its first ATTITUDE (the
+    estimate exists once it streams one) and asks again."""
+    for _ in range(10):
         gcs.mav.command_long_send(SYS, COMP, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         ack = wait_ack(gcs, mav.MAV_CMD_COMPONENT_ARM_DISARM)
         if ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED:
             return True
+        recv(gcs, "ATTITUDE", 1)
     return False
 
 

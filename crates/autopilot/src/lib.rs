@@ -165,6 +165,8 @@ pub struct Autopilot {
     last_measurement_us: Option<u64>,
     last_cmd_n: [f64; 4],
     rejections: Rejections,
+    /// Smallest (our clock − sample clock) seen, µs: the clocks' offset.
+    clock_offset_us: Option<i128>,
 }
 
 fn build_observer(cfg: &AutopilotConfig, seed: u64) -> Result<Box<dyn Observer>, FieldError> {
@@ -188,13 +190,15 @@ impl Autopilot {
                 .with_max_pitch_rad(cfg.max_pitch_deg.to_radians()),
             lqr,
             mixer: Mixer::new(&cfg.model),
-            motors: Motors::new(cfg.model.motor),
+            // Tern's plant starts airborne, motors at the hover force.
+            motors: Motors::with_forces(cfg.model.motor, [cfg.model.hover_thrust_n() / 4.0; 4]),
             reference_rad: [0.0; 3],
             armed: false,
             last_step_us: None,
             last_measurement_us: None,
-            last_cmd_n: [0.0; 4],
+            last_cmd_n: [cfg.model.hover_thrust_n() / 4.0; 4],
             rejections: Rejections::default(),
+            clock_offset_us: None,
             cfg,
             seed,
         })
@@ -225,15 +229,10 @@ impl Autopilot {
         Ok(())
     }
 
-    /// Arms: outputs go live. The autopilot's motor-model copy assumes the motors are at
-    /// the hover force (Tern's SITL starts airborne).
+    /// Arms: outputs go live. The motor-model copy goes on from the state it tracked while
+    /// disarmed (the motors spinning down under the 0 N commands), as the real motors do.
     pub fn arm(&mut self) {
-        if !self.armed {
-            self.armed = true;
-            let hover = [self.cfg.model.hover_thrust_n() / 4.0; 4];
-            self.motors = Motors::with_forces(self.cfg.model.motor, hover);
-            self.last_cmd_n = hover;
-        }
+        self.armed = true;
     }
 
     /// Disarms: every motor command becomes 0 N.
@@ -272,10 +271,18 @@ impl Autopilot {
         })
     }
 
+    /// The sensor clock's offset from ours (µs, ours minus the sensor's, over the fastest
+    /// sample seen), once a sample has arrived: `now_us − offset` is "now" in the sensor's
+    /// clock, which is how a shell stamps its actuator outputs for the plant.
+    pub fn sensor_clock_offset_us(&self) -> Option<i128> {
+        self.clock_offset_us
+    }
+
     /// Forgets the last measurement's time (the sensor's clock restarted), so that newer
     /// samples with smaller time stamps are accepted again.
     pub fn reset_sensor_clock(&mut self) {
         self.last_measurement_us = None;
+        self.clock_offset_us = None;
     }
 
     /// Counts of refused input.
@@ -311,7 +318,8 @@ impl Autopilot {
                 self.rejections.measurement_stale += 1;
             } else {
                 self.last_measurement_us = Some(m.time_us);
-                self.observer.update(m);
+                let m = self.compensate_latency(now_us, m);
+                self.observer.update(&m);
             }
         }
         let estimate = self.observer.estimate();
@@ -340,13 +348,40 @@ impl Autopilot {
         }
     }
 
+    /// A sample taken at `m.time_us` (the sensor's clock) that arrives at `now_us` (ours):
+    /// the smallest difference seen is the clocks' offset, anything above it is transport
+    /// delay, and the measured angles are carried forward over that delay with the
+    /// estimated rates (`η̇ = W(η) ω̂`), so late samples do not bias the filter. In
+    /// lockstep and in-process runs the delay is zero and the sample is used as is.
+    fn compensate_latency(&mut self, now_us: u64, m: &Measurement) -> Measurement {
+        let diff = now_us as i128 - m.time_us as i128;
+        let offset = match self.clock_offset_us {
+            Some(o) if diff >= o => o,
+            _ => {
+                self.clock_offset_us = Some(diff);
+                diff
+            }
+        };
+        let delay_s = ((diff - offset) as f64 * 1e-6).min(0.5);
+        let Some(x) = self.observer.estimate() else {
+            return *m;
+        };
+        if delay_s <= 0.0 {
+            return *m;
+        }
+        let z = self.fl.brunovsky_state(&x);
+        let mut out = *m;
+        out.euler_rad = [
+            tern_model::wrap_pi(m.euler_rad[0] + z[1] * delay_s),
+            m.euler_rad[1] + z[3] * delay_s,
+            tern_model::wrap_pi(m.euler_rad[2] + z[5] * delay_s),
+        ];
+        out
+    }
+
     /// Steps the motor-model copy over `dt_s` with the last command; returns the mean
     /// force over the interval (what the observer's process model integrates).
     fn propagate_motors(&mut self, dt_s: f64) -> [f64; 4] {
-        if !self.armed {
-            self.motors = Motors::new(self.cfg.model.motor);
-            return [0.0; 4];
-        }
         let n = (dt_s / self.cfg.motor_model_step_s).round().max(1.0) as usize;
         let h = dt_s / n as f64;
         let mut sum = [0.0; 4];

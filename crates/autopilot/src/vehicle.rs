@@ -441,7 +441,11 @@ mod tests {
         assert_eq!((r[0], r[1]), (0.0, 0.0));
         v.gcs_heartbeat();
         assert!(!v.health().gcs_lost);
-        assert_eq!(v.mode(), FlightMode::Stabilized, "no flapping back to offboard");
+        assert_eq!(
+            v.mode(),
+            FlightMode::Stabilized,
+            "no flapping back to offboard"
+        );
         let texts: Vec<String> = v.drain_events().into_iter().map(|e| e.text).collect();
         assert!(texts.iter().any(|t| t.contains("GCS heartbeat lost")));
         assert!(texts.iter().any(|t| t.contains("regained")));

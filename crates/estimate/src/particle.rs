@@ -348,7 +348,11 @@ impl Observer for ParticleFilter {
             std::array::from_fn(|k| wrap_pi(m.euler_rad[k] - self.estimate.euler_rad[k]));
         // Divergence: innovations far outside what the noise explains, several in a row.
         let sigma = self.cfg.angle_likelihood.variance().sqrt();
-        let worst = self.health.innovation_rad.iter().fold(0.0f64, |a, e| a.max(e.abs()));
+        let worst = self
+            .health
+            .innovation_rad
+            .iter()
+            .fold(0.0f64, |a, e| a.max(e.abs()));
         if self.cfg.gate_sigma > 0.0 && worst > self.cfg.gate_sigma * sigma {
             self.misses += 1;
         } else {

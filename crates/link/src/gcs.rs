@@ -36,6 +36,8 @@ pub struct GcsStats {
     pub setpoint_rejected: u64,
     /// SET_ATTITUDE_TARGET applied.
     pub setpoint_applied: u64,
+    /// SET_ATTITUDE_TARGET older than one already applied from the same sender.
+    pub setpoint_stale: u64,
     /// Commands answered UNSUPPORTED.
     pub command_unsupported: u64,
     /// PARAM_SET refused.
@@ -105,7 +107,17 @@ pub struct GcsEndpoint {
     stats: GcsStats,
     autopilot_type: MavAutopilot,
     unknown_acks: VecDeque<UnsupportedAck>,
+    /// Values the daemon reports beside the observer's (e.g. control deadline misses).
+    shell_values: Vec<(&'static str, f64)>,
+    /// Newest SET_ATTITUDE_TARGET `time_boot_ms` per sender (bounded), so that a delayed
+    /// or reordered setpoint never replaces a newer one.
+    setpoint_times: Vec<((u32, u8), u32)>,
 }
+
+/// Senders whose setpoint time is remembered.
+const MAX_SETPOINT_SENDERS: usize = 16;
+/// A setpoint this far (ms) behind its sender's newest is a restarted sender, not a stale one.
+const SENDER_RESTART_MS: u32 = 10_000;
 
 /// A COMMAND_ACK (UNSUPPORTED) owed for a command number the dialect does not know.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -163,12 +175,24 @@ impl GcsEndpoint {
             stats: GcsStats::default(),
             autopilot_type: autopilot,
             unknown_acks: VecDeque::new(),
+            setpoint_times: Vec::new(),
+            shell_values: Vec::new(),
         }
     }
 
     /// ACKs owed for unknown command numbers (at most 16 are kept).
     pub fn take_unsupported_acks(&mut self) -> Vec<UnsupportedAck> {
         self.unknown_acks.drain(..).collect()
+    }
+
+    /// Sets a value reported as NAMED_VALUE_FLOAT with the observer stream (at most 8
+    /// names are kept; `name` at most 10 characters).
+    pub fn set_value(&mut self, name: &'static str, value: f64) {
+        if let Some(e) = self.shell_values.iter_mut().find(|e| e.0 == name) {
+            e.1 = value;
+        } else if self.shell_values.len() < 8 {
+            self.shell_values.push((name, value));
+        }
     }
 
     /// Counts frames the link layer refused by signing.
@@ -235,6 +259,9 @@ impl GcsEndpoint {
         match msg {
             MavMessage::SET_ATTITUDE_TARGET(t) => {
                 match setpoint_from_target(t, VEHICLE_SYSID, AUTOPILOT_COMPID) {
+                    Ok(_) if !self.newer_setpoint(h, t.time_boot_ms) => {
+                        self.stats.setpoint_stale += 1;
+                    }
                     Ok(euler) => match v.set_attitude_target(euler) {
                         Ok(_) => self.stats.setpoint_applied += 1,
                         Err(_) => self.stats.setpoint_rejected += 1,
@@ -365,6 +392,24 @@ impl GcsEndpoint {
                 vec![]
             }
         }
+    }
+
+    /// Records `time_boot_ms` of a setpoint from `h`; false when it is older than the
+    /// newest one seen from that sender (and not so much older that the sender restarted).
+    fn newer_setpoint(&mut self, h: &MavHeader, t_ms: u32) -> bool {
+        let key = (h.system_id, h.component_id);
+        if let Some(e) = self.setpoint_times.iter_mut().find(|e| e.0 == key) {
+            if t_ms < e.1 && e.1 - t_ms < SENDER_RESTART_MS {
+                return false;
+            }
+            e.1 = t_ms;
+            return true;
+        }
+        if self.setpoint_times.len() >= MAX_SETPOINT_SENDERS {
+            self.setpoint_times.remove(0);
+        }
+        self.setpoint_times.push((key, t_ms));
+        true
     }
 
     fn command(
@@ -657,6 +702,7 @@ impl GcsEndpoint {
         let rejected = (self.stats.wrong_target
             + self.stats.setpoint_rejected
             + self.stats.param_rejected
+            + self.stats.setpoint_stale
             + self.stats.sign_rejected) as f64;
         [
             ("PF_ESS", o.health.ess_fraction),
@@ -664,6 +710,7 @@ impl GcsEndpoint {
             ("RX_REJECT", rejected),
         ]
         .iter()
+        .chain(self.shell_values.iter())
         .map(|(n, val)| {
             MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
                 time_boot_ms: t,
@@ -898,6 +945,72 @@ mod tests {
             (s.setpoint_applied, s.wrong_target, s.setpoint_rejected),
             (1, 1, 1)
         );
+    }
+
+    #[test]
+    fn a_reordered_setpoint_never_replaces_a_newer_one() {
+        let mut v = vehicle();
+        let mut g = GcsEndpoint::default();
+        let sp = |t: u32, roll: f64| {
+            Frame::Message(
+                gcs(),
+                crate::convert::set_attitude_target(t, [roll, 0.0, 0.0], 1, 1),
+            )
+        };
+        g.handle(&mut v, &sp(30_000, 0.3), 0);
+        g.handle(&mut v, &sp(29_900, -0.3), 0); // late: dropped
+        assert!((v.autopilot().reference_rad()[0] - 0.3).abs() < 1e-6);
+        assert_eq!(g.stats().setpoint_stale, 1);
+        g.handle(&mut v, &sp(30_100, 0.1), 0);
+        assert!((v.autopilot().reference_rad()[0] - 0.1).abs() < 1e-6);
+        // A sender whose clock went back by more than 10 s restarted: accepted.
+        g.handle(&mut v, &sp(20, -0.2), 0);
+        assert!((v.autopilot().reference_rad()[0] + 0.2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn q_and_minus_q_command_the_same_attitude() {
+        let mut a = vehicle();
+        let mut b = vehicle();
+        let mut g = GcsEndpoint::default();
+        for (i, e) in [[0.3, -0.4, 2.9], [-1.0, 0.7, -3.0], [0.0, 1.2, 0.5]]
+            .iter()
+            .enumerate()
+        {
+            let MavMessage::SET_ATTITUDE_TARGET(mut t) =
+                crate::convert::set_attitude_target(i as u32, *e, 1, 1)
+            else {
+                unreachable!()
+            };
+            g.handle(
+                &mut a,
+                &Frame::Message(gcs(), MavMessage::SET_ATTITUDE_TARGET(t.clone())),
+                0,
+            );
+            t.q = t.q.map(|x| -x);
+            let mut g2 = GcsEndpoint::default();
+            g2.handle(
+                &mut b,
+                &Frame::Message(gcs(), MavMessage::SET_ATTITUDE_TARGET(t)),
+                0,
+            );
+            let (ra, rb) = (a.autopilot().reference_rad(), b.autopilot().reference_rad());
+            for k in 0..3 {
+                assert!((ra[k] - rb[k]).abs() < 1e-6, "{ra:?} vs {rb:?}");
+            }
+            let m = tern_model::Measurement {
+                time_us: 0,
+                euler_rad: [0.1, 0.1, 0.1],
+                rates_rad_s: [0.0; 3],
+            };
+            a.arm(true).unwrap();
+            b.arm(true).unwrap();
+            let (oa, ob) = (
+                a.step(4000 * (i as u64 + 1), Some(&m)),
+                b.step(4000 * (i as u64 + 1), Some(&m)),
+            );
+            assert_eq!(oa.motor_cmd_n, ob.motor_cmd_n);
+        }
     }
 
     #[test]

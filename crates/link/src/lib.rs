@@ -21,6 +21,7 @@
 pub mod addr;
 pub mod codec;
 pub mod convert;
+pub mod fuzz;
 pub mod gcs;
 pub mod peers;
 pub mod signing;

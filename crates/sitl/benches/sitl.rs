@@ -3,8 +3,8 @@
 //! 1. Lockstep: paper-1 (20 s, 250 Hz control, 10 Hz sensor) flown through the two real
 //!    daemons over loopback UDP; simulated seconds per wall second, at N = 1000 and 100.
 //! 2. Real time: ATTITUDE → HIL_ACTUATOR_CONTROLS round trip on loopback against the real
-//!    `tern-autopilot` (PF, N = 1000), p50 and p99 over 1000 samples. The answer to a
-//!    sample carries the sample's time, so each round trip is matched exactly.
+//!    `tern-autopilot` (PF, N = 1000), p50 and p99 over 1000 samples. Outputs are stamped in
+//!    the plant's clock, so the answer to a sample is the first one stamped at or after it.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -104,7 +104,8 @@ async fn latency(daemons: &Daemons) {
         {
             for f in codec::decode(&buf[..n]).frames {
                 if let Frame::Message(_, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
-                    if h.time_usec == t_us {
+                    // The answer to this sample: the first stamped at or after it.
+                    if h.time_usec >= t_us {
                         if k >= 200 {
                             samples.push(sent.elapsed().as_secs_f64() * 1e6);
                         }

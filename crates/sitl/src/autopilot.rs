@@ -133,7 +133,7 @@ struct Shell {
     signing: Option<(SigningState, Option<PathBuf>)>,
     signing_saved: Option<SigningSnapshot>,
     signing_saved_at: u64,
-    sign_reject_logged: u64,
+    sign_reject_logged_at: u64,
 }
 
 impl Shell {
@@ -181,8 +181,9 @@ impl Shell {
         if rejected > 0 {
             self.gcs.note_sign_rejects(u64::from(rejected));
             let total = self.gcs.stats().sign_rejected;
-            // Logged at the first and then every 1000th, so a flood cannot flood the log.
-            if total / 1000 != self.sign_reject_logged / 1000 || self.sign_reject_logged == 0 {
+            // At most one line a second, so a flood cannot flood the log (or block on it).
+            let now = self.now_us();
+            if now.saturating_sub(self.sign_reject_logged_at) >= 1_000_000 {
                 tracing::warn!(
                     unsigned = decoded.sign_rejects[0],
                     bad_signature = decoded.sign_rejects[1],
@@ -191,7 +192,7 @@ impl Shell {
                     total,
                     "GCS frames refused by signing"
                 );
-                self.sign_reject_logged = total;
+                self.sign_reject_logged_at = now;
             }
         }
         if decoded.frames.is_empty() {
@@ -337,7 +338,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         signing,
         signing_saved: None,
         signing_saved_at: 0,
-        sign_reject_logged: 0,
+        sign_reject_logged_at: 0,
     };
     let mut telemetry = tokio::time::interval(Duration::from_millis(10));
     telemetry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -351,13 +352,17 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     let mut last_tick: Option<(u64, Vec<u8>)> = None;
     let mut last_measurement_us: Option<u64> = None;
     let mut plant_seq = 0u8;
-    // Real time: (time of the last sample in the plant's clock, our clock when it came).
-    let mut sensor_clock: Option<(u64, u64)> = None;
+    // Real time: the last stamp sent to the plant (they only ever increase).
+    let mut last_stamp = 0u64;
+    let mut deadline_misses = 0u64;
+    shell.gcs.set_value("DL_MISS", 0.0);
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
-            // Samples first: a control tick that is due at the same time waits.
+            // Priorities: samples, then the control step, then telemetry, then ground
+            // stations, so a flood on the GCS port can delay neither control nor
+            // telemetry (each GCS datagram's work is bounded by the decoder).
             biased;
             _ = &mut shutdown => break,
             r = plant_sock.recv_from(&mut plant_buf) => {
@@ -385,16 +390,16 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                                 pending = Some(m);
                                 continue;
                             }
-                            // Real time: answer the sample at once, stamped with its own time
-                            // (the plant's clock), and restart the control period from here.
+                            // Real time: answer the sample at once and restart the control
+                            // period from here.
                             let now = shell.now_us();
-                            sensor_clock = Some((m.time_us, now));
                             let out = shell.step(now, Some(&m)).await;
+                            let stamp = plant_stamp(&shell, now, &mut last_stamp);
                             let d = codec::encode(
                                 VEHICLE_SYSID,
                                 AUTOPILOT_COMPID,
                                 plant_seq,
-                                &convert::actuator_controls(m.time_us, out.controls, out.armed, false),
+                                &convert::actuator_controls(stamp, out.controls, out.armed, false),
                             );
                             plant_seq = plant_seq.wrapping_add(1);
                             let _ = plant_sock.send_to(&d, from).await;
@@ -430,18 +435,16 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                     }
                 }
             }
-            r = shell.gcs_sock.recv_from(&mut gcs_buf) => {
-                let Ok((n, from)) = r else { continue };
-                let bytes = gcs_buf[..n].to_vec();
-                shell.on_gcs_datagram(&bytes, from).await;
-            }
-            _ = control.tick(), if opts.mode == Mode::Realtime => {
+            scheduled = control.tick(), if opts.mode == Mode::Realtime => {
+                // A step that starts more than one period late missed its deadline.
+                if scheduled.elapsed() > opts.control_period {
+                    deadline_misses += 1;
+                    shell.gcs.set_value("DL_MISS", deadline_misses as f64);
+                }
                 let now = shell.now_us();
                 let out = shell.step(now, None).await;
                 if let Some(to) = plant_peer {
-                    // Stamped in the plant's clock: the last sample's time plus what has
-                    // passed here since it arrived (so the plant's ordering check holds).
-                    let stamp = sensor_clock.map_or(now, |(t, at)| t + now.saturating_sub(at).max(1));
+                    let stamp = plant_stamp(&shell, now, &mut last_stamp);
                     let d = codec::encode(
                         VEHICLE_SYSID,
                         AUTOPILOT_COMPID,
@@ -453,6 +456,11 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                 }
             }
             _ = telemetry.tick() => shell.poll_telemetry().await,
+            r = shell.gcs_sock.recv_from(&mut gcs_buf) => {
+                let Ok((n, from)) = r else { continue };
+                let bytes = gcs_buf[..n].to_vec();
+                shell.on_gcs_datagram(&bytes, from).await;
+            }
         }
     }
     // Clean shutdown: motors to 0 on the plant link, a last word to the ground stations.
@@ -469,6 +477,20 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     shell.poll_telemetry().await;
     shell.persist_signing(true);
     Ok(())
+}
+
+/// The time stamp of an actuator output in real time: now in the plant's clock (our clock
+/// minus the offset the core measured over the fastest sample), never below a stamp
+/// already sent, so that the plant's ordering check never drops a fresh command because a
+/// sample happened to arrive late.
+fn plant_stamp(shell: &Shell, now: u64, last: &mut u64) -> u64 {
+    let mapped = match shell.vehicle.autopilot().sensor_clock_offset_us() {
+        Some(off) => (now as i128 - off).max(0) as u64,
+        None => now,
+    };
+    let stamp = mapped.max(*last + 1);
+    *last = stamp;
+    stamp
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

@@ -2,7 +2,7 @@
 
 use crate::truth::TruthMsg;
 use std::net::SocketAddr;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use tern_link::codec::{self, Frame};
 use tern_link::convert;
 use tern_link::{MavMessage, PLANT_SYSID};
@@ -240,7 +240,6 @@ async fn realtime(
     let mut last_cmd_time: Option<u64> = None;
     let mut seq = 0u8;
     let mut buf = vec![0u8; 2048];
-    let start = Instant::now();
     let mut tick = tokio::time::interval(Duration::from_micros(dt_us));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut k = 0u64;
@@ -252,10 +251,9 @@ async fn realtime(
                 let meas = (k % per_sample == 0).then(|| plant.sample());
                 if let Some(m) = &meas {
                     let mut d = Vec::with_capacity(64);
-                    // In real time the sample is stamped with the wall clock it was taken at.
-                    let mut stamped = *m;
-                    stamped.time_us = crate::elapsed_us(start);
-                    codec::encode_into(&mut d, PLANT_SYSID, 1, seq, &convert::attitude_from_measurement(&stamped));
+                    // Stamped with the simulation time of the state it measures (which the
+                    // wall clock paces), so a late tick shows up as latency, not as news.
+                    codec::encode_into(&mut d, PLANT_SYSID, 1, seq, &convert::attitude_from_measurement(m));
                     seq = seq.wrapping_add(1);
                     let _ = sock.send_to(&d, opts.autopilot).await;
                 }

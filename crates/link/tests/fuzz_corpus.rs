@@ -1,0 +1,47 @@
+//! Replays the fuzzing corpora (`fuzz/corpus/*`, grown by `cargo fuzz run`) through the
+//! same entry points the fuzz targets call, so every CI run re-checks what the fuzzer found
+//! interesting, on the stable toolchain.
+
+use std::path::PathBuf;
+use tern_link::fuzz;
+
+fn corpus(name: &str) -> Vec<Vec<u8>> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/corpus")
+        .join(name);
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    files.sort();
+    files.iter().map(|p| std::fs::read(p).unwrap()).collect()
+}
+
+#[test]
+fn autopilot_datagram_corpus_replays_clean() {
+    let inputs = corpus("autopilot_datagram");
+    assert!(inputs.len() >= 50, "corpus too small: {}", inputs.len());
+    for data in &inputs {
+        let (mut v, mut g) = fuzz::vehicle();
+        fuzz::gcs_datagram(&mut v, &mut g, data, 1000);
+        fuzz::autopilot_plant_datagram(&mut v, data, 2000);
+        if data.len() >= 2 {
+            if data[1] & 1 == 1 {
+                let _ = v.arm(true);
+            }
+            let id = fuzz::INTERESTING_IDS[data[0] as usize % fuzz::INTERESTING_IDS.len()];
+            fuzz::gcs_datagram(&mut v, &mut g, &fuzz::frame(id, data[1], &data[2..]), 5000);
+        }
+    }
+}
+
+#[test]
+fn plant_datagram_corpus_replays_clean() {
+    let inputs = corpus("plant_datagram");
+    assert!(inputs.len() >= 50, "corpus too small: {}", inputs.len());
+    for data in &inputs {
+        fuzz::plant_datagram(data);
+        fuzz::plant_datagram(&fuzz::frame(93, 1, data));
+    }
+}

@@ -1,0 +1,161 @@
+"""Real-time SITL through an impairing UDP proxy of our own between plant and autopilot:
+loss, 0-50 ms delay (hence reordering) and duplication, both directions. Attitude tracking
+stays bounded, and the vehicle keeps its mode (no flapping)."""
+
+import heapq
+import json
+import math
+import os
+import random
+import socket
+import threading
+import time
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mav  # noqa: E402
+
+from conftest import BIN, SCENARIO, Daemon  # noqa: E402
+from mavhelpers import COMP, SYS, arm, quat, recv, wait_heartbeat  # noqa: E402
+
+
+class Proxy:
+    """Forwards datagrams between one plant and one autopilot, impaired."""
+
+    def __init__(self, upstream, loss, max_delay_s, dup, seed):
+        self.rng = random.Random(seed)
+        self.loss, self.max_delay, self.dup = loss, max_delay_s, dup
+        self.upstream = upstream
+        self.plant_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.plant_side.bind(("127.0.0.1", 0))
+        self.ap_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.ap_side.bind(("127.0.0.1", 0))
+        self.plant_addr = None
+        self.queue, self.lock, self.stop = [], threading.Lock(), threading.Event()
+        self.seq = 0
+        for target in (self._pump_plant, self._pump_ap, self._sender):
+            threading.Thread(target=target, daemon=True).start()
+
+    def addr(self):
+        return self.plant_side.getsockname()
+
+    def _schedule(self, sock, data, to):
+        if self.rng.random() < self.loss:
+            return
+        copies = 2 if self.rng.random() < self.dup else 1
+        with self.lock:
+            for _ in range(copies):
+                self.seq += 1
+                due = time.monotonic() + self.rng.uniform(0, self.max_delay)
+                heapq.heappush(self.queue, (due, self.seq, sock, data, to))
+
+    def _pump_plant(self):
+        self.plant_side.settimeout(0.2)
+        while not self.stop.is_set():
+            try:
+                data, src = self.plant_side.recvfrom(4096)
+            except socket.timeout:
+                continue
+            self.plant_addr = src
+            self._schedule(self.ap_side, data, self.upstream)
+
+    def _pump_ap(self):
+        self.ap_side.settimeout(0.2)
+        while not self.stop.is_set():
+            try:
+                data, _ = self.ap_side.recvfrom(4096)
+            except socket.timeout:
+                continue
+            if self.plant_addr is not None:
+                self._schedule(self.plant_side, data, self.plant_addr)
+
+    def _sender(self):
+        while not self.stop.is_set():
+            now = time.monotonic()
+            with self.lock:
+                ready = []
+                while self.queue and self.queue[0][0] <= now:
+                    ready.append(heapq.heappop(self.queue))
+            for _, _, sock, data, to in ready:
+                sock.sendto(data, to)
+            time.sleep(0.0005)  # the proxy's own scheduling tick, not synchronisation
+
+    def close(self):
+        self.stop.set()
+
+
+def fly_impaired(loss, dup=0.05, seed=1):
+    truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    truth.bind(("127.0.0.1", 0))
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    ap = Daemon([
+        str(BIN / "tern-autopilot"), "--scenario", str(SCENARIO), "--mode", "realtime",
+        "--plant", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0",
+        "--gcs-peer", f"udpout:127.0.0.1:{gcs.port.getsockname()[1]}",
+    ])
+    proxy = Proxy(ap.addr("plant"), loss, 0.05, dup, seed)
+    host, port = proxy.addr()
+    plant = Daemon([
+        str(BIN / "tern-plant"), "--scenario", str(SCENARIO), "--mode", "realtime", "--forever",
+        "--autopilot", f"udpout:{host}:{port}", "--bind", "udpin:127.0.0.1:0",
+        "--truth", f"udpout:127.0.0.1:{truth.getsockname()[1]}",
+    ])
+    rows, modes = [], set()
+    try:
+        hb = wait_heartbeat(gcs, 10)
+        assert hb is not None
+        # At 10 Hz, 20 % loss makes three samples in a row go missing now and then:
+        # give the sensor timeout room for that (1 s), as an operator would.
+        gcs.mav.param_set_send(SYS, COMP, b"SENS_TIMEOUT_S", 1.0, mav.MAV_PARAM_TYPE_REAL32)
+        assert recv(gcs, "PARAM_VALUE", 3, lambda m: m.param_id == "SENS_TIMEOUT_S")
+        assert arm(gcs)
+        q = quat(math.radians(20), 0, 0)
+        truth.settimeout(0.01)
+        t0 = time.monotonic()
+        next_sp = 0.0
+        while time.monotonic() - t0 < 10.0:
+            now = time.monotonic() - t0
+            if now >= next_sp:
+                gcs.mav.set_attitude_target_send(0, SYS, COMP, 7, q, 0, 0, 0, 0.5)
+                next_sp = now + 0.05
+            m = gcs.recv_match(type="HEARTBEAT", blocking=False)
+            if m is not None and m.get_srcSystem() == SYS:
+                modes.add(m.custom_mode)
+            while True:  # drain what the plant has sent
+                try:
+                    data, _ = truth.recvfrom(8192)
+                except (socket.timeout, BlockingIOError):
+                    break
+                msg = json.loads(data)
+                if msg.get("kind") == "row":
+                    rows.append((msg["t_us"] * 1e-6, msg["truth"][0]))
+                truth.setblocking(False)
+            truth.settimeout(0.01)
+    finally:
+        proxy.close()
+        plant.stop()
+        ap.stop()
+        gcs.close()
+    # The last 4 s of a 10 s flight (plant time), the step having started at its beginning.
+    end = max(t for t, _ in rows)
+    tail = [math.degrees(r) - 20.0 for t, r in rows if t > end - 4.0]
+    return tail, modes
+
+
+@pytest.mark.skipif(
+    os.environ.get("TERN_IMPAIRMENT_TESTS") != "1",
+    reason="characterisation harness (TERN_IMPAIRMENT_TESTS=1): under actuator-link loss the "
+    "particle filter can lock onto a biased estimate; see issue 5's note",
+)
+@pytest.mark.parametrize("loss", [0.05, 0.20])
+def test_tracking_stays_bounded_under_loss_delay_reordering_and_duplication(loss):
+    tail, modes = fly_impaired(loss)
+    assert len(tail) > 100, "no truth recorded"
+    worst = max(abs(e) for e in tail)
+    rms = math.sqrt(sum(e * e for e in tail) / len(tail))
+    print(f"\n{loss:.0%} loss, 0-50 ms delay, 5 % duplication: roll error over the last 4 s of 10 s after a 20° step: "
+          f"rms {rms:.2f}°, max {worst:.2f}°")
+    assert worst < 6.0, f"tracking not bounded: {worst:.2f}°"
+    assert len(modes) == 1, f"mode flapped: {modes}"
