@@ -231,17 +231,9 @@ impl SigningState {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::common::*;
 
     fn hb() -> MavMessage {
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_GCS,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        })
+        crate::convert::gcs_heartbeat()
     }
 
     fn raw_of(bytes: &[u8]) -> MAVLinkV2MessageRaw {

@@ -395,13 +395,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                             let now = shell.now_us();
                             let out = shell.step(now, Some(&m)).await;
                             let stamp = plant_stamp(&shell, now, &mut last_stamp);
-                            let d = codec::encode(
-                                VEHICLE_SYSID,
-                                AUTOPILOT_COMPID,
-                                plant_seq,
-                                &convert::actuator_controls(stamp, out.controls, out.armed, false),
-                            );
-                            plant_seq = plant_seq.wrapping_add(1);
+                            let d = actuator_datagram(&mut plant_seq, stamp, &out, false);
                             let _ = plant_sock.send_to(&d, from).await;
                             control.reset();
                         }
@@ -421,13 +415,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                                 }
                             }
                             let out = shell.step(t_us, pending.take().as_ref()).await;
-                            let answer = codec::encode(
-                                VEHICLE_SYSID,
-                                AUTOPILOT_COMPID,
-                                plant_seq,
-                                &convert::actuator_controls(t_us, out.controls, out.armed, true),
-                            );
-                            plant_seq = plant_seq.wrapping_add(1);
+                            let answer = actuator_datagram(&mut plant_seq, t_us, &out, true);
                             let _ = plant_sock.send_to(&answer, from).await;
                             last_tick = Some((t_us, answer));
                         }
@@ -445,13 +433,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                 let out = shell.step(now, None).await;
                 if let Some(to) = plant_peer {
                     let stamp = plant_stamp(&shell, now, &mut last_stamp);
-                    let d = codec::encode(
-                        VEHICLE_SYSID,
-                        AUTOPILOT_COMPID,
-                        plant_seq,
-                        &convert::actuator_controls(stamp, out.controls, out.armed, false),
-                    );
-                    plant_seq = plant_seq.wrapping_add(1);
+                    let d = actuator_datagram(&mut plant_seq, stamp, &out, false);
                     let _ = plant_sock.send_to(&d, to).await;
                 }
             }
@@ -477,6 +459,14 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     shell.poll_telemetry().await;
     shell.persist_signing(true);
     Ok(())
+}
+
+/// HIL_ACTUATOR_CONTROLS for one step's output, stamped `stamp` (µs), as one datagram.
+fn actuator_datagram(seq: &mut u8, stamp: u64, out: &StepOutput, lockstep: bool) -> Vec<u8> {
+    let msg = convert::actuator_controls(stamp, out.controls, out.armed, lockstep);
+    let d = codec::encode(VEHICLE_SYSID, AUTOPILOT_COMPID, *seq, &msg);
+    *seq = seq.wrapping_add(1);
+    d
 }
 
 /// The time stamp of an actuator output in real time: now in the plant's clock (our clock

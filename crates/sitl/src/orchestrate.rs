@@ -205,7 +205,7 @@ impl GcsClient {
         let mut buf = vec![0u8; 4096];
         let deadline = tokio::time::Instant::now() + timeout;
         // A heartbeat of ours makes the vehicle learn us, in case it streams nowhere yet.
-        self.send(&[gcs_heartbeat()]).await?;
+        self.send(&[convert::gcs_heartbeat()]).await?;
         while let Ok(r) = tokio::time::timeout_at(deadline, self.sock.recv_from(&mut buf)).await {
             let Ok((n, _)) = r else { continue };
             if codec::decode(&buf[..n])
@@ -218,19 +218,6 @@ impl GcsClient {
         }
         Err("no HEARTBEAT from the vehicle".into())
     }
-}
-
-/// A ground station's HEARTBEAT.
-pub fn gcs_heartbeat() -> MavMessage {
-    use mavlink::dialects::common::*;
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
 }
 
 fn override_flags(args: &ScenarioArgs, with_sensor: bool) -> Vec<String> {

@@ -6,8 +6,8 @@ use std::time::Duration;
 use tern_link::codec::{self, Frame};
 use tern_link::convert;
 use tern_link::{MavMessage, PLANT_SYSID};
-use tern_model::State;
-use tern_plant::Plant;
+use tern_model::{Measurement, State};
+use tern_plant::{Plant, Truth};
 use tern_sim::{derive_seed, Scenario};
 use tokio::net::UdpSocket;
 
@@ -54,8 +54,19 @@ pub struct PlantReport {
     pub retries: u64,
 }
 
-fn state6(s: &State) -> [f64; 6] {
-    s.to_array()
+/// The truth row of one control step.
+fn row(t_us: u64, truth: &Truth, meas: Option<&Measurement>, controls: [f32; 4]) -> TruthMsg {
+    TruthMsg::Row {
+        t_us,
+        truth: truth.state.to_array(),
+        meas: meas.map(|m| {
+            let [a, b, c] = m.euler_rad;
+            let [p, q, r] = m.rates_rad_s;
+            [a, b, c, p, q, r]
+        }),
+        applied_n: truth.applied_forces_n,
+        controls,
+    }
 }
 
 /// Runs the plant until the scenario ends (or forever). Prints the ready line first.
@@ -178,18 +189,7 @@ async fn lockstep(
             }
         };
         truth_out
-            .send(&TruthMsg::Row {
-                t_us,
-                truth: state6(&truth.state),
-                meas: meas.map(|m| {
-                    [m.euler_rad, m.rates_rad_s]
-                        .concat()
-                        .try_into()
-                        .unwrap_or([0.0; 6])
-                }),
-                applied_n: truth.applied_forces_n,
-                controls,
-            })
+            .send(&row(t_us, &truth, meas.as_ref(), controls))
             .await;
         plant.set_controls(controls);
         plant.advance(dt_us);
@@ -257,13 +257,7 @@ async fn realtime(
                     seq = seq.wrapping_add(1);
                     let _ = sock.send_to(&d, opts.autopilot).await;
                 }
-                truth_out.send(&TruthMsg::Row {
-                    t_us,
-                    truth: state6(&truth.state),
-                    meas: meas.map(|m| [m.euler_rad, m.rates_rad_s].concat().try_into().unwrap_or([0.0; 6])),
-                    applied_n: truth.applied_forces_n,
-                    controls,
-                }).await;
+                truth_out.send(&row(t_us, &truth, meas.as_ref(), controls)).await;
                 plant.set_controls(controls);
                 plant.advance(dt_us);
                 k += 1;
