@@ -4,6 +4,8 @@
 #   TERN_SCENARIO  scenario file name in sitl/scenarios (default paper-1.toml)
 #   TERN_SEED      run seed (default 0)
 #   TERN_GCS_PORT  host UDP port of the GCS link (default 14550)
+#   TERN_SIGNING_PASSPHRASE  MAVLink 2 signing on the GCS link with SHA-256 of this
+#                  passphrase (unset or empty: no signing); timestamps persist in /data
 version: "2.4"
 services:
   autopilot:
@@ -21,6 +23,19 @@ services:
       - udpin:0.0.0.0:18570
       - --params
       - /data/params.toml
+      - --signing-passphrase=${TERN_SIGNING_PASSPHRASE:-}
+      - --signing-state
+      - /data/signing.json
+    healthcheck:
+      test:
+        - CMD
+        - /tern-autopilot
+        - --health
+        - udpout:127.0.0.1:18570
+        - --signing-passphrase=${TERN_SIGNING_PASSPHRASE:-}
+      interval: 2s
+      timeout: 3s
+      retries: 3
     restart: always
     volumes:
       - autopilot-data:/data

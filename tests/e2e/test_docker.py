@@ -142,3 +142,18 @@ def test_kill_9_is_restarted_by_the_restart_policy(compose):
     restarts = int(subprocess.run(["docker", "inspect", "-f", "{{.RestartCount}}", cid],
                                   check=True, capture_output=True, text=True).stdout)
     assert restarts >= 1
+
+
+def test_signing_passphrase_from_the_environment():
+    c = Compose()
+    c.env["TERN_SIGNING_PASSPHRASE"] = "tern docker"
+    c.run("up", "-d")
+    try:
+        unsigned = c.gcs()
+        signed = c.gcs()
+        signed.setup_signing(__import__("hashlib").sha256(b"tern docker").digest(), sign_outgoing=True, link_id=3)
+        assert wait_heartbeat(signed) is not None, "the signed ground station is not answered"
+        # An unsigned one is not even learned as a peer: it hears nothing.
+        assert wait_heartbeat(unsigned, 3) is None
+    finally:
+        c.run("down", "-v", "--remove-orphans", "-t", "2", check=False)

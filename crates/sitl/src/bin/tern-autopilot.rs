@@ -56,6 +56,7 @@ struct Args {
     #[arg(long, conflicts_with = "signing_passphrase")]
     signing_key: Option<std::path::PathBuf>,
     /// Signing with the key SHA-256(PASSPHRASE), as MAVProxy's `signing setup` derives it.
+    /// An empty passphrase means no signing (so a compose file can pass an unset variable).
     #[arg(long)]
     signing_passphrase: Option<String>,
     /// Where the signing timestamps persist across restarts (JSON, rewritten each second).
@@ -180,7 +181,7 @@ async fn health(
 
 fn signing_key(a: &Args) -> Result<Option<tern_link::signing::SigningKey>, String> {
     use tern_link::signing::SigningKey;
-    if let Some(p) = &a.signing_passphrase {
+    if let Some(p) = a.signing_passphrase.as_deref().filter(|p| !p.is_empty()) {
         return Ok(Some(SigningKey::from_passphrase(p)));
     }
     match &a.signing_key {
