@@ -379,6 +379,13 @@ impl Autopilot {
         out
     }
 
+    /// Tells the core that the shell sent `forces_n` instead of the last step's command
+    /// (a failsafe's safe state), so that the motor-model copy, and with it the observer's
+    /// process model, follows what the motors were really told.
+    pub fn override_last_command(&mut self, forces_n: [f64; 4]) {
+        self.last_cmd_n = forces_n.map(|f| if f.is_finite() { f } else { 0.0 });
+    }
+
     /// Steps the motor-model copy over `dt_s` with the last command; returns the mean
     /// force over the interval (what the observer's process model integrates).
     fn propagate_motors(&mut self, dt_s: f64) -> [f64; 4] {
@@ -461,6 +468,30 @@ mod tests {
             ap.set_reference([0.0, 1.6, 0.0]).unwrap(),
             ReferenceOutcome::PitchClamped(85f64.to_radians())
         );
+    }
+
+    #[test]
+    fn an_overridden_command_is_what_the_observer_propagates() {
+        let roll_rate_after = |override_it: bool| {
+            let mut ap = Autopilot::new(
+                AutopilotConfig {
+                    estimator: EstimatorKind::Raw,
+                    ..Default::default()
+                },
+                1,
+            )
+            .unwrap();
+            ap.arm();
+            ap.set_reference([0.5, 0.0, 0.0]).unwrap();
+            ap.step(0, Some(&meas(0, [0.0; 3])));
+            if override_it {
+                ap.override_last_command([VehicleParams::default().hover_thrust_n() / 4.0; 4]);
+            }
+            ap.step(100_000, None).estimate.unwrap().rates_rad_s[0]
+        };
+        // The controller's command rolls the model; the hover split does not.
+        assert!(roll_rate_after(false) > 0.1);
+        assert!(roll_rate_after(true).abs() < 1e-9);
     }
 
     #[test]

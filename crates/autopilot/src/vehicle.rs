@@ -305,6 +305,7 @@ impl Vehicle {
             out.motor_cmd_n = [hover; 4];
             let c = (hover / self.ap.config().model.motor.max_force_n) as f32;
             out.controls = [c; 4];
+            self.ap.override_last_command(out.motor_cmd_n);
         }
         out
     }
