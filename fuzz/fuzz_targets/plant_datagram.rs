@@ -1,11 +1,7 @@
 //! Datagram → plant: raw bytes, and CRC-valid HIL_ACTUATOR_CONTROLS frames with arbitrary
-//! payloads.
+//! payloads (see `tern_link::fuzz::plant_input`).
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use tern_link::fuzz;
 
-fuzz_target!(|data: &[u8]| {
-    fuzz::plant_datagram(data);
-    fuzz::plant_datagram(&fuzz::frame(93, 1, data));
-});
+fuzz_target!(|data: &[u8]| tern_link::fuzz::plant_input(data));

@@ -407,6 +407,15 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
+    /// An autopilot with the pass-through observer (cheap, deterministic).
+    fn raw_autopilot() -> Autopilot {
+        let cfg = AutopilotConfig {
+            estimator: EstimatorKind::Raw,
+            ..Default::default()
+        };
+        Autopilot::new(cfg, 1).unwrap()
+    }
+
     fn meas(t: u64, a: [f64; 3]) -> Measurement {
         Measurement {
             time_us: t,
@@ -427,14 +436,7 @@ mod tests {
 
     #[test]
     fn a_roll_error_commands_a_roll_torque_of_the_right_sign() {
-        let mut ap = Autopilot::new(
-            AutopilotConfig {
-                estimator: EstimatorKind::Raw,
-                ..Default::default()
-            },
-            1,
-        )
-        .unwrap();
+        let mut ap = raw_autopilot();
         ap.arm();
         ap.set_reference([0.3, 0.0, 0.0]).unwrap();
         let out = ap.step(0, Some(&meas(0, [0.0; 3])));
@@ -473,14 +475,7 @@ mod tests {
     #[test]
     fn an_overridden_command_is_what_the_observer_propagates() {
         let roll_rate_after = |override_it: bool| {
-            let mut ap = Autopilot::new(
-                AutopilotConfig {
-                    estimator: EstimatorKind::Raw,
-                    ..Default::default()
-                },
-                1,
-            )
-            .unwrap();
+            let mut ap = raw_autopilot();
             ap.arm();
             ap.set_reference([0.5, 0.0, 0.0]).unwrap();
             ap.step(0, Some(&meas(0, [0.0; 3])));

@@ -93,13 +93,18 @@ fn print_summary(summary: &Summary, json: bool) -> ExitCode {
     ExitCode::SUCCESS
 }
 
+/// The scenario with its overrides, or exit code 2 (bad input) after printing why.
+fn load(args: &ScenarioArgs) -> Result<tern_sim::Scenario, ExitCode> {
+    args.load().map_err(|e| {
+        eprintln!("error: {e}");
+        ExitCode::from(2)
+    })
+}
+
 fn sim(args: SimArgs) -> ExitCode {
-    let scn = match args.scenario.load() {
+    let scn = match load(&args.scenario) {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     let seed = args.scenario.seed_or(&scn);
     let bar = progress(args.seeds, &scn.name);
@@ -131,23 +136,14 @@ fn sim(args: SimArgs) -> ExitCode {
 }
 
 fn sitl(args: SimArgs) -> ExitCode {
-    let scn = match args.scenario.load() {
+    let scn = match load(&args.scenario) {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(code) => return code,
     };
     let seed = args.scenario.seed_or(&scn);
-    let rt = match tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-    {
+    let rt = match tern_sitl::runtime() {
         Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
-        }
+        Err(code) => return code,
     };
     let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
     let bar = progress(args.seeds, &scn.name);

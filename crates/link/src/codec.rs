@@ -247,10 +247,16 @@ mod tests {
             target_system: 255,
             target_component: 190,
         };
-        let out = decode(&encode_unsupported_ack(1, 1, 0, &ack));
-        // 31999 is no MAV_CMD of the dialect: the CRC-valid frame is undecodable, as
-        // the other end's pymavlink/MAVSDK would see a raw number.
-        assert_eq!(out.frames.len() + out.undecodable as usize, 1);
+        let b = encode_unsupported_ack(1, 1, 0, &ack);
+        let len = b[1] as usize;
+        // COMMAND_ACK (id 77): command u16, result u8, progress u8, result_param2 i32,
+        // target system, target component.
+        assert_eq!(&b[7..10], &[77, 0, 0]);
+        assert_eq!(u16::from_le_bytes([b[10], b[11]]), 31999);
+        assert_eq!(b[12], 3, "MAV_RESULT_UNSUPPORTED");
+        assert_eq!(&b[18..20], &[255, 190]);
+        let crc = mavlink::calculate_crc(&b[1..10 + len], MavMessage::extra_crc(77));
+        assert_eq!(u16::from_le_bytes([b[10 + len], b[11 + len]]), crc);
     }
 
     proptest! {

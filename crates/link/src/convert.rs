@@ -4,18 +4,24 @@
 use mavlink::dialects::common::*;
 use tern_model::{euler_from_wire_quat, Measurement, QuatError};
 
+/// ATTITUDE for angles `[φ, θ, ψ]` (rad) and body rates (rad/s) at `time_boot_ms`, in
+/// single precision: what the plant sends for a sample and the vehicle for its estimate.
+pub fn attitude(time_boot_ms: u32, euler_rad: [f64; 3], rates_rad_s: [f64; 3]) -> MavMessage {
+    MavMessage::ATTITUDE(ATTITUDE_DATA {
+        time_boot_ms,
+        roll: euler_rad[0] as f32,
+        pitch: euler_rad[1] as f32,
+        yaw: euler_rad[2] as f32,
+        rollspeed: rates_rad_s[0] as f32,
+        pitchspeed: rates_rad_s[1] as f32,
+        yawspeed: rates_rad_s[2] as f32,
+    })
+}
+
 /// The attitude sample of a measurement, as the plant sends it: angles and body rates in
 /// single precision, `time_boot_ms` the sample's simulation time.
 pub fn attitude_from_measurement(m: &Measurement) -> MavMessage {
-    MavMessage::ATTITUDE(ATTITUDE_DATA {
-        time_boot_ms: (m.time_us / 1000) as u32,
-        roll: m.euler_rad[0] as f32,
-        pitch: m.euler_rad[1] as f32,
-        yaw: m.euler_rad[2] as f32,
-        rollspeed: m.rates_rad_s[0] as f32,
-        pitchspeed: m.rates_rad_s[1] as f32,
-        yawspeed: m.rates_rad_s[2] as f32,
-    })
+    attitude((m.time_us / 1000) as u32, m.euler_rad, m.rates_rad_s)
 }
 
 /// The measurement an ATTITUDE message carries (µs from its `time_boot_ms`). Values are

@@ -100,6 +100,31 @@ pub fn autopilot_plant_datagram(v: &mut Vehicle, bytes: &[u8], now_us: u64) {
     }
 }
 
+/// One `autopilot_datagram` fuzz input: the bytes as a GCS datagram and as a plant-link
+/// datagram, then (the first two bytes picking the message id and whether the vehicle is
+/// armed) the rest as the payload of CRC-valid frames. The fuzz target and the corpus
+/// replay test both call this, so the replay checks exactly what was fuzzed.
+pub fn autopilot_input(data: &[u8]) {
+    let (mut v, mut g) = vehicle();
+    gcs_datagram(&mut v, &mut g, data, 1000);
+    autopilot_plant_datagram(&mut v, data, 2000);
+    if data.len() >= 2 {
+        if data[1] & 1 == 1 {
+            let _ = v.arm(true);
+        }
+        let id = INTERESTING_IDS[data[0] as usize % INTERESTING_IDS.len()];
+        gcs_datagram(&mut v, &mut g, &frame(id, data[1], &data[2..]), 5000);
+        autopilot_plant_datagram(&mut v, &frame(30, data[1], &data[2..]), 9000);
+    }
+}
+
+/// One `plant_datagram` fuzz input: the bytes as a datagram, and as the payload of a
+/// CRC-valid HIL_ACTUATOR_CONTROLS frame.
+pub fn plant_input(data: &[u8]) {
+    plant_datagram(data);
+    plant_datagram(&frame(93, 1, data));
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -421,12 +421,11 @@ impl GcsEndpoint {
     ) -> Vec<MavMessage> {
         use MavCmd::*;
         use MavResult::*;
-        let finite = [
+        // NaN means "unset" in MAVLink command parameters; infinities are never valid.
+        let params = [
             c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
-        ]
-        .iter()
-        .all(|p| p.is_finite() || p.is_nan());
-        if !finite {
+        ];
+        if params.iter().any(|p| p.is_infinite()) {
             return vec![ack(h, c.command, MAV_RESULT_DENIED)];
         }
         match c.command {
@@ -631,15 +630,7 @@ impl GcsEndpoint {
             }
             Stream::Attitude => {
                 let e = est?;
-                MavMessage::ATTITUDE(ATTITUDE_DATA {
-                    time_boot_ms: t_ms,
-                    roll: e.euler_rad[0] as f32,
-                    pitch: e.euler_rad[1] as f32,
-                    yaw: e.euler_rad[2] as f32,
-                    rollspeed: e.rates_rad_s[0] as f32,
-                    pitchspeed: e.rates_rad_s[1] as f32,
-                    yawspeed: e.rates_rad_s[2] as f32,
-                })
+                crate::convert::attitude(t_ms, e.euler_rad, e.rates_rad_s)
             }
             Stream::AttitudeQuaternion => {
                 let e = est?;

@@ -23,16 +23,7 @@ fn autopilot_datagram_corpus_replays_clean() {
     let inputs = corpus("autopilot_datagram");
     assert!(inputs.len() >= 50, "corpus too small: {}", inputs.len());
     for data in &inputs {
-        let (mut v, mut g) = fuzz::vehicle();
-        fuzz::gcs_datagram(&mut v, &mut g, data, 1000);
-        fuzz::autopilot_plant_datagram(&mut v, data, 2000);
-        if data.len() >= 2 {
-            if data[1] & 1 == 1 {
-                let _ = v.arm(true);
-            }
-            let id = fuzz::INTERESTING_IDS[data[0] as usize % fuzz::INTERESTING_IDS.len()];
-            fuzz::gcs_datagram(&mut v, &mut g, &fuzz::frame(id, data[1], &data[2..]), 5000);
-        }
+        fuzz::autopilot_input(data);
     }
 }
 
@@ -41,7 +32,6 @@ fn plant_datagram_corpus_replays_clean() {
     let inputs = corpus("plant_datagram");
     assert!(inputs.len() >= 50, "corpus too small: {}", inputs.len());
     for data in &inputs {
-        fuzz::plant_datagram(data);
-        fuzz::plant_datagram(&fuzz::frame(93, 1, data));
+        fuzz::plant_input(data);
     }
 }

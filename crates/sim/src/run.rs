@@ -49,8 +49,6 @@ pub struct RunRecord {
     pub samples: Vec<Sample>,
     /// One entry per control step (only when asked for).
     pub rows: Vec<ControlRow>,
-    /// Control steps in which the mixer cut a demand.
-    pub saturated_steps: u64,
 }
 
 /// Seeds of the plant's noise and the filter's randomness, derived from the run seed so
@@ -105,7 +103,6 @@ pub fn run(scn: &Scenario, seed: u64, keep_rows: bool) -> Result<RunRecord, Fiel
     let mut rec = RunRecord {
         samples: Vec::with_capacity((steps / per_sample + 1) as usize),
         rows: Vec::with_capacity(if keep_rows { steps as usize } else { 0 }),
-        saturated_steps: 0,
     };
     let mut reference = None;
     for k in 0..steps {
@@ -130,9 +127,6 @@ pub fn run(scn: &Scenario, seed: u64, keep_rows: bool) -> Result<RunRecord, Fiel
                 measurement: m,
                 estimate: e,
             });
-        }
-        if out.saturation.any() {
-            rec.saturated_steps += 1;
         }
         if keep_rows {
             rec.rows.push(ControlRow {

@@ -440,8 +440,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
             _ = telemetry.tick() => shell.poll_telemetry().await,
             r = shell.gcs_sock.recv_from(&mut gcs_buf) => {
                 let Ok((n, from)) = r else { continue };
-                let bytes = gcs_buf[..n].to_vec();
-                shell.on_gcs_datagram(&bytes, from).await;
+                shell.on_gcs_datagram(&gcs_buf[..n], from).await;
             }
         }
     }

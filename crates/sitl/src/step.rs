@@ -307,15 +307,9 @@ pub fn main(a: StepArgs) -> ExitCode {
         return ExitCode::from(2);
     }
     steps.sort_by(|x, y| x.t_s.total_cmp(&y.t_s));
-    let rt = match tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-    {
+    let rt = match crate::runtime() {
         Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
-        }
+        Err(code) => return code,
     };
     let (log, end_s) = match rt.block_on(run(&a, &steps)) {
         Ok(x) => x,
