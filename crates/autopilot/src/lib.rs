@@ -167,7 +167,13 @@ pub struct Autopilot {
     rejections: Rejections,
     /// Smallest (our clock − sample clock) seen, µs: the clocks' offset.
     clock_offset_us: Option<i128>,
+    /// The estimate at each recent step, `(our time µs, estimate)`, newest last: what
+    /// a late sample is compared against.
+    history: std::collections::VecDeque<(u64, State)>,
 }
+
+/// Steps of estimate history kept for latency compensation (0.5 s at 250 Hz).
+const HISTORY_LEN: usize = 128;
 
 fn build_observer(cfg: &AutopilotConfig, seed: u64) -> Result<Box<dyn Observer>, FieldError> {
     Ok(match cfg.estimator {
@@ -199,6 +205,7 @@ impl Autopilot {
             last_cmd_n: [cfg.model.hover_thrust_n() / 4.0; 4],
             rejections: Rejections::default(),
             clock_offset_us: None,
+            history: std::collections::VecDeque::with_capacity(HISTORY_LEN),
             cfg,
             seed,
         })
@@ -283,6 +290,7 @@ impl Autopilot {
     pub fn reset_sensor_clock(&mut self) {
         self.last_measurement_us = None;
         self.clock_offset_us = None;
+        self.history.clear();
     }
 
     /// Counts of refused input.
@@ -323,6 +331,12 @@ impl Autopilot {
             }
         }
         let estimate = self.observer.estimate();
+        if let Some(x) = estimate {
+            if self.history.len() == HISTORY_LEN {
+                self.history.pop_front();
+            }
+            self.history.push_back((now_us, x));
+        }
         let hover_n = self.cfg.model.hover_thrust_n();
         let (cmd, saturation) = match (self.armed, estimate) {
             (false, _) => ([0.0; 4], Saturation::default()),
@@ -350,9 +364,12 @@ impl Autopilot {
 
     /// A sample taken at `m.time_us` (the sensor's clock) that arrives at `now_us` (ours):
     /// the smallest difference seen is the clocks' offset, anything above it is transport
-    /// delay, and the measured angles are carried forward over that delay with the
-    /// estimated rates (`η̇ = W(η) ω̂`), so late samples do not bias the filter. In
-    /// lockstep and in-process runs the delay is zero and the sample is used as is.
+    /// delay. The sample is carried forward over that delay by what the estimate did
+    /// meanwhile: `m + (x̂(now) − x̂(taken))`, angles and body rates, with `x̂(taken)` the
+    /// estimate of the last step at or before the sample's time (first order with the
+    /// estimated rates when the history does not reach back that far). So late samples
+    /// neither bias the angles nor, during a manoeuvre, contradict the predicted rates.
+    /// In lockstep and in-process runs the delay is zero and the sample is used as is.
     fn compensate_latency(&mut self, now_us: u64, m: &Measurement) -> Measurement {
         let diff = now_us as i128 - m.time_us as i128;
         let offset = match self.clock_offset_us {
@@ -362,20 +379,40 @@ impl Autopilot {
                 diff
             }
         };
-        let delay_s = ((diff - offset) as f64 * 1e-6).min(0.5);
+        let delay_us = (diff - offset).min(500_000) as u64;
         let Some(x) = self.observer.estimate() else {
             return *m;
         };
-        if delay_s <= 0.0 {
+        if delay_us == 0 {
             return *m;
         }
-        let z = self.fl.brunovsky_state(&x);
+        let taken_us = now_us.saturating_sub(delay_us);
+        let then = self
+            .history
+            .iter()
+            .rev()
+            .find(|(t, _)| *t <= taken_us)
+            .map(|(_, e)| *e);
         let mut out = *m;
-        out.euler_rad = [
-            tern_model::wrap_pi(m.euler_rad[0] + z[1] * delay_s),
-            m.euler_rad[1] + z[3] * delay_s,
-            tern_model::wrap_pi(m.euler_rad[2] + z[5] * delay_s),
-        ];
+        match then {
+            Some(e) => {
+                for k in 0..3 {
+                    let d = tern_model::wrap_pi(x.euler_rad[k] - e.euler_rad[k]);
+                    let a = m.euler_rad[k] + d;
+                    out.euler_rad[k] = if k == 1 { a } else { tern_model::wrap_pi(a) };
+                    out.rates_rad_s[k] = m.rates_rad_s[k] + (x.rates_rad_s[k] - e.rates_rad_s[k]);
+                }
+            }
+            None => {
+                let delay_s = delay_us as f64 * 1e-6;
+                let z = self.fl.brunovsky_state(&x);
+                out.euler_rad = [
+                    tern_model::wrap_pi(m.euler_rad[0] + z[1] * delay_s),
+                    m.euler_rad[1] + z[3] * delay_s,
+                    tern_model::wrap_pi(m.euler_rad[2] + z[5] * delay_s),
+                ];
+            }
+        }
         out
     }
 
@@ -487,6 +524,61 @@ mod tests {
         // The controller's command rolls the model; the hover split does not.
         assert!(roll_rate_after(false) > 0.1);
         assert!(roll_rate_after(true).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_late_sample_is_carried_forward_by_what_the_estimate_did_meanwhile() {
+        // Disarmed (0 N on every motor, no torque): the model rolls at ~1 rad/s, slowed
+        // by the rotational drag. A twin that gets no late sample gives the model's own
+        // trajectory: x̂(67 ms) and x̂(107 ms), our clock.
+        let first = Measurement {
+            time_us: 0,
+            euler_rad: [0.0; 3],
+            rates_rad_s: [1.0, 0.0, 0.0],
+        };
+        let fly = |late: Option<Measurement>| {
+            let mut ap = raw_autopilot();
+            // The first sample arrives at once: ours = theirs + 7 ms.
+            ap.step(7_000, Some(&first));
+            let mut at_67 = None;
+            for k in 1..25u64 {
+                let out = ap.step(7_000 + k * 4_000, None);
+                if k == 15 {
+                    at_67 = out.estimate;
+                }
+            }
+            (
+                at_67.unwrap(),
+                ap.step(107_000, late.as_ref()).estimate.unwrap(),
+            )
+        };
+        let (x67, x107) = fly(None);
+        // A sample of that very trajectory taken at 60 ms (theirs) = 67 ms (ours) arrives
+        // at 107 ms, 40 ms late: carried forward it agrees with x̂(107 ms), angle and rate.
+        let late = Measurement {
+            time_us: 60_000,
+            euler_rad: x67.euler_rad,
+            rates_rad_s: x67.rates_rad_s,
+        };
+        let (_, got) = fly(Some(late));
+        assert!(
+            x107.euler_rad[0] - x67.euler_rad[0] > 0.03,
+            "the model moved"
+        );
+        for k in 0..3 {
+            assert!(
+                (got.euler_rad[k] - x107.euler_rad[k]).abs() < 1e-9,
+                "{got:?} {x107:?}"
+            );
+            assert!((got.rates_rad_s[k] - x107.rates_rad_s[k]).abs() < 1e-9);
+        }
+        // On time, a sample is used as is.
+        let mut on_time = raw_autopilot();
+        on_time.step(7_000, Some(&first));
+        let mut m = late;
+        m.euler_rad[0] = 0.5;
+        let out = on_time.step(67_000, Some(&m));
+        assert_eq!(out.estimate.unwrap().euler_rad[0], 0.5);
     }
 
     #[test]
