@@ -96,13 +96,21 @@ def test_garbage_nan_and_wrong_targets_leave_it_flying_and_answering(vehicle):
     assert ack is not None and ack.result == mav.MAV_RESULT_UNSUPPORTED
 
 
-def test_setpoint_timeout_levels_the_vehicle(vehicle):
+def test_setpoint_timeout_levels_the_vehicle_and_the_next_setpoint_recovers(vehicle):
     gcs = vehicle["gcs"]
     assert recv(gcs, "HEARTBEAT", 10) is not None
     assert arm(gcs)
     assert fly_to(gcs, 20.0, 2.0, 6.0) is not None
-    # Stop streaming: after SP_TIMEOUT_S (1 s) the vehicle levels and says so.
+    # Stop streaming: within SP_TIMEOUT_S (1 s) the vehicle levels and says so.
+    stopped = time.monotonic()
     text = recv(gcs, "STATUSTEXT", 3, lambda m: "Setpoint timeout" in m.text)
     assert text is not None
+    assert time.monotonic() - stopped < 1.0 + 0.3, "late setpoint-timeout action"
+    hb = recv(gcs, "HEARTBEAT", 2)
+    assert hb is not None and hb.system_status == mav.MAV_STATE_CRITICAL
     level = recv(gcs, "ATTITUDE", 6, lambda m: abs(math.degrees(m.roll)) < 2.0)
     assert level is not None, "did not level after the setpoint stream stopped"
+    # Recovery: the next setpoints fly it again, and it is no longer critical.
+    assert fly_to(gcs, 20.0, 2.0, 6.0) is not None, "did not recover on new setpoints"
+    hb = recv(gcs, "HEARTBEAT", 2)
+    assert hb is not None and hb.system_status == mav.MAV_STATE_ACTIVE
