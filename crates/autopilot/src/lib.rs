@@ -32,8 +32,13 @@ pub use params::{ParamError, StreamRates, VehicleSettings};
 pub use vehicle::{Event, FlightMode, Health, SetpointError, Severity, SystemState, Vehicle};
 
 use serde::{Deserialize, Serialize};
-use tern_control::{BrunovskyLqr, FeedbackLinearization, LqrConfig, Mixer, Saturation};
-use tern_estimate::{Observer, ObserverHealth, ParticleFilter, PassThrough, PfConfig};
+use tern_control::{
+    BrunovskyLqr, ControllerKind, FeedbackLinearization, HoverLqr, LqrConfig, Mixer, Pid,
+    PidConfig, Saturation,
+};
+use tern_estimate::{
+    Ekf, EkfConfig, Observer, ObserverHealth, ParticleFilter, PassThrough, PfConfig,
+};
 use tern_model::{FieldError, Measurement, Motors, State, VehicleParams};
 
 /// Which observer feeds the controller.
@@ -45,6 +50,10 @@ pub enum EstimatorKind {
     Pf,
     /// The raw measurement, predicted between samples by the model (no filter).
     Raw,
+    /// Extended Kalman filter on the same model and inputs.
+    Ekf,
+    /// The EKF with a chi-square gate against outliers.
+    EkfGated,
 }
 
 impl EstimatorKind {
@@ -53,6 +62,29 @@ impl EstimatorKind {
         match self {
             EstimatorKind::Pf => "pf",
             EstimatorKind::Raw => "raw",
+            EstimatorKind::Ekf => "ekf",
+            EstimatorKind::EkfGated => "ekf_gated",
+        }
+    }
+
+    /// Every kind, in a fixed order (also the `EST_TYPE` parameter's numbering).
+    pub const ALL: [EstimatorKind; 4] = [
+        EstimatorKind::Pf,
+        EstimatorKind::Raw,
+        EstimatorKind::Ekf,
+        EstimatorKind::EkfGated,
+    ];
+}
+
+impl std::str::FromStr for EstimatorKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "pf" => Ok(Self::Pf),
+            "raw" => Ok(Self::Raw),
+            "ekf" => Ok(Self::Ekf),
+            "ekf_gated" | "ekf-gated" => Ok(Self::EkfGated),
+            _ => Err(format!("unknown estimator {s:?} (pf, raw, ekf, ekf_gated)")),
         }
     }
 }
@@ -69,6 +101,12 @@ pub struct AutopilotConfig {
     pub estimator: EstimatorKind,
     /// Particle filter settings (used when `estimator = "pf"`).
     pub pf: PfConfig,
+    /// EKF settings (`estimator = "ekf"` ignores the gate, `"ekf_gated"` uses it).
+    pub ekf: EkfConfig,
+    /// Attitude law.
+    pub controller: ControllerKind,
+    /// Cascaded PID gains (used when `controller = "pid"`).
+    pub pid: PidConfig,
     /// Largest |pitch| the controller uses or accepts as a reference, deg (gimbal guard).
     pub max_pitch_deg: f64,
     /// Nominal control period, s (used by the discrete LQR design).
@@ -84,6 +122,9 @@ impl Default for AutopilotConfig {
             lqr: LqrConfig::default(),
             estimator: EstimatorKind::Pf,
             pf: PfConfig::default(),
+            ekf: EkfConfig::gated(),
+            controller: ControllerKind::FlLqr,
+            pid: PidConfig::default(),
             max_pitch_deg: 85.0,
             control_period_s: 0.004,
             motor_model_step_s: 0.001,
@@ -97,6 +138,8 @@ impl AutopilotConfig {
         self.model.validate().map_err(|e| e.within("model"))?;
         self.lqr.validate().map_err(|e| e.within("lqr"))?;
         self.pf.validate().map_err(|e| e.within("pf"))?;
+        self.ekf.validate().map_err(|e| e.within("ekf"))?;
+        self.pid.validate().map_err(|e| e.within("pid"))?;
         if !(self.max_pitch_deg > 0.0 && self.max_pitch_deg < 90.0) {
             return Err(FieldError::new(
                 "max_pitch_deg",
@@ -157,6 +200,8 @@ pub struct Autopilot {
     observer: Box<dyn Observer>,
     fl: FeedbackLinearization,
     lqr: BrunovskyLqr,
+    hover_lqr: HoverLqr,
+    pid: Pid,
     mixer: Mixer,
     motors: Motors,
     reference_rad: [f64; 3],
@@ -181,6 +226,19 @@ fn build_observer(cfg: &AutopilotConfig, seed: u64) -> Result<Box<dyn Observer>,
             Box::new(ParticleFilter::new(cfg.model, cfg.pf, seed).map_err(|e| e.within("pf"))?)
         }
         EstimatorKind::Raw => Box::new(PassThrough::new(cfg.model)),
+        EstimatorKind::Ekf => Box::new(
+            Ekf::new(
+                cfg.model,
+                EkfConfig {
+                    gate_chi2: 0.0,
+                    ..cfg.ekf
+                },
+            )
+            .map_err(|e| e.within("ekf"))?,
+        ),
+        EstimatorKind::EkfGated => {
+            Box::new(Ekf::new(cfg.model, cfg.ekf).map_err(|e| e.within("ekf"))?)
+        }
     })
 }
 
@@ -190,8 +248,12 @@ impl Autopilot {
         cfg.validate()?;
         let lqr = BrunovskyLqr::design(&cfg.lqr, cfg.control_period_s)
             .map_err(|e| FieldError::new("lqr", format!("no LQR gain: {e}")))?;
+        let hover_lqr = HoverLqr::design(&cfg.lqr, &cfg.model, cfg.control_period_s)
+            .map_err(|e| FieldError::new("lqr", format!("no hover LQR gain: {e}")))?;
         Ok(Self {
             observer: build_observer(&cfg, seed)?,
+            hover_lqr,
+            pid: Pid::new(cfg.pid, &cfg.model),
             fl: FeedbackLinearization::new(&cfg.model)
                 .with_max_pitch_rad(cfg.max_pitch_deg.to_radians()),
             lqr,
@@ -222,13 +284,23 @@ impl Autopilot {
         cfg.validate()?;
         let lqr = BrunovskyLqr::design(&cfg.lqr, cfg.control_period_s)
             .map_err(|e| FieldError::new("lqr", format!("no LQR gain: {e}")))?;
+        let hover_lqr = HoverLqr::design(&cfg.lqr, &cfg.model, cfg.control_period_s)
+            .map_err(|e| FieldError::new("lqr", format!("no hover LQR gain: {e}")))?;
         if cfg.estimator != self.cfg.estimator
             || cfg.pf != self.cfg.pf
+            || cfg.ekf != self.cfg.ekf
             || cfg.model != self.cfg.model
         {
             self.observer = build_observer(&cfg, self.seed)?;
         }
+        if cfg.controller != self.cfg.controller
+            || cfg.pid != self.cfg.pid
+            || cfg.model != self.cfg.model
+        {
+            self.pid = Pid::new(cfg.pid, &cfg.model);
+        }
         self.lqr = lqr;
+        self.hover_lqr = hover_lqr;
         self.fl = FeedbackLinearization::new(&cfg.model)
             .with_max_pitch_rad(cfg.max_pitch_deg.to_radians());
         self.mixer = Mixer::new(&cfg.model);
@@ -239,6 +311,9 @@ impl Autopilot {
     /// Arms: outputs go live. The motor-model copy goes on from the state it tracked while
     /// disarmed (the motors spinning down under the 0 N commands), as the real motors do.
     pub fn arm(&mut self) {
+        if !self.armed {
+            self.pid.reset();
+        }
         self.armed = true;
     }
 
@@ -307,12 +382,13 @@ impl Autopilot {
     /// last step with the forces the motors produced, take `measurement` if one arrived,
     /// and compute the next motor commands.
     pub fn step(&mut self, now_us: u64, measurement: Option<&Measurement>) -> StepOutput {
+        let mut dt_s = 0.0;
         match self.last_step_us {
             Some(last) if now_us < last => {
                 self.rejections.time_backwards += 1;
             }
             Some(last) => {
-                let dt_s = (now_us - last) as f64 * 1e-6;
+                dt_s = (now_us - last) as f64 * 1e-6;
                 let forces = self.propagate_motors(dt_s);
                 self.observer.predict(forces, dt_s);
                 self.last_step_us = Some(now_us);
@@ -342,9 +418,16 @@ impl Autopilot {
             (false, _) => ([0.0; 4], Saturation::default()),
             (true, None) => ([hover_n / 4.0; 4], Saturation::default()),
             (true, Some(x)) => {
-                let z = self.fl.brunovsky_state(&x);
-                let v = self.lqr.virtual_input(&z, &self.reference_rad);
-                let u = self.fl.torque(&x, v);
+                let u = match self.cfg.controller {
+                    ControllerKind::FlLqr => {
+                        let z = self.fl.brunovsky_state(&x);
+                        let v = self.lqr.virtual_input(&z, &self.reference_rad);
+                        self.fl.torque(&x, v)
+                    }
+                    ControllerKind::LqrHover => self.hover_lqr.torque(&x, &self.reference_rad),
+                    ControllerKind::Pid => self.pid.torque(&x, &self.reference_rad, dt_s),
+                };
+                let u = u.map(|t| if t.is_finite() { t } else { 0.0 });
                 let out = self.mixer.mix(u, hover_n);
                 (out.forces_n, out.saturation)
             }

@@ -5,6 +5,7 @@
 //! [`AutopilotConfig`] and the vehicle settings. Order is fixed, so indices are stable.
 
 use crate::{AutopilotConfig, EstimatorKind};
+use tern_control::ControllerKind;
 use tern_control::LqrDesign;
 
 /// Vehicle-level settings that are not part of the control pipeline.
@@ -115,7 +116,9 @@ specs! {
     "LQR_Q_RATE", 0.0, 1e6, false, "LQR weight on Euler-rate errors, s²/rad²";
     "LQR_R", 1e-6, 1e3, false, "LQR weight on the virtual input";
     "LQR_DISCRETE", 0.0, 1.0, true, "0 continuous design (paper), 1 discrete at the control period";
-    "EST_TYPE", 0.0, 1.0, true, "observer: 0 particle filter, 1 raw measurement";
+    "EST_TYPE", 0.0, 3.0, true, "observer: 0 particle filter, 1 raw measurement, 2 EKF, 3 gated EKF";
+    "CTRL_TYPE", 0.0, 2.0, true, "attitude law: 0 FL+LQR (paper), 1 LQR linearized at hover, 2 cascaded PID";
+    "EKF_GATE", 0.0, 100.0, false, "gated EKF chi-square gate per component (1 dof)";
     "PF_PARTICLES", 1.0, 100000.0, true, "particle count";
     "PF_ANG_VAR", 1e-6, 10.0, false, "PF angle likelihood variance, rad²";
     "PF_RATE_VAR", 1e-8, 10.0, false, "PF gyro likelihood variance, (rad/s)²";
@@ -151,7 +154,15 @@ pub fn get(cfg: &AutopilotConfig, s: &VehicleSettings, index: usize) -> Option<f
         "LQR_Q_RATE" => cfg.lqr.q_rate,
         "LQR_R" => cfg.lqr.r,
         "LQR_DISCRETE" => f64::from(u8::from(cfg.lqr.design == LqrDesign::Discrete)),
-        "EST_TYPE" => f64::from(u8::from(cfg.estimator == EstimatorKind::Raw)),
+        "EST_TYPE" => EstimatorKind::ALL
+            .iter()
+            .position(|k| *k == cfg.estimator)
+            .unwrap_or(0) as f64,
+        "CTRL_TYPE" => ControllerKind::ALL
+            .iter()
+            .position(|k| *k == cfg.controller)
+            .unwrap_or(0) as f64,
+        "EKF_GATE" => cfg.ekf.gate_chi2,
         "PF_PARTICLES" => cfg.pf.particles as f64,
         "PF_ANG_VAR" => cfg.pf.angle_likelihood.variance(),
         "PF_RATE_VAR" => cfg.pf.rate_variance_rad2_s2,
@@ -209,13 +220,9 @@ pub fn set(
                 LqrDesign::Continuous
             }
         }
-        "EST_TYPE" => {
-            cfg.estimator = if value >= 0.5 {
-                EstimatorKind::Raw
-            } else {
-                EstimatorKind::Pf
-            }
-        }
+        "EST_TYPE" => cfg.estimator = EstimatorKind::ALL[(value as usize).min(3)],
+        "CTRL_TYPE" => cfg.controller = ControllerKind::ALL[(value as usize).min(2)],
+        "EKF_GATE" => cfg.ekf.gate_chi2 = v,
         "PF_PARTICLES" => cfg.pf.particles = value as usize,
         "PF_ANG_VAR" => cfg.pf.angle_likelihood = cfg.pf.angle_likelihood.with_variance(v),
         "PF_RATE_VAR" => cfg.pf.rate_variance_rad2_s2 = v,

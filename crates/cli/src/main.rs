@@ -5,11 +5,18 @@
 //! - `tern sitl` flies it through the `tern-plant` and `tern-autopilot` daemons over
 //!   MAVLink in lockstep, as a ground station would, and prints the same tables (with the
 //!   same seed, the same numbers);
-//! - `tern step` scripts attitude steps against any MAVLink vehicle.
+//! - `tern step` scripts attitude steps against any MAVLink vehicle;
+//! - `tern compare` flies a matrix of estimators × controllers × noise families ×
+//!   scenarios over many seeds on all cores (or one shard of it, for a batch engine), and
+//!   `tern compare merge` joins the shards: Markdown, JSON, CSV and bar charts;
+//! - `--plot DIR` on `tern sim` draws the chapter's Figs. 8.5-8.8 for the first seed.
 //!
 //! Exit codes: 0 success, 1 runtime failure (e.g. a CSV file that cannot be written, a
 //! daemon that does not answer), 2 bad input (command line or scenario file; nothing is
 //! printed on stdout then).
+
+mod compare;
+mod plot;
 
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -38,6 +45,27 @@ enum Command {
     Sitl(SimArgs),
     /// Script attitude steps against a MAVLink vehicle and report the step responses.
     Step(tern_sitl::step::StepArgs),
+    /// Compare estimators × controllers × noise families × scenarios over many seeds.
+    Compare(Box<compare::CompareCmd>),
+    /// Recompute the tables (and figures) from a flight log (.tlog).
+    Report(ReportArgs),
+}
+
+#[derive(clap::Args)]
+struct ReportArgs {
+    /// The log: from `tern sitl --tlog`, `tern sim --tlog`, `tern-autopilot --tlog` or a
+    /// ground station.
+    file: PathBuf,
+    /// The scenario flown: gives the ideal response (tracking error) and the paper's
+    /// numbers. Without it only the noise and estimate errors are computed.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Print one JSON object instead of the tables.
+    #[arg(long)]
+    json: bool,
+    /// Draw the figures (Figs. 8.5-8.8) into this directory (needs --scenario).
+    #[arg(long)]
+    plot: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -53,18 +81,51 @@ struct SimArgs {
     /// Write the first seed's time series (every control step) to this CSV file.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Draw the first seed's figures (the chapter's Figs. 8.5-8.8: response and error
+    /// per axis) as PNG and SVG into this directory.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Write the first seed's flight as a MAVLink telemetry log (.tlog): per sample the
+    /// plant's ATTITUDE and SIM_STATE (truth), the vehicle's ATTITUDE and ATTITUDE_TARGET.
+    #[arg(long)]
+    tlog: Option<PathBuf>,
 }
 
 fn progress(seeds: u32, name: &str) -> Option<ProgressBar> {
-    (seeds > 1 && std::io::stderr().is_terminal()).then(|| {
-        let b = ProgressBar::new(seeds as u64);
+    bar_with(u64::from(seeds), name, "seeds")
+}
+
+/// A progress bar on stderr for `len` items (none for one item or when stderr is not a
+/// terminal, so logs and CI output stay clean).
+pub(crate) fn bar_with(len: u64, name: &str, unit: &str) -> Option<ProgressBar> {
+    (len > 1 && std::io::stderr().is_terminal()).then(|| {
+        let b = ProgressBar::new(len);
         b.set_style(
-            ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} seeds, eta {eta}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            ProgressStyle::with_template(&format!(
+                "{{spinner}} {{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit}, eta {{eta}}"
+            ))
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         b.set_message(name.to_string());
         b
     })
+}
+
+/// Writes `text` to `path` (`-` is stdout); exit code 1 with the reason on failure.
+pub(crate) fn write_text(path: &std::path::Path, text: &str) -> ExitCode {
+    let result = if path.as_os_str() == "-" {
+        let mut out = std::io::stdout().lock();
+        out.write_all(text.as_bytes()).and_then(|_| out.flush())
+    } else {
+        std::fs::write(path, text)
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: cannot write {}: {e}", path.display());
+            ExitCode::from(1)
+        }
+    }
 }
 
 fn write_csv(path: &PathBuf, rec: &RunRecord) -> Result<(), String> {
@@ -123,10 +184,28 @@ fn sim(args: SimArgs) -> ExitCode {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    if let Some(path) = &args.csv {
-        let written = run(&scn, seed, true)
+    if args.csv.is_some() || args.plot.is_some() || args.tlog.is_some() {
+        let written = run(&scn, seed, args.csv.is_some())
             .map_err(|e| e.to_string())
-            .and_then(|rec| write_csv(path, &rec));
+            .and_then(|rec| {
+                if let Some(path) = &args.csv {
+                    write_csv(path, &rec)?;
+                }
+                if let Some(dir) = &args.plot {
+                    let ideal =
+                        run(&tern_sim::ideal(&scn), seed, false).map_err(|e| e.to_string())?;
+                    plot::run_figures(dir, &scn.name, &rec, &ideal)?;
+                }
+                if let Some(path) = &args.tlog {
+                    tern_sitl::flightlog::write_tlog(
+                        path,
+                        &scn,
+                        &rec,
+                        tern_sitl::flightlog::unix_now_us(),
+                    )?;
+                }
+                Ok(())
+            });
         if let Err(e) = written {
             eprintln!("error: {e}");
             return ExitCode::from(1);
@@ -161,6 +240,17 @@ fn sitl(args: SimArgs) -> ExitCode {
                 if let Some(path) = &args.csv {
                     write_csv(path, &flight.record)?;
                 }
+                if let Some(dir) = &args.plot {
+                    plot::run_figures(dir, &scn.name, &flight.record, &ideal)?;
+                }
+                if let Some(path) = &args.tlog {
+                    tern_sitl::flightlog::write_tlog(
+                        path,
+                        &scn,
+                        &flight.record,
+                        tern_sitl::flightlog::unix_now_us(),
+                    )?;
+                }
             }
             per_seed.push(RunMetrics::compute(&flight.record, &ideal));
             if let Some(b) = &bar {
@@ -181,11 +271,99 @@ fn sitl(args: SimArgs) -> ExitCode {
     }
 }
 
+fn report(args: ReportArgs) -> ExitCode {
+    let bytes = match std::fs::read(&args.file) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("error: {}: {e}", args.file.display());
+            return ExitCode::from(2);
+        }
+    };
+    let log = tern_sitl::flightlog::record_from_tlog(&tern_link::tlog::read(&bytes));
+    if log.record.samples.is_empty() {
+        eprintln!(
+            "error: {}: no samples (a plant ATTITUDE with the vehicle's ATTITUDE of the same time) in {} messages",
+            args.file.display(),
+            log.counts.values().sum::<u64>()
+        );
+        return ExitCode::from(2);
+    }
+    if !log.has_truth {
+        eprintln!(
+            "note: {} has no ground truth (SIM_STATE): the errors below are against the estimate",
+            args.file.display()
+        );
+    }
+    let scn = match &args.scenario {
+        Some(p) => match tern_sim::Scenario::load(p) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        },
+        None => None,
+    };
+    let Some(scn) = scn else {
+        if args.plot.is_some() {
+            eprintln!("error: --plot needs --scenario (the ideal response)");
+            return ExitCode::from(2);
+        }
+        // No scenario: noise and estimate errors only.
+        let m = RunMetrics::compute(&log.record, &log.record);
+        let text = if args.json {
+            serde_json::json!({
+                "samples": log.record.samples.len(),
+                "has_truth": log.has_truth,
+                "noise": m.noise,
+                "estimate": m.estimate,
+            })
+            .to_string()
+                + "\n"
+        } else {
+            format!(
+                "{} samples from {}\n  noise    std {:.4} {:.4} {:.4} rad\n  estimate std {:.4} {:.4} {:.4} rad\n",
+                log.record.samples.len(),
+                args.file.display(),
+                m.noise.std_rad[0],
+                m.noise.std_rad[1],
+                m.noise.std_rad[2],
+                m.estimate.std_rad[0],
+                m.estimate.std_rad[1],
+                m.estimate.std_rad[2]
+            )
+        };
+        return write_text(std::path::Path::new("-"), &text);
+    };
+    // The ideal response is noise-free, hence the same for any seed.
+    let ideal = match run(&tern_sim::ideal(&scn), scn.seed, false) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Some(dir) = &args.plot {
+        if let Err(e) = plot::run_figures(dir, &scn.name, &log.record, &ideal) {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    }
+    let summary = Summary::from_runs(
+        &scn,
+        scn.seed,
+        vec![RunMetrics::compute(&log.record, &ideal)],
+    );
+    print_summary(&summary, args.json)
+}
+
 fn main() -> ExitCode {
     tern_sitl::init_logging();
     match Cli::parse().command {
         Command::Sim(args) => sim(args),
         Command::Sitl(args) => sitl(args),
         Command::Step(args) => tern_sitl::step::main(args),
+        Command::Compare(cmd) => compare::main(*cmd),
+        Command::Report(args) => report(args),
     }
 }

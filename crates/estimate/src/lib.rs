@@ -13,11 +13,14 @@
 //!   without inflating the posterior's covariance: that is what lets the filter keep
 //!   learning when the process noise is small, where a bootstrap filter degenerates and
 //!   stalls. Roll and yaw are averaged on the circle.
+//! - [`Ekf`]: the usual choice, an extended Kalman filter on the same 6-state model and
+//!   inputs (covariance through the Jacobian of the RK4 step), plain or with a per-component
+//!   chi-square gate that refuses outliers ([`EkfConfig::gated`]).
 //! - [`PassThrough`]: the no-filter baseline. It takes each measurement as the state and
 //!   predicts between samples with the same model (so a 10 Hz sensor does not become a
 //!   zero-order hold inside a 100 rad/s loop).
 //!
-//! Both start from the first measurement, never from a scenario's true initial state.
+//! All start from the first measurement, never from a scenario's true initial state.
 //!
 //! Boundaries: no I/O, no clock. The filter's randomness comes from a ChaCha8 generator
 //! seeded by the caller, so a run is reproducible bit for bit.
@@ -32,9 +35,11 @@
 //! assert!(pf.estimate().unwrap().is_finite());
 //! ```
 
+mod ekf;
 mod particle;
 mod passthrough;
 
+pub use ekf::{Ekf, EkfConfig};
 pub use particle::{ParticleFilter, PfConfig};
 pub use passthrough::PassThrough;
 pub use tern_model::Measurement;

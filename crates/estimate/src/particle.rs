@@ -40,8 +40,10 @@ pub struct PfConfig {
     /// Divergence gate: an update whose largest angle innovation exceeds this many
     /// standard deviations of the angle likelihood counts as a miss (0 disables).
     pub gate_sigma: f64,
-    /// Consecutive misses (or ESS collapses below two particles) that make the filter
-    /// re-initialise from the measurement.
+    /// Consecutive misses of one axis that make the filter re-initialise that axis, or
+    /// consecutive ESS collapses below two particles that make it re-initialise entirely,
+    /// from the median of the last few samples (robust to outliers, unlike the sample at
+    /// hand).
     pub gate_count: u32,
 }
 
@@ -54,7 +56,7 @@ impl Default for PfConfig {
             process_angle_rad2_s: 1e-8,
             process_rate_rad2_s3: 1e-6,
             resample_threshold: 0.5,
-            shrinkage: 0.9,
+            shrinkage: 0.5,
             max_step_s: 0.005,
             gate_sigma: 6.0,
             gate_count: 3,
@@ -122,8 +124,18 @@ pub struct ParticleFilter {
     since_update_s: f64,
     estimate: State,
     health: ObserverHealth,
+    /// Consecutive ESS collapses.
     misses: u32,
+    /// Consecutive gated updates per angle axis.
+    axis_misses: [u32; 3],
+    /// The last [`RECENT`] measured angles per axis, newest at `recent_at`.
+    recent: [[f64; RECENT]; 3],
+    recent_len: usize,
+    recent_at: usize,
 }
+
+/// Angle samples per axis kept for a robust re-initialisation.
+const RECENT: usize = 9;
 
 impl ParticleFilter {
     /// A filter using the model `model` (its own copy: it may differ from the plant's),
@@ -149,7 +161,45 @@ impl ParticleFilter {
                 ..Default::default()
             },
             misses: 0,
+            axis_misses: [0; 3],
+            recent: [[0.0; RECENT]; 3],
+            recent_len: 0,
+            recent_at: 0,
         })
+    }
+
+    /// Remembers the angles of `m` for a robust re-initialisation.
+    fn remember(&mut self, m: &Measurement) {
+        self.recent_at = (self.recent_at + 1) % RECENT;
+        for k in 0..3 {
+            self.recent[k][self.recent_at] = m.euler_rad[k];
+        }
+        self.recent_len = (self.recent_len + 1).min(RECENT);
+    }
+
+    /// The medoid of the recent samples of angle `k`: robust to a minority of outliers,
+    /// and on the circle for roll and yaw.
+    fn recent_median(&self, k: usize) -> f64 {
+        let n = self.recent_len.max(1);
+        // The ring holds the newest `n` entries ending at `recent_at`.
+        let at = |j: usize| self.recent[k][(self.recent_at + RECENT - j) % RECENT];
+        tern_model::angle_medoid((0..n).map(at), k != 1)
+    }
+
+    /// Restarts angle `k` (and its body rate) of every particle around the recent median
+    /// and the measured rate. The angles are drawn from the angle likelihood itself (the
+    /// posterior of a flat prior): with outliers a fraction of the particles spreads over
+    /// the outliers' whole width, so a first sample that was an outlier costs a few
+    /// updates, not a lock onto it.
+    fn reinit_axis(&mut self, k: usize, m: &Measurement) {
+        let lik = self.cfg.angle_likelihood;
+        let sr = self.cfg.rate_variance_rad2_s2.sqrt();
+        let c = self.recent_median(k);
+        for i in 0..self.cfg.particles {
+            let a = c + lik.sample(&mut self.rng);
+            self.x[k][i] = if k == 1 { a } else { wrap_pi(a) };
+            self.x[3 + k][i] = m.rates_rad_s[k] + sr * self.normal();
+        }
     }
 
     /// The configuration in use.
@@ -172,21 +222,21 @@ impl ParticleFilter {
     }
 
     fn initialize(&mut self, m: &Measurement) {
-        let sa = self.cfg.angle_likelihood.variance().sqrt();
-        let sr = self.cfg.rate_variance_rad2_s2.sqrt();
-        for i in 0..self.cfg.particles {
-            for k in 0..3 {
-                let a = m.euler_rad[k] + sa * self.normal();
-                self.x[k][i] = if k == 1 { a } else { wrap_pi(a) };
-                self.x[3 + k][i] = m.rates_rad_s[k] + sr * self.normal();
-            }
+        for k in 0..3 {
+            self.reinit_axis(k, m);
         }
+        self.axis_misses = [0; 3];
+        self.misses = 0;
         let n = self.cfg.particles as f64;
         self.log_w.fill(0.0);
         self.w.fill(1.0 / n);
         self.initialized = true;
         self.since_update_s = 0.0;
-        self.estimate = m.as_state();
+        let mut start = m.as_state();
+        for k in 0..3 {
+            start.euler_rad[k] = self.recent_median(k);
+        }
+        self.estimate = start;
         self.refresh_estimate();
     }
 
@@ -340,29 +390,30 @@ impl Observer for ParticleFilter {
             return;
         }
         self.health.updates += 1;
+        self.remember(m);
         if !self.initialized {
             self.initialize(m);
             return;
         }
         self.health.innovation_rad =
             std::array::from_fn(|k| wrap_pi(m.euler_rad[k] - self.estimate.euler_rad[k]));
-        // Divergence: innovations far outside what the noise explains, several in a row.
+        // Divergence: one axis's innovations far outside what the noise explains, several
+        // updates in a row (a lone outlier gates one update of one axis, rarely more).
         let sigma = self.cfg.angle_likelihood.variance().sqrt();
-        let worst = self
-            .health
-            .innovation_rad
-            .iter()
-            .fold(0.0f64, |a, e| a.max(e.abs()));
-        if self.cfg.gate_sigma > 0.0 && worst > self.cfg.gate_sigma * sigma {
-            self.misses += 1;
-        } else {
-            self.misses = 0;
+        let mut restarted = false;
+        for k in 0..3 {
+            let miss = self.cfg.gate_sigma > 0.0
+                && self.health.innovation_rad[k].abs() > self.cfg.gate_sigma * sigma;
+            self.axis_misses[k] = if miss { self.axis_misses[k] + 1 } else { 0 };
+            if self.axis_misses[k] >= self.cfg.gate_count {
+                self.axis_misses[k] = 0;
+                self.reinit_axis(k, m);
+                restarted = true;
+            }
         }
-        if self.misses >= self.cfg.gate_count {
-            self.misses = 0;
+        if restarted {
             self.health.reinits += 1;
-            self.initialize(m);
-            return;
+            self.refresh_estimate();
         }
         self.add_process_noise();
         let lik = self.cfg.angle_likelihood;
@@ -580,13 +631,54 @@ mod tests {
         }
         assert_eq!(pf.health().reinits, 0);
         // The attitude "jumps" by 2 rad (a sensor swap, a bad model): after three gated
-        // updates the filter starts again from the measurement.
+        // updates the roll axis restarts from the medoid of the last nine samples, which
+        // still holds the old attitude; three more and the medoid is the new one.
         for k in 20..23 {
             pf.update(&m(k, 2.0));
             pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
         }
         assert_eq!(pf.health().reinits, 1);
-        assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.5);
+        for k in 23..26 {
+            pf.update(&m(k, 2.0));
+            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
+        }
+        assert_eq!(pf.health().reinits, 2);
+        assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.2);
+        // Pitch and yaw were never off: they were not restarted.
+        assert!(pf.estimate().unwrap().euler_rad[1].abs() < 0.1);
+    }
+
+    #[test]
+    fn a_run_of_outliers_does_not_restart_a_filter_matched_to_them() {
+        let p = VehicleParams::default();
+        let lik = NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 0.2,
+            half_width: std::f64::consts::PI,
+        };
+        let cfg = PfConfig {
+            angle_likelihood: lik,
+            gate_count: 6,
+            ..Default::default()
+        };
+        let mut pf = ParticleFilter::new(p, cfg, 4).unwrap();
+        let m = |t: u64, roll: f64| Measurement {
+            time_us: t,
+            euler_rad: [roll, 0.0, 0.0],
+            rates_rad_s: [0.0; 3],
+        };
+        for k in 0..20 {
+            pf.update(&m(k, 0.0));
+            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
+        }
+        // Five wild samples in a row, then the truth again.
+        for (k, r) in [2.5, -2.0, 3.0, -2.8, 1.9].iter().enumerate() {
+            pf.update(&m(20 + k as u64, *r));
+            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
+        }
+        pf.update(&m(30, 0.0));
+        assert_eq!(pf.health().reinits, 0);
+        assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.05);
     }
 
     #[test]

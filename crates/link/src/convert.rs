@@ -18,6 +18,49 @@ pub fn attitude(time_boot_ms: u32, euler_rad: [f64; 3], rates_rad_s: [f64; 3]) -
     })
 }
 
+/// ATTITUDE_TARGET for the active reference `[φ, θ, ψ]` (rad) at `time_boot_ms`.
+pub fn attitude_target(time_boot_ms: u32, reference_rad: [f64; 3]) -> MavMessage {
+    MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
+        time_boot_ms,
+        q: tern_model::euler_to_quat(reference_rad).map(|x| x as f32),
+        body_roll_rate: 0.0,
+        body_pitch_rate: 0.0,
+        body_yaw_rate: 0.0,
+        thrust: 0.5,
+        type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+    })
+}
+
+/// SIM_STATE with a simulator's ground truth: attitude (quaternion and Euler angles,
+/// rad) and body rates (rad/s); position fields zero (Tern simulates attitude only). It
+/// goes into logs for scoring, never to the autopilot.
+pub fn sim_state(truth: &tern_model::State) -> MavMessage {
+    let q = tern_model::euler_to_quat(truth.euler_rad).map(|x| x as f32);
+    MavMessage::SIM_STATE(SIM_STATE_DATA {
+        q1: q[0],
+        q2: q[1],
+        q3: q[2],
+        q4: q[3],
+        roll: truth.euler_rad[0] as f32,
+        pitch: truth.euler_rad[1] as f32,
+        yaw: truth.euler_rad[2] as f32,
+        xgyro: truth.rates_rad_s[0] as f32,
+        ygyro: truth.rates_rad_s[1] as f32,
+        zgyro: truth.rates_rad_s[2] as f32,
+        ..Default::default()
+    })
+}
+
+/// The ground truth a SIM_STATE carries.
+pub fn state_from_sim_state(s: &SIM_STATE_DATA) -> tern_model::State {
+    tern_model::State::new(
+        [s.roll, s.pitch, s.yaw].map(f64::from),
+        [s.xgyro, s.ygyro, s.zgyro].map(f64::from),
+    )
+}
+
 /// The attitude sample of a measurement, as the plant sends it: angles and body rates in
 /// single precision, `time_boot_ms` the sample's simulation time.
 pub fn attitude_from_measurement(m: &Measurement) -> MavMessage {

@@ -648,18 +648,7 @@ impl GcsEndpoint {
                 })
             }
             Stream::AttitudeTarget => {
-                let r = v.autopilot().reference_rad();
-                MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
-                    time_boot_ms: t_ms,
-                    q: euler_to_quat(r).map(|x| x as f32),
-                    body_roll_rate: 0.0,
-                    body_pitch_rate: 0.0,
-                    body_yaw_rate: 0.0,
-                    thrust: 0.5,
-                    type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                        | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-                        | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
-                })
+                crate::convert::attitude_target(t_ms, v.autopilot().reference_rad())
             }
             Stream::ServoOutput => {
                 let c = self.last_output.map(|o| o.controls).unwrap_or([0.0; 4]);

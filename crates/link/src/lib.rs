@@ -25,6 +25,7 @@ pub mod fuzz;
 pub mod gcs;
 pub mod peers;
 pub mod signing;
+pub mod tlog;
 
 pub use mavlink::dialects::common::MavMessage;
 pub use mavlink::MavHeader;

@@ -56,6 +56,27 @@ pub fn wrap_pi(a: f64) -> f64 {
     }
 }
 
+/// The medoid of a few angles: the sample with the smallest sum of distances to the
+/// others (distances on the circle when `circular`), a median that needs no ordering and
+/// ignores a minority of outliers. 0 for no samples.
+pub fn angle_medoid(samples: impl Iterator<Item = f64> + Clone, circular: bool) -> f64 {
+    let dist = |a: f64, b: f64| {
+        if circular {
+            wrap_pi(a - b).abs()
+        } else {
+            (a - b).abs()
+        }
+    };
+    let mut best = (f64::INFINITY, 0.0);
+    for a in samples.clone() {
+        let cost: f64 = samples.clone().map(|b| dist(a, b)).sum();
+        if cost < best.0 {
+            best = (cost, a);
+        }
+    }
+    best.1
+}
+
 /// Roll, pitch and yaw torques (N·m) from the four motor forces (N), eq. 8.12-8.14.
 pub fn torques_from_forces(p: &VehicleParams, forces_n: [f64; 4]) -> [f64; 3] {
     let [f1, f2, f3, f4] = forces_n;
@@ -141,6 +162,17 @@ impl Dynamics {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn the_medoid_ignores_a_minority_of_outliers_and_wraps_on_the_circle() {
+        let v = [0.1, 0.12, 3.0, 0.09, -2.5, 0.11, 0.1];
+        assert_eq!(angle_medoid(v.iter().copied(), false), 0.1);
+        // Around ±π: 3.1 and −3.1 are 0.08 rad apart, 0.0 is the outlier.
+        let w = [3.1, -3.1, 3.12, 0.0, -3.13];
+        let m = angle_medoid(w.iter().copied(), true);
+        assert!(m.abs() > 3.0, "{m}");
+        assert_eq!(angle_medoid(std::iter::empty(), true), 0.0);
+    }
 
     #[test]
     fn torque_free_rk4_without_drag_keeps_kinetic_energy() {

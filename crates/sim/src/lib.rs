@@ -20,6 +20,7 @@
 //! Boundaries: no network, no clock; the only I/O is reading a scenario file and writing
 //! to a caller-provided writer. Same scenario and seed, same bytes out.
 
+pub mod compare;
 mod metrics;
 mod montecarlo;
 pub mod paper;

@@ -13,6 +13,9 @@ pub struct ErrorStats {
     pub snr_db: [f64; 3],
     /// Largest |e| over the run, rad.
     pub max_abs_rad: [f64; 3],
+    /// Root mean square of the error (its bias included, unlike `std_rad`), rad.
+    #[serde(default)]
+    pub rms_rad: [f64; 3],
 }
 
 impl ErrorStats {
@@ -31,6 +34,7 @@ impl ErrorStats {
             let pe = e.clone().map(|x| x * x).sum::<f64>();
             let ps = signal[..n].iter().map(|v| v[axis] * v[axis]).sum::<f64>();
             out.snr_db[axis] = 10.0 * (ps / pe).log10();
+            out.rms_rad[axis] = (pe / n as f64).sqrt();
             out.max_abs_rad[axis] = e.fold(0.0, |m, x| m.max(x.abs()));
         }
         out
@@ -45,6 +49,7 @@ impl ErrorStats {
                 out.std_rad[i] += s.std_rad[i] / n;
                 out.snr_db[i] += s.snr_db[i] / n;
                 out.max_abs_rad[i] += s.max_abs_rad[i] / n;
+                out.rms_rad[i] += s.rms_rad[i] / n;
             }
         }
         out

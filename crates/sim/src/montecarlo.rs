@@ -21,6 +21,8 @@ pub struct Summary {
     pub sensor_hz: u32,
     /// Observer used.
     pub estimator: EstimatorKind,
+    /// Attitude law used.
+    pub controller: tern_control::ControllerKind,
     /// Particle count (meaningful for the PF).
     pub particles: usize,
     /// Mean of every metric over seeds.
@@ -40,6 +42,7 @@ impl Summary {
             seeds: per_seed.len() as u32,
             sensor_hz: scn.sensor_hz,
             estimator: scn.autopilot.estimator,
+            controller: scn.autopilot.controller,
             particles: scn.autopilot.pf.particles,
             mean: RunMetrics::mean(&per_seed),
             per_seed,

@@ -17,6 +17,8 @@ pub fn paper_row(n: u8) -> Option<PaperRow> {
         std_rad: [0.173971, 0.181029, 0.168277],
         snr_db: snr,
         max_abs_rad: [0.6141, 0.5173, 0.6012],
+        // Not reported by the paper.
+        rms_rad: [f64::NAN; 3],
     };
     match n {
         1 => Some(PaperRow {
@@ -25,6 +27,7 @@ pub fn paper_row(n: u8) -> Option<PaperRow> {
                 std_rad: [0.046902, 0.055575, 0.049403],
                 snr_db: [20.6373, 22.6393, 25.5759],
                 max_abs_rad: [0.1573, 0.1710, 0.1452],
+                rms_rad: [f64::NAN; 3],
             },
         }),
         2 => Some(PaperRow {
@@ -33,6 +36,7 @@ pub fn paper_row(n: u8) -> Option<PaperRow> {
                 std_rad: [0.054185, 0.054281, 0.054268],
                 snr_db: [5.7035, 1.1488, 3.3781],
                 max_abs_rad: [0.3421, 0.2534, 0.2428],
+                rms_rad: [f64::NAN; 3],
             },
         }),
         _ => None,

@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 use std::io::{self, Write};
 
 fn stats_json(s: &ErrorStats) -> Value {
-    json!({ "std_rad": s.std_rad, "snr_db": s.snr_db, "max_abs_rad": s.max_abs_rad })
+    json!({ "std_rad": s.std_rad, "snr_db": s.snr_db, "max_abs_rad": s.max_abs_rad, "rms_rad": s.rms_rad })
 }
 
 /// The summary as one JSON object (arrays are roll, pitch, yaw).
@@ -19,6 +19,7 @@ pub fn summary_json(s: &Summary) -> Value {
         "seeds": s.seeds,
         "sensor_hz": s.sensor_hz,
         "estimator": s.estimator.as_str(),
+        "controller": s.controller.as_str(),
         "particles": s.particles,
         "noise": stats_json(&s.mean.noise),
         "estimate": stats_json(&s.mean.estimate),
@@ -41,6 +42,13 @@ pub fn tables(s: &Summary) -> String {
     let est = match s.estimator {
         tern_autopilot::EstimatorKind::Pf => format!("PF, {} particles", s.particles),
         tern_autopilot::EstimatorKind::Raw => "raw (no filter)".to_string(),
+        tern_autopilot::EstimatorKind::Ekf => "EKF".to_string(),
+        tern_autopilot::EstimatorKind::EkfGated => "gated EKF".to_string(),
+    };
+    let est = if s.controller == tern_control::ControllerKind::FlLqr {
+        est
+    } else {
+        format!("{est}; controller {}", s.controller.as_str())
     };
     let _ = writeln!(
         out,

@@ -65,8 +65,10 @@ pub const PLANT_STREAM: u64 = 1;
 /// Stream id of the autopilot's filter.
 pub const AUTOPILOT_STREAM: u64 = 2;
 
-/// The scenario without noise, flown with the pass-through observer: the "ideal"
-/// response the tracking error is measured against.
+/// The scenario without noise, flown with the pass-through observer and the chapter's
+/// FL+LQR law: the "ideal" response the tracking error is measured against, whatever
+/// controller the scenario itself uses (the designed closed loop `η̈ = −K (z − z_ref)`,
+/// which a controller that does not cancel the dynamics only approximates).
 pub fn ideal(scn: &Scenario) -> Scenario {
     let mut s = scn.clone();
     let silence = |n: NoiseSpec| match n {
@@ -83,6 +85,7 @@ pub fn ideal(scn: &Scenario) -> Scenario {
         gyro: silence(s.noise.gyro),
     };
     s.autopilot.estimator = EstimatorKind::Raw;
+    s.autopilot.controller = tern_control::ControllerKind::FlLqr;
     s
 }
 

@@ -4,9 +4,9 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::Path;
 use tern_autopilot::{AutopilotConfig, EstimatorKind};
-use tern_control::LqrConfig;
-use tern_estimate::PfConfig;
-use tern_model::{FieldError, State, VehicleParams};
+use tern_control::{ControllerKind, LqrConfig, PidConfig};
+use tern_estimate::{EkfConfig, PfConfig};
+use tern_model::{FieldError, NoiseFamily, NoiseSpec, State, VehicleParams};
 use tern_plant::SensorNoise;
 
 /// A scenario that could not be loaded: the file, the field and what is wrong.
@@ -39,8 +39,13 @@ pub struct Overrides {
     pub sensor_hz: Option<u32>,
     /// Observer.
     pub estimator: Option<EstimatorKind>,
+    /// Attitude law.
+    pub controller: Option<ControllerKind>,
     /// Particle count.
     pub particles: Option<usize>,
+    /// Match the observers' noise models to the scenario's sensor noise
+    /// ([`Scenario::match_observers_to_noise`]).
+    pub matched: bool,
 }
 
 /// The initial state.
@@ -70,12 +75,18 @@ pub struct ReferenceStep {
 pub struct AutopilotSection {
     /// Which observer.
     pub estimator: EstimatorKind,
+    /// Which attitude law.
+    pub controller: ControllerKind,
     /// The autopilot's model; absent means an exact copy of `[plant]`.
     pub model: Option<VehicleParams>,
     /// Outer-loop weights.
     pub lqr: LqrConfig,
     /// Particle filter settings.
     pub pf: PfConfig,
+    /// EKF settings.
+    pub ekf: EkfConfig,
+    /// Cascaded PID gains.
+    pub pid: PidConfig,
     /// Gimbal guard, deg.
     pub max_pitch_deg: f64,
 }
@@ -85,9 +96,12 @@ impl Default for AutopilotSection {
         let d = AutopilotConfig::default();
         Self {
             estimator: d.estimator,
+            controller: d.controller,
             model: None,
             lqr: d.lqr,
             pf: d.pf,
+            ekf: d.ekf,
+            pid: d.pid,
             max_pitch_deg: d.max_pitch_deg,
         }
     }
@@ -168,6 +182,12 @@ impl Scenario {
         }
         if let Some(e) = overrides.estimator {
             scn.autopilot.estimator = e;
+        }
+        if let Some(c) = overrides.controller {
+            scn.autopilot.controller = c;
+        }
+        if overrides.matched {
+            scn.match_observers_to_noise();
         }
         if let Some(n) = overrides.particles {
             scn.autopilot.pf.particles = n;
@@ -300,6 +320,53 @@ impl Scenario {
         Ok(())
     }
 
+    /// The total variance of a measured angle: internal plus external (the core's, for
+    /// outliers), rad².
+    pub fn angle_noise_variance(&self) -> f64 {
+        self.noise.internal.variance() + self.noise.external.variance()
+    }
+
+    /// Tells the observers the truth about the sensor: the PF's angle likelihood becomes
+    /// the external noise's family with the total variance (for outliers: the same
+    /// probability and width around a core of the total variance), the EKF's angle and
+    /// rate variances the total variances, and both the gyro's; with outliers the PF's
+    /// divergence test waits for six gated updates in a row instead of three. A designer
+    /// who knows the sensor would do the same.
+    pub fn match_observers_to_noise(&mut self) {
+        let v = self.angle_noise_variance();
+        self.autopilot.pf.angle_likelihood = self.noise.external.with_variance(v);
+        self.autopilot.pf.rate_variance_rad2_s2 = self.noise.gyro.variance().max(1e-8);
+        self.autopilot.ekf.angle_variance_rad2 = v.max(1e-8);
+        self.autopilot.ekf.rate_variance_rad2_s2 = self.noise.gyro.variance().max(1e-8);
+        if self.noise.external.family() == NoiseFamily::Outliers {
+            // Runs of three outliers on one axis are common at 20 %: only a run of six
+            // (one in ~20,000 updates) makes the filter think it, not the sensor, is off.
+            self.autopilot.pf.gate_count = self.autopilot.pf.gate_count.max(6);
+        }
+    }
+
+    /// The scenario with its external sensor noise of another family and the same
+    /// variance (outliers: 20 % uniform on ±π around the same Gaussian core, as the
+    /// comparison's outlier case).
+    pub fn with_noise_family(&self, family: NoiseFamily) -> Scenario {
+        let mut s = self.clone();
+        let v = self.noise.external.variance();
+        s.noise.external = match family {
+            NoiseFamily::Gaussian => NoiseSpec::gaussian(v),
+            NoiseFamily::StudentT => NoiseSpec::StudentT {
+                variance: v,
+                dof: 4.0,
+            },
+            NoiseFamily::Uniform => NoiseSpec::Uniform { variance: v },
+            NoiseFamily::Outliers => NoiseSpec::Outliers {
+                variance: v,
+                probability: 0.2,
+                half_width: std::f64::consts::PI,
+            },
+        };
+        s
+    }
+
     /// The autopilot's full configuration for this scenario.
     pub fn autopilot_config(&self) -> AutopilotConfig {
         let a = &self.autopilot;
@@ -308,6 +375,9 @@ impl Scenario {
             lqr: a.lqr,
             estimator: a.estimator,
             pf: a.pf,
+            ekf: a.ekf,
+            controller: a.controller,
+            pid: a.pid,
             max_pitch_deg: a.max_pitch_deg,
             control_period_s: 1.0 / self.control_hz as f64,
             motor_model_step_s: 1.0 / self.physics_hz as f64,

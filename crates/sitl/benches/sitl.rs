@@ -25,7 +25,9 @@ fn scenario(particles: usize) -> ScenarioArgs {
         seed: None,
         sensor_hz: None,
         estimator: None,
+        controller: None,
         particles: Some(particles),
+        matched: false,
     }
 }
 

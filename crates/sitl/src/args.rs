@@ -3,16 +3,8 @@
 use clap::ValueEnum;
 use std::path::PathBuf;
 use tern_autopilot::EstimatorKind;
+use tern_control::ControllerKind;
 use tern_sim::{Overrides, Scenario, ScenarioError};
-
-/// Observer choice on the command line.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum EstimatorArg {
-    /// Particle filter (the chapter's observer).
-    Pf,
-    /// Raw measurement, predicted between samples (no filter).
-    Raw,
-}
 
 /// Time mode on the command line.
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
@@ -44,12 +36,19 @@ pub struct ScenarioArgs {
     /// Sensor rate, Hz (overrides the scenario's).
     #[arg(long)]
     pub sensor_hz: Option<u32>,
-    /// Observer (overrides the scenario's).
-    #[arg(long, value_enum)]
-    pub estimator: Option<EstimatorArg>,
+    /// Observer: pf, raw, ekf, ekf_gated (overrides the scenario's).
+    #[arg(long)]
+    pub estimator: Option<EstimatorKind>,
+    /// Attitude law: fl_lqr, lqr_hover, pid (overrides the scenario's).
+    #[arg(long)]
+    pub controller: Option<ControllerKind>,
     /// Particle count (overrides the scenario's).
     #[arg(long)]
     pub particles: Option<usize>,
+    /// Match the observers' noise models (PF likelihood family, EKF variances) to the
+    /// scenario's sensor noise.
+    #[arg(long)]
+    pub matched: bool,
 }
 
 impl ScenarioArgs {
@@ -59,11 +58,10 @@ impl ScenarioArgs {
             &self.scenario,
             &Overrides {
                 sensor_hz: self.sensor_hz,
-                estimator: self.estimator.map(|e| match e {
-                    EstimatorArg::Pf => EstimatorKind::Pf,
-                    EstimatorArg::Raw => EstimatorKind::Raw,
-                }),
+                estimator: self.estimator,
+                controller: self.controller,
                 particles: self.particles,
+                matched: self.matched,
             },
         )
     }

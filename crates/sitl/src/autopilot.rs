@@ -46,6 +46,9 @@ pub struct AutopilotOptions {
     pub params_file: Option<PathBuf>,
     /// MAVLink 2 signing on the GCS link: the key, and where its timestamps persist.
     pub signing: Option<SigningOptions>,
+    /// Telemetry log: every CRC-valid frame sent or received on both links, stamped
+    /// with the wall clock (`.tlog`, as MAVProxy writes them).
+    pub tlog: Option<PathBuf>,
 }
 
 /// Signing settings of the GCS link.
@@ -134,11 +137,19 @@ struct Shell {
     signing_saved: Option<SigningSnapshot>,
     signing_saved_at: u64,
     sign_reject_logged_at: u64,
+    tlog: Option<crate::flightlog::DaemonLog>,
 }
 
 impl Shell {
     fn now_us(&self) -> u64 {
         crate::elapsed_us(self.start)
+    }
+
+    /// Logs a datagram's frames, when a telemetry log is open.
+    fn log(&mut self, bytes: &[u8]) {
+        if let Some(l) = &mut self.tlog {
+            l.datagram(bytes);
+        }
     }
 
     async fn send_gcs(&mut self, msgs: Vec<MavMessage>) {
@@ -164,6 +175,9 @@ impl Shell {
             self.gcs_seq = self.gcs_seq.wrapping_add(1);
             // Keep datagrams well under a typical MTU.
             if d.len() > 1200 || i + 1 == msgs.len() {
+                if let Some(l) = &mut self.tlog {
+                    l.datagram(&d);
+                }
                 for to in self.peers.targets().collect::<Vec<_>>() {
                     let _ = self.gcs_sock.send_to(&d, to).await;
                 }
@@ -173,6 +187,7 @@ impl Shell {
     }
 
     async fn on_gcs_datagram(&mut self, bytes: &[u8], from: SocketAddr) {
+        self.log(bytes);
         let decoded = match &mut self.signing {
             Some((st, _)) => codec::decode_with(bytes, Some(st), signing_now()),
             None => codec::decode(bytes),
@@ -209,6 +224,7 @@ impl Shell {
             let d =
                 codec::encode_unsupported_ack(VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, &ack);
             self.gcs_seq = self.gcs_seq.wrapping_add(1);
+            self.log(&d);
             let _ = self.gcs_sock.send_to(&d, from).await;
         }
         self.send_gcs(replies).await;
@@ -339,6 +355,10 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         signing_saved: None,
         signing_saved_at: 0,
         sign_reject_logged_at: 0,
+        tlog: match &opts.tlog {
+            Some(p) => Some(crate::flightlog::DaemonLog::create(p)?),
+            None => None,
+        },
     };
     let mut telemetry = tokio::time::interval(Duration::from_millis(10));
     telemetry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -367,6 +387,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
             _ = &mut shutdown => break,
             r = plant_sock.recv_from(&mut plant_buf) => {
                 let Ok((n, from)) = r else { continue };
+                shell.log(&plant_buf[..n]);
                 let decoded = codec::decode(&plant_buf[..n]);
                 for f in decoded.frames {
                     let Frame::Message(_, msg) = f else { continue };
@@ -396,6 +417,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                             let out = shell.step(now, Some(&m)).await;
                             let stamp = plant_stamp(&shell, now, &mut last_stamp);
                             let d = actuator_datagram(&mut plant_seq, stamp, &out, false);
+                            shell.log(&d);
                             let _ = plant_sock.send_to(&d, from).await;
                             control.reset();
                         }
@@ -406,6 +428,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                                 if *last == t_us {
                                     // A re-request: same answer, no second step.
                                     pending = None;
+                                    shell.log(answer);
                                     let _ = plant_sock.send_to(answer, from).await;
                                     continue;
                                 }
@@ -416,6 +439,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                             }
                             let out = shell.step(t_us, pending.take().as_ref()).await;
                             let answer = actuator_datagram(&mut plant_seq, t_us, &out, true);
+                            shell.log(&answer);
                             let _ = plant_sock.send_to(&answer, from).await;
                             last_tick = Some((t_us, answer));
                         }
@@ -434,6 +458,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                 if let Some(to) = plant_peer {
                     let stamp = plant_stamp(&shell, now, &mut last_stamp);
                     let d = actuator_datagram(&mut plant_seq, stamp, &out, false);
+                    shell.log(&d);
                     let _ = plant_sock.send_to(&d, to).await;
                 }
             }
@@ -452,6 +477,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
             plant_seq,
             &convert::actuator_controls(u64::MAX, [0.0; 4], false, false),
         );
+        shell.log(&d);
         let _ = plant_sock.send_to(&d, to).await;
     }
     shell.vehicle.disarm();

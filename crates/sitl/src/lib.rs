@@ -21,6 +21,7 @@
 
 pub mod args;
 pub mod autopilot;
+pub mod flightlog;
 pub mod orchestrate;
 pub mod plant;
 pub mod step;

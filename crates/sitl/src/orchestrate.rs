@@ -229,7 +229,13 @@ fn override_flags(args: &ScenarioArgs, with_sensor: bool) -> Vec<String> {
         v.extend(["--sensor-hz".into(), hz.to_string()]);
     }
     if let Some(e) = args.estimator {
-        v.extend(["--estimator".into(), format!("{e:?}").to_lowercase()]);
+        v.extend(["--estimator".into(), e.as_str().to_string()]);
+    }
+    if let Some(c) = args.controller {
+        v.extend(["--controller".into(), c.as_str().to_string()]);
+    }
+    if args.matched {
+        v.push("--matched".into());
     }
     if let Some(n) = args.particles {
         v.extend(["--particles".into(), n.to_string()]);

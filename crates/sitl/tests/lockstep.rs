@@ -21,12 +21,17 @@ fn args(name: &str, particles: usize, sensor_hz: u32) -> ScenarioArgs {
         seed: None,
         sensor_hz: Some(sensor_hz),
         estimator: None,
+        controller: None,
         particles: Some(particles),
+        matched: false,
     }
 }
 
 fn check(name: &str, particles: usize, sensor_hz: u32, seed: u64) {
-    let a = args(name, particles, sensor_hz);
+    check_args(name, args(name, particles, sensor_hz), seed);
+}
+
+fn check_args(name: &str, a: ScenarioArgs, seed: u64) {
     let scn = a.load().unwrap();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -54,6 +59,17 @@ fn lockstep_sitl_equals_in_process_paper_1() {
 #[test]
 fn lockstep_sitl_equals_in_process_paper_2_at_50_hz() {
     check("paper-2", 200, 50, 3);
+}
+
+#[test]
+fn lockstep_sitl_equals_in_process_with_the_baselines_and_matched_outliers() {
+    // The command-line choices reach the daemon: the gated EKF and the cascaded PID, and
+    // the observers matched to the scenario's noise, fly bit for bit as in-process.
+    let mut a = args("paper-2", 100, 10);
+    a.estimator = Some(tern_autopilot::EstimatorKind::EkfGated);
+    a.controller = Some(tern_control::ControllerKind::Pid);
+    a.matched = true;
+    check_args("paper-2 ekf_gated/pid", a, 5);
 }
 
 mod wire {

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 use tern_autopilot::{AutopilotConfig, VehicleSettings};
 use tern_link::addr::Endpoint;
-use tern_sitl::args::{endpoint, EstimatorArg, ModeArg};
+use tern_sitl::args::{endpoint, ModeArg};
 use tern_sitl::autopilot::{run, AutopilotOptions};
 
 /// The Tern autopilot: particle filter, FL+LQR and mixer, a MAVLink vehicle to ground
@@ -20,9 +20,15 @@ struct Args {
     /// Run seed (the observer's stream is derived from it as in `tern sim`).
     #[arg(long)]
     seed: Option<u64>,
-    /// Observer (overrides the scenario's).
-    #[arg(long, value_enum)]
-    estimator: Option<EstimatorArg>,
+    /// Observer: pf, raw, ekf, ekf_gated (overrides the scenario's).
+    #[arg(long)]
+    estimator: Option<tern_autopilot::EstimatorKind>,
+    /// Attitude law: fl_lqr, lqr_hover, pid (overrides the scenario's).
+    #[arg(long)]
+    controller: Option<tern_control::ControllerKind>,
+    /// Match the observers' noise models to the scenario's sensor noise.
+    #[arg(long)]
+    matched: bool,
     /// Particle count (overrides the scenario's).
     #[arg(long)]
     particles: Option<usize>,
@@ -65,6 +71,10 @@ struct Args {
     /// Our link id in outgoing signatures.
     #[arg(long, default_value_t = 1)]
     signing_link_id: u8,
+    /// Telemetry log (.tlog): every frame sent or received on both links, stamped with
+    /// the wall clock, readable by pymavlink, mavlogdump.py, MAVExplorer and `tern report`.
+    #[arg(long)]
+    tlog: Option<std::path::PathBuf>,
     /// Health check instead of running: exit 0 if a vehicle at this GCS address answers
     /// with a HEARTBEAT within 2 s, else 1 (for container health checks and scripts).
     #[arg(long, value_parser = endpoint)]
@@ -92,7 +102,9 @@ async fn main() -> ExitCode {
                 seed: a.seed,
                 sensor_hz: None,
                 estimator: a.estimator,
+                controller: a.controller,
                 particles: a.particles,
+                matched: a.matched,
             };
             match sa.load() {
                 Ok(s) => (s.autopilot_config(), s.control_hz, sa.seed_or(&s)),
@@ -105,10 +117,10 @@ async fn main() -> ExitCode {
         None => {
             let mut c = AutopilotConfig::default();
             if let Some(e) = a.estimator {
-                c.estimator = match e {
-                    EstimatorArg::Pf => tern_autopilot::EstimatorKind::Pf,
-                    EstimatorArg::Raw => tern_autopilot::EstimatorKind::Raw,
-                };
+                c.estimator = e;
+            }
+            if let Some(k) = a.controller {
+                c.controller = k;
             }
             if let Some(n) = a.particles {
                 c.pf.particles = n;
@@ -133,6 +145,7 @@ async fn main() -> ExitCode {
         px4_compat: a.px4_compat,
         arm_on_start: a.arm_on_start,
         params_file: a.params.clone(),
+        tlog: a.tlog.clone(),
         signing: match signing_key(&a) {
             Ok(k) => k.map(|key| tern_sitl::autopilot::SigningOptions {
                 key,

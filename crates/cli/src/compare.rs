@@ -1,0 +1,251 @@
+//! `tern compare`: the comparison matrix, on all cores or as one shard of a batch job.
+
+use crate::{bar_with, write_text};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use tern_autopilot::EstimatorKind;
+use tern_control::ControllerKind;
+use tern_sim::compare::{self, Matrix, ShardFile};
+use tern_sim::{Overrides, Scenario};
+
+/// `tern compare` and `tern compare merge`.
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct CompareCmd {
+    #[command(subcommand)]
+    action: Option<Action>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(clap::Subcommand)]
+enum Action {
+    /// Join shard files (from `--shard K/N --out FILE`) and report the whole sweep.
+    Merge(MergeArgs),
+}
+
+/// Where the report goes (shared by a full run and a merge).
+#[derive(clap::Args, Clone)]
+struct Outputs {
+    /// Write the comparison as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write it as CSV to this file.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Write the Markdown table to this file (it also goes to stdout).
+    #[arg(long)]
+    md: Option<PathBuf>,
+    /// Draw bar charts of the comparison (PNG and SVG) into this directory.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Scenario files (repeatable), e.g. sitl/scenarios/paper-1.toml.
+    #[arg(long = "scenario")]
+    scenarios: Vec<PathBuf>,
+    /// Observers, comma separated: pf, raw, ekf, ekf_gated.
+    #[arg(long, value_delimiter = ',', default_value = "pf,ekf,ekf_gated")]
+    estimators: Vec<EstimatorKind>,
+    /// Attitude laws, comma separated: fl_lqr, lqr_hover, pid.
+    #[arg(long, value_delimiter = ',', default_value = "fl_lqr")]
+    controllers: Vec<ControllerKind>,
+    /// External sensor-noise families, comma separated: gaussian, student_t, uniform,
+    /// outliers (20 % uniform on ±π); each keeps the scenario's variance.
+    #[arg(long, value_delimiter = ',', default_value = "gaussian", value_parser = compare::parse_family)]
+    noise: Vec<tern_model::NoiseFamily>,
+    /// Seeds per cell.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    seeds: u32,
+    /// First seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Sensor rate, Hz (overrides the scenarios').
+    #[arg(long)]
+    sensor_hz: Option<u32>,
+    /// Particle count (overrides the scenarios').
+    #[arg(long)]
+    particles: Option<usize>,
+    /// Match the observers' noise models (PF likelihood family, EKF variances) to each
+    /// cell's noise.
+    #[arg(long)]
+    matched: bool,
+    /// Fly only shard K of N (K from 0): the flights whose number is K mod N. Writes the
+    /// raw results for `tern compare merge` (to --out, else stdout) instead of a report.
+    #[arg(long, value_parser = compare::parse_shard)]
+    shard: Option<[u32; 2]>,
+    /// Shard output file (with --shard).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    outputs: Outputs,
+}
+
+#[derive(clap::Args)]
+struct MergeArgs {
+    /// Shard files.
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    #[command(flatten)]
+    outputs: Outputs,
+}
+
+/// Runs the command.
+pub fn main(cmd: CompareCmd) -> ExitCode {
+    match cmd.action {
+        Some(Action::Merge(m)) => merge(m),
+        None => run(cmd.run),
+    }
+}
+
+fn run(a: RunArgs) -> ExitCode {
+    if a.scenarios.is_empty() {
+        eprintln!("error: give at least one --scenario");
+        return ExitCode::from(2);
+    }
+    if a.out.is_some() && a.shard.is_none() {
+        eprintln!("error: --out is for shard results; use --json/--csv/--md for a report");
+        return ExitCode::from(2);
+    }
+    let overrides = Overrides {
+        sensor_hz: a.sensor_hz,
+        particles: a.particles,
+        ..Default::default()
+    };
+    let mut scenarios: Vec<Scenario> = Vec::new();
+    for path in &a.scenarios {
+        match Scenario::load_with(path, &overrides) {
+            Ok(s) if scenarios.iter().any(|o| o.name == s.name) => {
+                eprintln!(
+                    "error: {}: scenario name {:?} given twice",
+                    path.display(),
+                    s.name
+                );
+                return ExitCode::from(2);
+            }
+            Ok(s) => scenarios.push(s),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let matrix = Matrix {
+        scenarios: scenarios.iter().map(|s| s.name.clone()).collect(),
+        noise: dedup(a.noise),
+        estimators: dedup(a.estimators),
+        controllers: dedup(a.controllers),
+        seed: a.seed,
+        seeds: a.seeds,
+        matched: a.matched,
+    };
+    // Every cell must be a valid configuration before anything flies.
+    for base in &scenarios {
+        for cell in matrix.cells().iter().filter(|c| c.scenario == base.name) {
+            if let Err(e) = compare::cell_scenario(base, cell, matrix.matched).validate() {
+                eprintln!("error: cell {cell:?}: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let shard = a.shard.unwrap_or([0, 1]);
+    let flights = matrix.unit_count().div_ceil(u64::from(shard[1]));
+    let bar = bar_with(flights, "compare", "flights");
+    let tick = || {
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    };
+    let result = compare::run_shard(&matrix, &scenarios, shard, &tick);
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let file = match result {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    if a.shard.is_some() {
+        let text = match serde_json::to_string(&file) {
+            Ok(t) => t + "\n",
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(1);
+            }
+        };
+        return match &a.out {
+            Some(p) => write_text(p, &text),
+            None => write_text(&PathBuf::from("-"), &text),
+        };
+    }
+    report(&file.matrix, &file.units, &a.outputs)
+}
+
+fn dedup<T: PartialEq>(v: Vec<T>) -> Vec<T> {
+    let mut out: Vec<T> = Vec::new();
+    for x in v {
+        if !out.contains(&x) {
+            out.push(x);
+        }
+    }
+    out
+}
+
+fn merge(m: MergeArgs) -> ExitCode {
+    let mut shards: Vec<ShardFile> = Vec::new();
+    for p in &m.files {
+        let text = match std::fs::read_to_string(p) {
+            Ok(t) => t,
+            Err(e) => {
+                eprintln!("error: {}: {e}", p.display());
+                return ExitCode::from(2);
+            }
+        };
+        match serde_json::from_str(&text) {
+            Ok(s) => shards.push(s),
+            Err(e) => {
+                eprintln!("error: {}: not a shard file: {e}", p.display());
+                return ExitCode::from(2);
+            }
+        }
+    }
+    match compare::merge(&shards) {
+        Ok((matrix, units)) => report(&matrix, &units, &m.outputs),
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn report(matrix: &Matrix, units: &[compare::UnitResult], out: &Outputs) -> ExitCode {
+    let rows = compare::summarize(matrix, units);
+    let md = compare::markdown(matrix, &rows);
+    let mut writes = vec![(PathBuf::from("-"), md.clone())];
+    if let Some(p) = &out.md {
+        writes.push((p.clone(), md));
+    }
+    if let Some(p) = &out.csv {
+        writes.push((p.clone(), compare::csv(&rows)));
+    }
+    if let Some(p) = &out.json {
+        writes.push((p.clone(), compare::json(matrix, &rows).to_string() + "\n"));
+    }
+    for (p, text) in writes {
+        let code = write_text(&p, &text);
+        if code != ExitCode::SUCCESS {
+            return code;
+        }
+    }
+    if let Some(dir) = &out.plot {
+        if let Err(e) = crate::plot::comparison(dir, matrix, &rows) {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    }
+    ExitCode::SUCCESS
+}

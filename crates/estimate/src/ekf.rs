@@ -1,0 +1,444 @@
+//! The extended Kalman filter baseline, plain or gated.
+
+use crate::{Observer, ObserverHealth};
+use nalgebra::{Matrix6, Vector6};
+use serde::{Deserialize, Serialize};
+use tern_model::{
+    require_non_negative, require_positive, torques_from_forces, wrap_pi, Dynamics, FieldError,
+    Measurement, State, VehicleParams,
+};
+
+/// Samples per component kept for a robust restart.
+const RECENT: usize = 9;
+
+/// Settings of the EKF.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EkfConfig {
+    /// Variance of the measured angles, rad² (the total attitude noise: 0.03 in the paper).
+    pub angle_variance_rad2: f64,
+    /// Variance of the measured body rates, (rad/s)².
+    pub rate_variance_rad2_s2: f64,
+    /// Process noise on the angles, rad²/s.
+    pub process_angle_rad2_s: f64,
+    /// Process noise on the body rates, (rad/s)²/s.
+    pub process_rate_rad2_s3: f64,
+    /// Chi-square gate on each measured component's normalised innovation `y² / S`
+    /// (one degree of freedom; 6.63 is the 99 % point). 0 disables gating: the plain EKF.
+    pub gate_chi2: f64,
+    /// When the smoothed fraction of gated samples of one component (smoothing factor 0.2
+    /// per sample) exceeds this, the component is taken again with its uncertainty reset:
+    /// the filter, not the sensor, is wrong. Outliers alone gate a fraction of samples,
+    /// never most of them; a lock onto an outlier (say, the very first sample) gates
+    /// nearly all.
+    pub gate_reset_fraction: f64,
+    /// Longest RK4 step of the propagation, s.
+    pub max_step_s: f64,
+}
+
+impl Default for EkfConfig {
+    fn default() -> Self {
+        Self {
+            angle_variance_rad2: 0.03,
+            rate_variance_rad2_s2: 1e-4,
+            process_angle_rad2_s: 1e-8,
+            process_rate_rad2_s3: 1e-6,
+            gate_chi2: 0.0,
+            gate_reset_fraction: 0.75,
+            max_step_s: 0.005,
+        }
+    }
+}
+
+impl EkfConfig {
+    /// The gated variant: a 99 % chi-square gate per component.
+    pub fn gated() -> Self {
+        Self {
+            gate_chi2: 6.63,
+            ..Self::default()
+        }
+    }
+
+    /// Validates every field; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        require_positive("angle_variance_rad2", self.angle_variance_rad2)?;
+        require_positive("rate_variance_rad2_s2", self.rate_variance_rad2_s2)?;
+        require_non_negative("process_angle_rad2_s", self.process_angle_rad2_s)?;
+        require_non_negative("process_rate_rad2_s3", self.process_rate_rad2_s3)?;
+        require_non_negative("gate_chi2", self.gate_chi2)?;
+        if !(self.gate_reset_fraction > 0.0 && self.gate_reset_fraction <= 1.0) {
+            return Err(FieldError::new(
+                "gate_reset_fraction",
+                format!("must be in (0, 1] (got {})", self.gate_reset_fraction),
+            ));
+        }
+        require_positive("max_step_s", self.max_step_s)
+    }
+}
+
+/// An EKF over `[φ, θ, ψ, P, Q, R]` on the same model and inputs as the particle filter:
+/// the mean is propagated by RK4 with the known motor forces, the covariance by the
+/// Jacobian of that very step (central differences), and every sample is taken as six
+/// scalar updates (exact for the diagonal measurement noise), each optionally gated.
+#[derive(Debug, Clone)]
+pub struct Ekf {
+    cfg: EkfConfig,
+    model: VehicleParams,
+    dynamics: Dynamics,
+    x: Option<Vector6<f64>>,
+    p: Matrix6<f64>,
+    health: ObserverHealth,
+    /// Smoothed fraction of gated samples per component.
+    gated_score: [f64; 6],
+    /// The last [`RECENT`] samples of each component, newest at `recent_at`.
+    recent: [[f64; RECENT]; 6],
+    recent_len: usize,
+    recent_at: usize,
+    /// Measurement components refused by the gate so far.
+    gated_total: u64,
+}
+
+impl Ekf {
+    /// An EKF using the model `model`.
+    pub fn new(model: VehicleParams, cfg: EkfConfig) -> Result<Self, FieldError> {
+        cfg.validate()?;
+        model.validate().map_err(|e| e.within("model"))?;
+        Ok(Self {
+            cfg,
+            model,
+            dynamics: Dynamics::new(&model),
+            x: None,
+            p: Matrix6::zeros(),
+            health: ObserverHealth {
+                ess_fraction: 1.0,
+                ..Default::default()
+            },
+            gated_score: [0.0; 6],
+            recent: [[0.0; RECENT]; 6],
+            recent_len: 0,
+            recent_at: 0,
+            gated_total: 0,
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &EkfConfig {
+        &self.cfg
+    }
+
+    /// Measurement components the gate has refused so far.
+    pub fn gated(&self) -> u64 {
+        self.gated_total
+    }
+
+    /// The covariance of the estimate (rad², (rad/s)²), once initialised.
+    pub fn covariance(&self) -> Option<Matrix6<f64>> {
+        self.x.map(|_| self.p)
+    }
+
+    fn measurement_variance(&self, k: usize) -> f64 {
+        if k < 3 {
+            self.cfg.angle_variance_rad2
+        } else {
+            self.cfg.rate_variance_rad2_s2
+        }
+    }
+
+    fn initialize(&mut self, m: &Measurement) {
+        self.x = Some(Vector6::from_column_slice(&m.as_state().to_array()));
+        self.p = Matrix6::from_fn(|i, j| {
+            if i == j {
+                self.measurement_variance(i)
+            } else {
+                0.0
+            }
+        });
+        self.gated_score = [0.0; 6];
+        self.recent_len = 0;
+    }
+
+    /// The medoid of the recent samples of component `k` (robust to a minority of
+    /// outliers, unlike the sample that just tripped the gate; on the circle for roll
+    /// and yaw).
+    fn recent_median(&self, k: usize) -> f64 {
+        let n = self.recent_len.max(1);
+        tern_model::angle_medoid(self.recent[k][..n].iter().copied(), k == 0 || k == 2)
+    }
+
+    fn propagate(&self, x: &[f64; 6], torque: &[f64; 3], dt_s: f64) -> [f64; 6] {
+        let n = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
+        let h = dt_s / n as f64;
+        let mut s = *x;
+        for _ in 0..n {
+            s = self.dynamics.rk4_step_array(&s, torque, h);
+        }
+        s
+    }
+}
+
+impl Observer for Ekf {
+    fn name(&self) -> &'static str {
+        if self.cfg.gate_chi2 > 0.0 {
+            "ekf_gated"
+        } else {
+            "ekf"
+        }
+    }
+
+    fn predict(&mut self, forces_n: [f64; 4], dt_s: f64) {
+        let Some(x) = self.x else { return };
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return;
+        }
+        let torque = torques_from_forces(&self.model, forces_n);
+        if !torque.iter().all(|t| t.is_finite()) {
+            return;
+        }
+        let xa: [f64; 6] = x.into();
+        let next = self.propagate(&xa, &torque, dt_s);
+        // Jacobian of the discrete step, column by column.
+        let mut f = Matrix6::zeros();
+        for j in 0..6 {
+            let h = 1e-6 * (1.0 + xa[j].abs());
+            let (mut plus, mut minus) = (xa, xa);
+            plus[j] += h;
+            minus[j] -= h;
+            let (a, b) = (
+                self.propagate(&plus, &torque, dt_s),
+                self.propagate(&minus, &torque, dt_s),
+            );
+            for i in 0..6 {
+                f[(i, j)] = (a[i] - b[i]) / (2.0 * h);
+            }
+        }
+        let q = Matrix6::from_fn(|i, j| match (i == j, i < 3) {
+            (true, true) => self.cfg.process_angle_rad2_s * dt_s,
+            (true, false) => self.cfg.process_rate_rad2_s3 * dt_s,
+            _ => 0.0,
+        });
+        let p = f * self.p * f.transpose() + q;
+        let mut next = Vector6::from_column_slice(&next);
+        next[0] = wrap_pi(next[0]);
+        next[2] = wrap_pi(next[2]);
+        if next.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
+            self.x = Some(next);
+            self.p = 0.5 * (p + p.transpose());
+        }
+    }
+
+    fn update(&mut self, m: &Measurement) {
+        if !m.is_finite() {
+            return;
+        }
+        self.health.updates += 1;
+        let Some(mut x) = self.x else {
+            self.initialize(m);
+            return;
+        };
+        let z = m.as_state().to_array();
+        self.recent_at = (self.recent_at + 1) % RECENT;
+        for (k, zk) in z.iter().enumerate() {
+            self.recent[k][self.recent_at] = *zk;
+        }
+        self.recent_len = (self.recent_len + 1).min(RECENT);
+        self.health.innovation_rad = std::array::from_fn(|k| wrap_pi(z[k] - x[k]));
+        for k in 0..6 {
+            let r = self.measurement_variance(k);
+            let y = if k == 0 || k == 2 {
+                wrap_pi(z[k] - x[k])
+            } else {
+                z[k] - x[k]
+            };
+            let s = self.p[(k, k)] + r;
+            let gated = self.cfg.gate_chi2 > 0.0 && y * y / s > self.cfg.gate_chi2;
+            self.gated_score[k] = 0.8 * self.gated_score[k] + if gated { 0.2 } else { 0.0 };
+            if gated {
+                self.gated_total += 1;
+                if self.gated_score[k] <= self.cfg.gate_reset_fraction {
+                    continue;
+                }
+                // The filter has been refusing this component for a while: it is the
+                // estimate that is off. Restart it from the median of the recent samples
+                // (not from this one, which tripped the gate and may well be an outlier)
+                // and forget what we knew of it.
+                self.health.reinits += 1;
+                x[k] = self.recent_median(k);
+                for j in 0..6 {
+                    self.p[(k, j)] = 0.0;
+                    self.p[(j, k)] = 0.0;
+                }
+                self.p[(k, k)] = r;
+                self.gated_score[k] = 0.0;
+                continue;
+            }
+            // Scalar update with H = e_k; Joseph-equivalent symmetric form.
+            let pk: Vector6<f64> = self.p.column(k).into_owned();
+            let gain = pk / s;
+            x += gain * y;
+            self.p -= gain * pk.transpose();
+            self.p = 0.5 * (self.p + self.p.transpose());
+        }
+        x[0] = wrap_pi(x[0]);
+        x[2] = wrap_pi(x[2]);
+        if x.iter().all(|v| v.is_finite()) {
+            self.x = Some(x);
+        } else {
+            self.health.reinits += 1;
+            self.initialize(m);
+        }
+    }
+
+    fn estimate(&self) -> Option<State> {
+        self.x.map(|x| State::from_array(x.into()))
+    }
+
+    fn health(&self) -> ObserverHealth {
+        self.health
+    }
+
+    fn reset(&mut self) {
+        self.x = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn on_a_linear_axis_the_covariance_matches_the_kalman_closed_form() {
+        // Hover, no torque, no drag effect at rest: the roll axis is a double integrator
+        // observed directly. With zero process noise and a static state, the posterior
+        // variance of the angle after k samples of variance r is r / k (and the rate's
+        // likewise): the information adds up.
+        let mut cfg = EkfConfig {
+            process_angle_rad2_s: 0.0,
+            process_rate_rad2_s3: 0.0,
+            ..Default::default()
+        };
+        cfg.angle_variance_rad2 = 0.03;
+        let p = VehicleParams::default();
+        let mut ekf = Ekf::new(p, cfg).unwrap();
+        let m = Measurement {
+            time_us: 0,
+            euler_rad: [0.0; 3],
+            rates_rad_s: [0.0; 3],
+        };
+        for _ in 0..10 {
+            ekf.update(&m);
+        }
+        let cov = ekf.covariance().unwrap();
+        assert!((cov[(0, 0)] - 0.03 / 10.0).abs() < 1e-12, "{}", cov[(0, 0)]);
+        assert!((cov[(3, 3)] - 1e-4 / 10.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_propagated_covariance_grows_as_a_double_integrator() {
+        // At rest the roll axis is η' = ω (W = I at level): over dt the angle variance
+        // becomes P_ηη + 2 dt P_ηω + dt² P_ωω (+ the rotational drag's small effect).
+        let p = VehicleParams::default();
+        let cfg = EkfConfig {
+            process_angle_rad2_s: 0.0,
+            process_rate_rad2_s3: 0.0,
+            ..Default::default()
+        };
+        let mut ekf = Ekf::new(p, cfg).unwrap();
+        ekf.update(&Measurement {
+            time_us: 0,
+            euler_rad: [0.0; 3],
+            rates_rad_s: [0.0; 3],
+        });
+        let dt = 0.1;
+        ekf.predict([p.hover_thrust_n() / 4.0; 4], dt);
+        let cov = ekf.covariance().unwrap();
+        let expect = 0.03 + dt * dt * 1e-4;
+        assert!(
+            (cov[(0, 0)] - expect).abs() / expect < 1e-3,
+            "{}",
+            cov[(0, 0)]
+        );
+        assert!(cov[(0, 3)] > 0.0, "angle and rate become correlated");
+    }
+
+    fn flight(cfg: EkfConfig, outliers: bool, seed: u64) -> f64 {
+        let p = VehicleParams::default();
+        let d = Dynamics::new(&p);
+        let mut ekf = Ekf::new(p, cfg).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let noise = Normal::new(0.0, 0.03f64.sqrt()).unwrap();
+        let mut x = State::new([0.2, -0.1, 0.5], [0.0; 3]);
+        let hover = p.hover_thrust_n() / 4.0;
+        let mut sq = 0.0;
+        let mut n = 0;
+        for k in 0..2500 {
+            let t = k as f64 * 0.004;
+            let f = [
+                hover - 0.05 * (0.7 * t).sin(),
+                hover,
+                hover + 0.05 * (0.7 * t).sin(),
+                hover,
+            ];
+            if k % 25 == 0 {
+                let mut a: [f64; 3] =
+                    std::array::from_fn(|i| x.euler_rad[i] + noise.sample(&mut rng));
+                if outliers && k % 125 == 0 {
+                    a[0] += 2.0;
+                }
+                ekf.update(&Measurement {
+                    time_us: k,
+                    euler_rad: a,
+                    rates_rad_s: x.rates_rad_s,
+                });
+                if k > 1000 {
+                    let e = wrap_pi(ekf.estimate().unwrap().euler_rad[0] - x.euler_rad[0]);
+                    sq += e * e;
+                    n += 1;
+                }
+            }
+            ekf.predict(f, 0.004);
+            x = d.rk4_step(&x, torques_from_forces(&p, f), 0.004);
+        }
+        (sq / n as f64).sqrt()
+    }
+
+    #[test]
+    fn the_gate_keeps_outliers_out_that_drag_the_plain_filter() {
+        let (mut plain, mut gated, mut clean) = (0.0, 0.0, 0.0);
+        for seed in 0..4 {
+            clean += flight(EkfConfig::default(), false, seed);
+            plain += flight(EkfConfig::default(), true, seed);
+            gated += flight(EkfConfig::gated(), true, seed);
+        }
+        // Without outliers the EKF averages the 0.17 rad noise down by far.
+        assert!(clean / 4.0 < 0.05, "clean {clean}");
+        assert!(gated < 0.6 * plain, "gated {gated} vs plain {plain}");
+    }
+
+    #[test]
+    fn never_nan_on_hostile_measurements() {
+        let p = VehicleParams::default();
+        let mut ekf = Ekf::new(p, EkfConfig::gated()).unwrap();
+        for (k, a) in [
+            [0.0, 0.0, 0.0],
+            [1e308, -1e308, 0.0],
+            [f64::NAN, 0.0, 0.0],
+            [1e6; 3],
+        ]
+        .iter()
+        .cycle()
+        .take(40)
+        .enumerate()
+        {
+            ekf.update(&Measurement {
+                time_us: k as u64,
+                euler_rad: *a,
+                rates_rad_s: [a[1], 1e9, -1e9],
+            });
+            ekf.predict([1.0, 5.0, 0.0, 2.5], 0.1);
+            assert!(ekf.estimate().unwrap().is_finite());
+        }
+    }
+}

@@ -1,0 +1,523 @@
+//! The comparison matrix behind `tern compare`: estimators × controllers × noise families
+//! × scenarios over N seeds, split into shards for batch engines and merged back.
+//!
+//! A *unit* is one flight: one cell of the matrix and one seed. Units are numbered in a
+//! fixed order (scenario, noise, estimator, controller, seed), and shard `K/N` flies the
+//! units whose number is `K mod N`, so any batch engine that hands out indices (a
+//! Kubernetes Indexed Job's `JOB_COMPLETION_INDEX`, a Slurm array's task id) can split a
+//! sweep without coordination; [`merge`] checks that every unit came back exactly once.
+
+use crate::metrics::RunMetrics;
+use crate::run::{ideal, run};
+use crate::Scenario;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+use tern_autopilot::EstimatorKind;
+use tern_control::ControllerKind;
+use tern_model::{FieldError, NoiseFamily};
+
+/// Version of the shard file format.
+pub const SHARD_VERSION: u32 = 1;
+
+/// What to fly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Matrix {
+    /// Scenario names (as in their files), in order.
+    pub scenarios: Vec<String>,
+    /// External sensor-noise families (same variance as the scenario's).
+    pub noise: Vec<NoiseFamily>,
+    /// Observers.
+    pub estimators: Vec<EstimatorKind>,
+    /// Attitude laws.
+    pub controllers: Vec<ControllerKind>,
+    /// First seed.
+    pub seed: u64,
+    /// Seeds per cell.
+    pub seeds: u32,
+    /// Whether the observers' noise models are matched to each cell's noise.
+    pub matched: bool,
+}
+
+/// One cell of the matrix.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Cell {
+    /// Scenario name.
+    pub scenario: String,
+    /// Noise family.
+    pub noise: NoiseFamily,
+    /// Observer.
+    pub estimator: EstimatorKind,
+    /// Attitude law.
+    pub controller: ControllerKind,
+}
+
+/// One flight's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnitResult {
+    /// Its number in the matrix's order.
+    pub index: u64,
+    /// Its cell.
+    pub cell: Cell,
+    /// Its seed.
+    pub seed: u64,
+    /// What it measured.
+    pub metrics: RunMetrics,
+}
+
+/// What a shard writes and [`merge`] reads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardFile {
+    /// [`SHARD_VERSION`].
+    pub version: u32,
+    /// The whole sweep this shard belongs to.
+    pub matrix: Matrix,
+    /// `[K, N]`: this is shard K of N (K from 0).
+    pub shard: [u32; 2],
+    /// Its flights.
+    pub units: Vec<UnitResult>,
+}
+
+/// A mean over seeds with its 95 % confidence interval (Student t).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Interval {
+    /// Mean.
+    pub mean: f64,
+    /// Half width of the 95 % interval (0 for one seed).
+    pub half_width: f64,
+}
+
+/// One cell's summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellSummary {
+    /// The cell.
+    pub cell: Cell,
+    /// Seeds flown.
+    pub seeds: u32,
+    /// RMS estimate error over the three axes, rad.
+    pub estimate_rms_rad: Interval,
+    /// RMS tracking error (against the designed, noise-free FL+LQR response) over the
+    /// three axes, rad.
+    pub tracking_rms_rad: Interval,
+    /// Mean RMS estimate error per axis (roll, pitch, yaw), rad.
+    pub estimate_rms_axes_rad: [f64; 3],
+    /// Mean RMS tracking error per axis, rad.
+    pub tracking_rms_axes_rad: [f64; 3],
+}
+
+impl Matrix {
+    /// Every cell, in the matrix's order.
+    pub fn cells(&self) -> Vec<Cell> {
+        let mut out = Vec::new();
+        for s in &self.scenarios {
+            for &noise in &self.noise {
+                for &estimator in &self.estimators {
+                    for &controller in &self.controllers {
+                        out.push(Cell {
+                            scenario: s.clone(),
+                            noise,
+                            estimator,
+                            controller,
+                        });
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Number of flights in the whole sweep.
+    pub fn unit_count(&self) -> u64 {
+        self.cells().len() as u64 * u64::from(self.seeds)
+    }
+}
+
+/// Parses `K/N` (K from 0, K < N).
+pub fn parse_shard(s: &str) -> Result<[u32; 2], String> {
+    let (k, n) = s
+        .split_once('/')
+        .ok_or_else(|| format!("shard {s:?}: expected K/N, e.g. 0/4"))?;
+    let k: u32 = k
+        .trim()
+        .parse()
+        .map_err(|_| format!("shard {s:?}: K is not a number"))?;
+    let n: u32 = n
+        .trim()
+        .parse()
+        .map_err(|_| format!("shard {s:?}: N is not a number"))?;
+    if n == 0 || k >= n {
+        return Err(format!("shard {s:?}: need 0 <= K < N"));
+    }
+    Ok([k, n])
+}
+
+/// The scenario of one cell: the noise family swapped in, the observer and the law set,
+/// and the observers matched to the noise if the matrix says so.
+pub fn cell_scenario(base: &Scenario, cell: &Cell, matched: bool) -> Scenario {
+    let mut s = base.with_noise_family(cell.noise);
+    s.autopilot.estimator = cell.estimator;
+    s.autopilot.controller = cell.controller;
+    if matched {
+        s.match_observers_to_noise();
+    }
+    s
+}
+
+/// Flies shard `shard` of `matrix` (`scenarios[i]` is the loaded scenario named
+/// `matrix.scenarios[i]`), in parallel on all cores; `tick` is called once per flight.
+pub fn run_shard(
+    matrix: &Matrix,
+    scenarios: &[Scenario],
+    shard: [u32; 2],
+    tick: &(dyn Fn() + Sync),
+) -> Result<ShardFile, FieldError> {
+    let cells = matrix.cells();
+    let [k, n] = shard;
+    let mut todo = Vec::new();
+    for (ci, cell) in cells.iter().enumerate() {
+        for j in 0..u64::from(matrix.seeds) {
+            let index = ci as u64 * u64::from(matrix.seeds) + j;
+            if index % u64::from(n) == u64::from(k) {
+                todo.push((index, cell, matrix.seed + j));
+            }
+        }
+    }
+    let base = |name: &str| {
+        scenarios
+            .iter()
+            .find(|s| s.name == name)
+            .ok_or_else(|| FieldError::new("scenarios", format!("no scenario named {name}")))
+    };
+    // The ideal response depends on the scenario only (noise-free, FL+LQR, no filter).
+    let ideals = scenarios
+        .iter()
+        .map(|s| run(&ideal(s), matrix.seed, false).map(|r| (s.name.clone(), r)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let units = todo
+        .par_iter()
+        .map(|(index, cell, seed)| {
+            let scn = cell_scenario(base(&cell.scenario)?, cell, matrix.matched);
+            let rec = run(&scn, *seed, false)?;
+            let ideal = &ideals
+                .iter()
+                .find(|(name, _)| *name == cell.scenario)
+                .ok_or_else(|| FieldError::new("scenarios", "no ideal run"))?
+                .1;
+            tick();
+            Ok(UnitResult {
+                index: *index,
+                cell: (*cell).clone(),
+                seed: *seed,
+                metrics: RunMetrics::compute(&rec, ideal),
+            })
+        })
+        .collect::<Result<Vec<_>, FieldError>>()?;
+    Ok(ShardFile {
+        version: SHARD_VERSION,
+        matrix: matrix.clone(),
+        shard,
+        units,
+    })
+}
+
+/// Joins shards of one sweep: they must share the matrix, and together hold every unit
+/// exactly once.
+pub fn merge(shards: &[ShardFile]) -> Result<(Matrix, Vec<UnitResult>), String> {
+    let first = shards.first().ok_or("no shard files")?;
+    for s in shards {
+        if s.version != SHARD_VERSION {
+            return Err(format!(
+                "shard {}/{}: format version {} (this tern reads {SHARD_VERSION})",
+                s.shard[0], s.shard[1], s.version
+            ));
+        }
+        if s.matrix != first.matrix {
+            return Err(format!(
+                "shard {}/{} belongs to another sweep (its matrix differs)",
+                s.shard[0], s.shard[1]
+            ));
+        }
+    }
+    let total = first.matrix.unit_count();
+    let mut seen = vec![false; total as usize];
+    let mut units = Vec::with_capacity(total as usize);
+    for s in shards {
+        for u in &s.units {
+            let slot = seen
+                .get_mut(u.index as usize)
+                .ok_or_else(|| format!("unit {} is outside the sweep", u.index))?;
+            if *slot {
+                return Err(format!(
+                    "unit {} appears twice (a shard given twice?)",
+                    u.index
+                ));
+            }
+            *slot = true;
+            units.push(u.clone());
+        }
+    }
+    if let Some(missing) = seen.iter().position(|s| !s) {
+        let have: Vec<String> = shards
+            .iter()
+            .map(|s| format!("{}/{}", s.shard[0], s.shard[1]))
+            .collect();
+        return Err(format!(
+            "unit {missing} is missing: {} of {total} flights in shards {} (a shard is absent?)",
+            units.len(),
+            have.join(", ")
+        ));
+    }
+    units.sort_by_key(|u| u.index);
+    Ok((first.matrix.clone(), units))
+}
+
+/// The 97.5 % point of Student's t with `dof` degrees of freedom.
+pub fn t975(dof: u32) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match dof {
+        0 => f64::INFINITY,
+        1..=30 => T[dof as usize - 1],
+        // Cornish-Fisher to second order: within 1e-3 beyond 30.
+        d => {
+            let z = 1.959964;
+            let d = f64::from(d);
+            z + (z * z * z + z) / (4.0 * d)
+                + (5.0 * z.powi(5) + 16.0 * z.powi(3) + 3.0 * z) / (96.0 * d * d)
+        }
+    }
+}
+
+/// Mean and 95 % half width of `v`.
+pub fn interval(v: &[f64]) -> Interval {
+    let n = v.len();
+    if n == 0 {
+        return Interval {
+            mean: f64::NAN,
+            half_width: f64::NAN,
+        };
+    }
+    let mean = v.iter().sum::<f64>() / n as f64;
+    if n == 1 {
+        return Interval {
+            mean,
+            half_width: 0.0,
+        };
+    }
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    Interval {
+        mean,
+        half_width: t975(n as u32 - 1) * (var / n as f64).sqrt(),
+    }
+}
+
+fn pooled(rms: [f64; 3]) -> f64 {
+    (rms.iter().map(|r| r * r).sum::<f64>() / 3.0).sqrt()
+}
+
+/// One summary per cell, in the matrix's order.
+pub fn summarize(matrix: &Matrix, units: &[UnitResult]) -> Vec<CellSummary> {
+    matrix
+        .cells()
+        .into_iter()
+        .map(|cell| {
+            let mine: Vec<&UnitResult> = units.iter().filter(|u| u.cell == cell).collect();
+            let est: Vec<f64> = mine
+                .iter()
+                .map(|u| pooled(u.metrics.estimate.rms_rad))
+                .collect();
+            let trk: Vec<f64> = mine
+                .iter()
+                .map(|u| pooled(u.metrics.tracking.rms_rad))
+                .collect();
+            let axes = |f: fn(&RunMetrics) -> [f64; 3]| -> [f64; 3] {
+                let n = mine.len().max(1) as f64;
+                std::array::from_fn(|i| mine.iter().map(|u| f(&u.metrics)[i]).sum::<f64>() / n)
+            };
+            CellSummary {
+                seeds: mine.len() as u32,
+                estimate_rms_rad: interval(&est),
+                tracking_rms_rad: interval(&trk),
+                estimate_rms_axes_rad: axes(|m| m.estimate.rms_rad),
+                tracking_rms_axes_rad: axes(|m| m.tracking.rms_rad),
+                cell,
+            }
+        })
+        .collect()
+}
+
+fn family_name(f: NoiseFamily) -> &'static str {
+    match f {
+        NoiseFamily::Gaussian => "gaussian",
+        NoiseFamily::StudentT => "student_t",
+        NoiseFamily::Uniform => "uniform",
+        NoiseFamily::Outliers => "outliers",
+    }
+}
+
+/// Parses a noise-family name as the scenario files spell it.
+pub fn parse_family(s: &str) -> Result<NoiseFamily, String> {
+    match s {
+        "gaussian" => Ok(NoiseFamily::Gaussian),
+        "student_t" | "student-t" => Ok(NoiseFamily::StudentT),
+        "uniform" => Ok(NoiseFamily::Uniform),
+        "outliers" => Ok(NoiseFamily::Outliers),
+        _ => Err(format!(
+            "unknown noise family {s:?} (gaussian, student_t, uniform, outliers)"
+        )),
+    }
+}
+
+/// The comparison as a Markdown table (mean ± 95 % half width, mrad).
+pub fn markdown(matrix: &Matrix, rows: &[CellSummary]) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "RMS error over roll, pitch and yaw, mrad: mean ± 95 % interval over {} seeds ({}..{}){}.\n",
+        matrix.seeds,
+        matrix.seed,
+        matrix.seed + u64::from(matrix.seeds) - 1,
+        if matrix.matched {
+            "; observers matched to the noise"
+        } else {
+            ""
+        }
+    );
+    let _ = writeln!(
+        out,
+        "| scenario | noise | estimator | controller | estimate error | tracking error |"
+    );
+    let _ = writeln!(out, "| --- | --- | --- | --- | ---: | ---: |");
+    for r in rows {
+        let f = |i: &Interval| format!("{:.2} ± {:.2}", i.mean * 1e3, i.half_width * 1e3);
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} |",
+            r.cell.scenario,
+            family_name(r.cell.noise),
+            r.cell.estimator.as_str(),
+            r.cell.controller.as_str(),
+            f(&r.estimate_rms_rad),
+            f(&r.tracking_rms_rad)
+        );
+    }
+    out
+}
+
+/// The comparison as CSV (rad), one row per cell.
+pub fn csv(rows: &[CellSummary]) -> String {
+    let mut out = String::from(
+        "scenario,noise,estimator,controller,seeds,estimate_rms_rad,estimate_ci95_rad,tracking_rms_rad,tracking_ci95_rad,estimate_rms_roll_rad,estimate_rms_pitch_rad,estimate_rms_yaw_rad,tracking_rms_roll_rad,tracking_rms_pitch_rad,tracking_rms_yaw_rad\n",
+    );
+    for r in rows {
+        let e = r.estimate_rms_axes_rad;
+        let t = r.tracking_rms_axes_rad;
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.cell.scenario,
+            family_name(r.cell.noise),
+            r.cell.estimator.as_str(),
+            r.cell.controller.as_str(),
+            r.seeds,
+            r.estimate_rms_rad.mean,
+            r.estimate_rms_rad.half_width,
+            r.tracking_rms_rad.mean,
+            r.tracking_rms_rad.half_width,
+            e[0],
+            e[1],
+            e[2],
+            t[0],
+            t[1],
+            t[2]
+        );
+    }
+    out
+}
+
+/// The comparison as one JSON document.
+pub fn json(matrix: &Matrix, rows: &[CellSummary]) -> serde_json::Value {
+    serde_json::json!({ "matrix": matrix, "cells": rows })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn matrix() -> Matrix {
+        Matrix {
+            scenarios: vec!["a".into(), "b".into()],
+            noise: vec![NoiseFamily::Gaussian, NoiseFamily::Outliers],
+            estimators: vec![EstimatorKind::Pf, EstimatorKind::Ekf],
+            controllers: vec![ControllerKind::FlLqr],
+            seed: 3,
+            seeds: 5,
+            matched: false,
+        }
+    }
+
+    fn fake_shard(m: &Matrix, k: u32, n: u32) -> ShardFile {
+        let mut units = Vec::new();
+        for (ci, cell) in m.cells().iter().enumerate() {
+            for j in 0..u64::from(m.seeds) {
+                let index = ci as u64 * u64::from(m.seeds) + j;
+                if index % u64::from(n) == u64::from(k) {
+                    units.push(UnitResult {
+                        index,
+                        cell: cell.clone(),
+                        seed: m.seed + j,
+                        metrics: RunMetrics::default(),
+                    });
+                }
+            }
+        }
+        ShardFile {
+            version: SHARD_VERSION,
+            matrix: m.clone(),
+            shard: [k, n],
+            units,
+        }
+    }
+
+    #[test]
+    fn shards_partition_the_sweep_and_merge_checks_it() {
+        let m = matrix();
+        assert_eq!(m.unit_count(), 2 * 2 * 2 * 5);
+        let shards: Vec<ShardFile> = (0..3).map(|k| fake_shard(&m, k, 3)).collect();
+        let (mm, units) = merge(&shards).unwrap();
+        assert_eq!(mm, m);
+        assert_eq!(units.len() as u64, m.unit_count());
+        assert!(units.windows(2).all(|w| w[0].index + 1 == w[1].index));
+        // A missing shard, a duplicated one, another sweep's: refused, with the reason.
+        assert!(merge(&shards[..2]).unwrap_err().contains("missing"));
+        let mut dup = shards.clone();
+        dup.push(shards[1].clone());
+        assert!(merge(&dup).unwrap_err().contains("twice"));
+        let mut other = shards.clone();
+        other[2].matrix.seeds = 6;
+        assert!(merge(&other).unwrap_err().contains("another sweep"));
+    }
+
+    #[test]
+    fn shard_syntax() {
+        assert_eq!(parse_shard("2/8").unwrap(), [2, 8]);
+        assert!(parse_shard("8/8").is_err());
+        assert!(parse_shard("1/0").is_err());
+        assert!(parse_shard("x").is_err());
+    }
+
+    #[test]
+    fn the_interval_is_the_t_interval() {
+        // n = 4, mean 2.5, s² = 5/3: half width t(3) × √(5/12) = 3.182 × 0.6455.
+        let i = interval(&[1.0, 2.0, 3.0, 4.0]);
+        assert!((i.mean - 2.5).abs() < 1e-12);
+        assert!((i.half_width - 3.182 * (5.0f64 / 12.0).sqrt()).abs() < 1e-9);
+        // Beyond the table the approximation meets the normal limit smoothly.
+        assert!((t975(30) - 2.042).abs() < 1e-3 && (t975(31) - 2.040).abs() < 1e-3);
+        assert!((t975(1000) - 1.962).abs() < 1e-3);
+        assert_eq!(interval(&[1.0]).half_width, 0.0);
+    }
+}

@@ -1,0 +1,218 @@
+//! Flight logs: a flown [`RunRecord`] as a MAVLink `.tlog`, and back.
+//!
+//! Per sensor sample the log holds what each party said at that instant: the plant's
+//! ATTITUDE (the measurement, system [`PLANT_SYSID`]) and its SIM_STATE (the ground truth,
+//! same sender, for scoring only), and the vehicle's ATTITUDE (its estimate) and
+//! ATTITUDE_TARGET (its reference), system [`VEHICLE_SYSID`]; plus the vehicle's HEARTBEAT
+//! once per second. pymavlink, `mavlogdump.py` and MAVExplorer read it like any other log,
+//! and [`record_from_tlog`] rebuilds the samples so that `tern report` scores a log exactly
+//! as `tern sim` scores a run.
+
+use mavlink::dialects::common::*;
+use mavlink::Message;
+use std::collections::BTreeMap;
+use std::path::Path;
+use tern_link::tlog::{TlogEntry, TlogWriter};
+use tern_link::{codec, convert, AUTOPILOT_COMPID, PLANT_SYSID, VEHICLE_SYSID};
+use tern_model::{Measurement, State};
+use tern_sim::{RunRecord, Sample, Scenario};
+
+fn vehicle_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+        base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+            | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+/// Writes `rec` (a flight of `scn`) as a `.tlog` at `path`, the flight starting at
+/// `start_unix_us` (µs since the Unix epoch); returns the number of frames written.
+pub fn write_tlog(
+    path: &Path,
+    scn: &Scenario,
+    rec: &RunRecord,
+    start_unix_us: u64,
+) -> Result<u64, String> {
+    let file =
+        std::fs::File::create(path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    let mut w = TlogWriter::new(std::io::BufWriter::new(file));
+    let mut seq = [0u8; 2];
+    let mut next_heartbeat_s = 0.0;
+    let io = |e: std::io::Error| format!("cannot write {}: {e}", path.display());
+    for s in &rec.samples {
+        let t_us = (s.t_s * 1e6).round() as u64;
+        let t_ms = (t_us / 1000) as u32;
+        let stamp = start_unix_us + t_us;
+        let mut put = |w: &mut TlogWriter<_>, sys: u8, msg: &MavMessage| {
+            let k = usize::from(sys == VEHICLE_SYSID);
+            let frame = codec::encode(sys, AUTOPILOT_COMPID, seq[k], msg);
+            seq[k] = seq[k].wrapping_add(1);
+            w.frame(stamp, &frame)
+        };
+        if s.t_s >= next_heartbeat_s {
+            put(&mut w, VEHICLE_SYSID, &vehicle_heartbeat()).map_err(io)?;
+            next_heartbeat_s += 1.0;
+        }
+        put(
+            &mut w,
+            PLANT_SYSID,
+            &convert::attitude_from_measurement(&s.measurement),
+        )
+        .map_err(io)?;
+        put(&mut w, PLANT_SYSID, &convert::sim_state(&s.truth)).map_err(io)?;
+        put(
+            &mut w,
+            VEHICLE_SYSID,
+            &convert::attitude(t_ms, s.estimate.euler_rad, s.estimate.rates_rad_s),
+        )
+        .map_err(io)?;
+        put(
+            &mut w,
+            VEHICLE_SYSID,
+            &convert::attitude_target(t_ms, scn.reference_at(s.t_s)),
+        )
+        .map_err(io)?;
+    }
+    w.flush().map_err(io)?;
+    Ok(w.frames())
+}
+
+/// What a log held, per sample.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LogSamples {
+    /// Samples with measurement, estimate and (if logged) truth, in time order.
+    pub record: RunRecord,
+    /// Whether every sample had its SIM_STATE (ground truth).
+    pub has_truth: bool,
+    /// Messages read, by name.
+    pub counts: BTreeMap<String, u64>,
+}
+
+/// Rebuilds the samples of a log: each plant ATTITUDE is a measurement; the plant's
+/// SIM_STATE stamped at the same instant is its truth; the vehicle's ATTITUDE with the
+/// same `time_boot_ms` is the estimate after it (a `tern sitl` log), or else the first
+/// vehicle ATTITUDE logged within 100 ms after the sample (a daemon's log, where the
+/// vehicle streams on its own clock). Samples without an estimate are left out. A ground-station recording without SIM_STATE gives samples without truth
+/// (`has_truth` false; their truth is the estimate, so only measurement-vs-estimate
+/// figures mean anything).
+pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
+    let mut counts: BTreeMap<String, u64> = BTreeMap::new();
+    let mut meas: Vec<(u64, Measurement)> = Vec::new();
+    let mut truth: BTreeMap<u64, State> = BTreeMap::new();
+    let mut est: BTreeMap<u32, State> = BTreeMap::new();
+    let mut est_by_stamp: Vec<(u64, State)> = Vec::new();
+    for e in entries {
+        *counts
+            .entry(e.message.message_name().to_string())
+            .or_default() += 1;
+        let sys = e.header.system_id;
+        match &e.message {
+            MavMessage::ATTITUDE(a) if sys == u32::from(PLANT_SYSID) => {
+                meas.push((e.time_us, convert::measurement_from_attitude(a)));
+            }
+            MavMessage::SIM_STATE(s) if sys == u32::from(PLANT_SYSID) => {
+                truth.insert(e.time_us, convert::state_from_sim_state(s));
+            }
+            MavMessage::ATTITUDE(a) if sys == u32::from(VEHICLE_SYSID) => {
+                let m = convert::measurement_from_attitude(a);
+                est.insert(a.time_boot_ms, m.as_state());
+                est_by_stamp.push((e.time_us, m.as_state()));
+            }
+            _ => {}
+        }
+    }
+    let mut has_truth = !meas.is_empty();
+    let mut samples = Vec::with_capacity(meas.len());
+    for (stamp, m) in meas {
+        let exact = est.get(&((m.time_us / 1000) as u32)).copied();
+        let after = || {
+            let i = est_by_stamp.partition_point(|(t, _)| *t < stamp);
+            est_by_stamp
+                .get(i)
+                .filter(|(t, _)| *t - stamp <= 100_000)
+                .map(|(_, s)| *s)
+        };
+        let Some(e) = exact.or_else(after) else {
+            continue;
+        };
+        let e = &e;
+        let t = match truth.get(&stamp) {
+            Some(t) => *t,
+            None => {
+                has_truth = false;
+                *e
+            }
+        };
+        samples.push(Sample {
+            t_s: m.time_us as f64 * 1e-6,
+            truth: t,
+            measurement: m,
+            estimate: *e,
+        });
+    }
+    LogSamples {
+        record: RunRecord {
+            samples,
+            rows: Vec::new(),
+        },
+        has_truth,
+        counts,
+    }
+}
+
+/// Now, µs since the Unix epoch (the shell's clock; 0 if the clock is before 1970).
+pub fn unix_now_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+/// A `.tlog` of everything a daemon sends and receives, stamped with the wall clock.
+pub struct DaemonLog {
+    w: TlogWriter<std::io::BufWriter<std::fs::File>>,
+    failed: bool,
+}
+
+impl DaemonLog {
+    /// Creates (truncates) the log at `path`.
+    pub fn create(path: &Path) -> Result<Self, String> {
+        let f = std::fs::File::create(path)
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        Ok(Self {
+            w: TlogWriter::new(std::io::BufWriter::new(f)),
+            failed: false,
+        })
+    }
+
+    /// Logs the CRC-valid frames of a datagram. A write error is reported once and
+    /// logging stops; flying never does.
+    pub fn datagram(&mut self, bytes: &[u8]) {
+        if self.failed {
+            return;
+        }
+        if let Err(e) = self.w.datagram(unix_now_us(), bytes) {
+            tracing::error!("tlog write failed, logging stops: {e}");
+            self.failed = true;
+        }
+    }
+
+    /// Flushes what is buffered.
+    pub fn flush(&mut self) {
+        if !self.failed {
+            if let Err(e) = self.w.flush() {
+                tracing::error!("tlog flush failed: {e}");
+            }
+        }
+    }
+}
+
+impl Drop for DaemonLog {
+    fn drop(&mut self) {
+        self.flush();
+    }
+}
