@@ -184,13 +184,13 @@ fn error_panel<DB: DrawingBackend>(
                 .map(|p| Circle::new(*p, 2, RGBColor(160, 160, 160).filled())),
         )
         .map_err(err)?
-        .label("measurement noise y − x")
+        .label("measurement noise (measurement − truth)")
         .legend(|(x, y)| Circle::new((x + 10, y), 3, RGBColor(160, 160, 160).filled()));
     let blue = RGBColor(31, 119, 180);
     chart
         .draw_series(LineSeries::new(est, blue.stroke_width(2)))
         .map_err(err)?
-        .label("estimate error x̂ − x")
+        .label("estimate error (estimate − truth)")
         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
     chart
         .configure_series_labels()
@@ -248,26 +248,27 @@ pub fn run_figures(
     Ok(out)
 }
 
-/// Horizontal bars with 95 % whiskers, one per cell.
+/// Horizontal bars with 95 % whiskers, one per cell, the first on top; `colors[i]`
+/// picks bar i's palette entry (one per estimator × controller, so a method keeps its
+/// color across scenarios and noise families).
 struct Bars<'a> {
     title: &'a str,
     labels: &'a [String],
     values: &'a [(f64, f64)],
+    colors: &'a [usize],
 }
 
 impl Figure for Bars<'_> {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Fallible {
-        bars(root, self.title, self.labels, self.values)
+        bars(root, self)
     }
 }
 
-fn bars<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
-    title: &str,
-    labels: &[String],
-    values: &[(f64, f64)],
-) -> Fallible {
+fn bars<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Bars) -> Fallible {
+    let (title, labels, values) = (fig.title, fig.labels, fig.values);
     let n = values.len().max(1);
+    // Row i is drawn at y = n − 1 − i, so the table's order reads top to bottom.
+    let row_y = |i: usize| (n - 1 - i) as f64;
     let x_max = values
         .iter()
         .map(|(m, h)| m + h)
@@ -287,9 +288,9 @@ fn bars<DB: DrawingBackend>(
         .disable_y_mesh()
         .y_labels(n)
         .y_label_formatter(&|y| {
-            let i = y.round();
-            if (y - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
-                labels[i as usize].clone()
+            let r = y.round();
+            if (y - r).abs() < 1e-6 && r >= 0.0 && (r as usize) < n {
+                labels.get(n - 1 - r as usize).cloned().unwrap_or_default()
             } else {
                 String::new()
             }
@@ -306,16 +307,14 @@ fn bars<DB: DrawingBackend>(
     ];
     chart
         .draw_series(values.iter().enumerate().map(|(i, (m, _))| {
-            let y = i as f64;
-            Rectangle::new(
-                [(0.0, y - 0.35), (*m, y + 0.35)],
-                palette[i % palette.len()].filled(),
-            )
+            let y = row_y(i);
+            let c = palette[fig.colors.get(i).copied().unwrap_or(0) % palette.len()];
+            Rectangle::new([(0.0, y - 0.35), (*m, y + 0.35)], c.filled())
         }))
         .map_err(err)?;
     chart
         .draw_series(values.iter().enumerate().map(|(i, (m, h))| {
-            let y = i as f64;
+            let y = row_y(i);
             PathElement::new(vec![(m - h, y), (m + h, y)], BLACK.stroke_width(2))
         }))
         .map_err(err)?;
@@ -349,15 +348,31 @@ pub fn comparison(
     let est: Vec<(f64, f64)> = rows.iter().map(|r| mrad(&r.estimate_rms_rad)).collect();
     let trk: Vec<(f64, f64)> = rows.iter().map(|r| mrad(&r.tracking_rms_rad)).collect();
     let h = (160 + 34 * rows.len()) as u32;
+    let colors: Vec<usize> = rows
+        .iter()
+        .map(|r| {
+            let e = matrix
+                .estimators
+                .iter()
+                .position(|k| *k == r.cell.estimator);
+            let c = matrix
+                .controllers
+                .iter()
+                .position(|k| *k == r.cell.controller);
+            e.unwrap_or(0) * matrix.controllers.len() + c.unwrap_or(0)
+        })
+        .collect();
     let est_fig = Bars {
-        title: "Estimate error (x̂ − x)",
+        title: "Estimate error (estimate − truth)",
         labels: &labels,
         values: &est,
+        colors: &colors,
     };
     let trk_fig = Bars {
-        title: "Tracking error (x − ideal response)",
+        title: "Tracking error (truth − ideal response)",
         labels: &labels,
         values: &trk,
+        colors: &colors,
     };
     let mut out = both(dir, "compare-estimate", (1100, h), &est_fig)?;
     out.extend(both(dir, "compare-tracking", (1100, h), &trk_fig)?);

@@ -174,3 +174,117 @@ fn tables_and_csv() {
     assert!(!lines[1].split(',').nth(7).unwrap().is_empty());
     assert!(lines[2].split(',').nth(7).unwrap().is_empty());
 }
+
+#[test]
+fn compare_shards_merge_into_the_full_sweep_and_refuse_an_incomplete_one() {
+    let dir = scratch("compare");
+    let scn = short_scenario(&dir, |t| t);
+    let scn = scn.to_str().unwrap();
+    let common = [
+        "compare",
+        "--scenario",
+        scn,
+        "--estimators",
+        "pf,ekf,ekf_gated",
+        "--controllers",
+        "fl_lqr,lqr_hover",
+        "--noise",
+        "gaussian,outliers",
+        "--matched",
+        "--seeds",
+        "3",
+    ];
+    let full = tern(
+        &[
+            &common[..],
+            &["--json", dir.join("full.json").to_str().unwrap()],
+        ]
+        .concat(),
+    );
+    assert!(
+        full.status.success(),
+        "{}",
+        String::from_utf8_lossy(&full.stderr)
+    );
+    let table = String::from_utf8(full.stdout).unwrap();
+    // 3 estimators × 2 controllers × 2 noise families, one row each.
+    assert_eq!(
+        table
+            .lines()
+            .filter(|l| l.starts_with("| paper-1 |"))
+            .count(),
+        12
+    );
+    let mut shards = Vec::new();
+    for k in 0..3 {
+        let out = dir.join(format!("shard{k}.json"));
+        let r = tern(
+            &[
+                &common[..],
+                &["--shard", &format!("{k}/3"), "--out", out.to_str().unwrap()],
+            ]
+            .concat(),
+        );
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        shards.push(out.to_str().unwrap().to_string());
+    }
+    let merged_json = dir.join("merged.json");
+    let mut args = vec!["compare", "merge"];
+    args.extend(shards.iter().map(|s| s.as_str()));
+    args.extend(["--json", merged_json.to_str().unwrap()]);
+    let merged = tern(&args);
+    assert!(
+        merged.status.success(),
+        "{}",
+        String::from_utf8_lossy(&merged.stderr)
+    );
+    // The same numbers as the unsharded run: every flight is seeded by its cell and seed.
+    assert_eq!(String::from_utf8(merged.stdout).unwrap(), table);
+    assert_eq!(
+        std::fs::read_to_string(&merged_json).unwrap(),
+        std::fs::read_to_string(dir.join("full.json")).unwrap()
+    );
+    // A shard missing: refused, exit 2, the reason named.
+    let r = tern(&["compare", "merge", &shards[0], &shards[2]]);
+    assert_eq!(r.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("missing"));
+}
+
+#[test]
+fn figures_are_written_as_png_and_svg() {
+    let dir = scratch("plot");
+    let scn = short_scenario(&dir, |t| t);
+    let figs = dir.join("figs");
+    let r = tern(&[
+        "sim",
+        "--scenario",
+        scn.to_str().unwrap(),
+        "--plot",
+        figs.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    for (name, legend) in [
+        ("paper-1-response", "ideal response"),
+        ("paper-1-error", "estimate error"),
+    ] {
+        let png = std::fs::read(figs.join(format!("{name}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{name}.png is a PNG");
+        let svg = std::fs::read_to_string(figs.join(format!("{name}.svg"))).unwrap();
+        assert!(svg.contains("<svg") && svg.contains(legend), "{name}.svg");
+    }
+    let r = tern(&[
+        "compare",
+        "--scenario",
+        scn.to_str().unwrap(),
+        "--estimators",
+        "pf,ekf",
+        "--seeds",
+        "2",
+        "--plot",
+        figs.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let svg = std::fs::read_to_string(figs.join("compare-estimate.svg")).unwrap();
+    assert!(svg.contains("ekf") && svg.contains("pf"));
+    assert!(figs.join("compare-tracking.png").exists());
+}

@@ -17,6 +17,8 @@
 //!   SYS_STATUS, AUTOPILOT_VERSION, the parameter protocol, COMMAND_LONG with a
 //!   COMMAND_ACK for every command, REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL, TIMESYNC,
 //!   STATUSTEXT, and the telemetry streams, driven by the [`tern_autopilot::Vehicle`].
+//! - [`tlog`]: MAVLink telemetry logs (`.tlog`: an 8-byte big-endian µs stamp before each
+//!   raw frame), written and read.
 
 pub mod addr;
 pub mod codec;

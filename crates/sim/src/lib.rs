@@ -13,6 +13,9 @@
 //!   for the noise (`y − x`), the estimate (`x̂ − x`) and the tracking (`x − x_ideal`);
 //! - [`monte_carlo`]: many seeds in parallel (rayon), averaged in seed order so the result
 //!   does not depend on the thread count;
+//! - [`compare`]: the matrix of estimators × controllers × noise families × scenarios over
+//!   seeds behind `tern compare`, split into shards (`K/N`) for batch engines and merged
+//!   back with a completeness check, summarised as means with 95 % intervals;
 //! - [`stepinfo`]: rise time, overshoot, settling time and steady-state error of a step;
 //! - [`report`]: the tables in the paper's layout beside the paper's numbers
 //!   ([`paper::paper_row`]), the JSON summary and the CSV time series.

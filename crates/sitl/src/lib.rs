@@ -14,6 +14,9 @@
 //!   scenario through them in lockstep as a ground station would, and scores it with the
 //!   same metrics as `tern sim`; and `tern step`, which scripts attitude steps against any
 //!   MAVLink vehicle.
+//! - [`flightlog`]: a flight as a `.tlog` (measurement, truth as SIM_STATE, estimate,
+//!   reference) and back to samples for `tern report`; the daemon's own `--tlog` of both
+//!   links.
 //!
 //! Both daemons print one line `tern-<name> ready KEY=ADDR ...` on stdout once their
 //! sockets are bound (they bind port 0 when asked), which is how the harness and the tests
