@@ -13,7 +13,7 @@ use tern_sitl::autopilot::{run, AutopilotOptions};
 #[derive(Parser)]
 #[command(name = "tern-autopilot", version)]
 struct Args {
-    /// Scenario file whose [autopilot] section (and rates) configure us; without one,
+    /// Scenario file whose `[autopilot]` section (and rates) configure us; without one,
     /// Table 8.1 and the paper's settings at 250 Hz.
     #[arg(long)]
     scenario: Option<std::path::PathBuf>,
