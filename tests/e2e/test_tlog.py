@@ -5,6 +5,7 @@ printed for that flight."""
 import json
 import math
 import os
+import struct
 import subprocess
 import sys
 import time
@@ -84,6 +85,14 @@ def test_the_daemon_logs_both_links_and_a_log_without_truth_still_reports(tmp_pa
         str(BIN / "tern-plant"), "--scenario", str(SCENARIO), "--mode", "realtime", "--forever",
         "--autopilot", f"udpout:{host}:{port}", "--bind", "udpin:127.0.0.1:0",
     ])
+    # The ground station records what it receives, as MAVProxy does (pymavlink's own
+    # setup_logfile does not log UDP links): time stamp, then the frame as received.
+    gcs_log = tmp_path / "gcs.tlog"
+    recording = open(gcs_log, "wb")
+    gcs.message_hooks.append(
+        lambda _, m: m.get_type() != "BAD_DATA"
+        and recording.write(struct.pack(">Q", int(time.time() * 1e6)) + m.get_msgbuf())
+    )
     try:
         assert recv(gcs, "HEARTBEAT", 10) is not None
         assert arm(gcs)
@@ -114,3 +123,14 @@ def test_the_daemon_logs_both_links_and_a_log_without_truth_still_reports(tmp_pa
     assert report["has_truth"] is False
     assert report["samples"] >= 15
     assert "no ground truth" in rep.stderr
+    recording.close()
+    # The ground station's own recording has no plant samples: the report judges the
+    # estimate against the reference, and finds the 10° roll step.
+    rep = subprocess.run(
+        [str(BIN / "tern"), "report", str(gcs_log), "--json"],
+        check=True, capture_output=True, text=True, timeout=60,
+    )
+    t = json.loads(rep.stdout)["reference_tracking"]
+    assert t["steps"] == 1 and t["attitudes"] > 20
+    roll = dict((axis, info) for axis, info in t["first_step"])[0]
+    assert roll["rise_time_s"] is not None and roll["rise_time_s"] < 2.0

@@ -279,14 +279,22 @@ fn report(args: ReportArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let log = tern_sitl::flightlog::record_from_tlog(&tern_link::tlog::read(&bytes));
+    let entries = tern_link::tlog::read(&bytes);
+    let log = tern_sitl::flightlog::record_from_tlog(&entries);
     if log.record.samples.is_empty() {
-        eprintln!(
-            "error: {}: no samples (a plant ATTITUDE with the vehicle's ATTITUDE of the same time) in {} messages",
-            args.file.display(),
-            log.counts.values().sum::<u64>()
-        );
-        return ExitCode::from(2);
+        // A ground station's recording: no plant samples, but the vehicle's estimate and
+        // reference, which is what a GCS can judge.
+        return match tern_sitl::flightlog::reference_tracking(&entries) {
+            Some(t) => reference_report(&args, &t),
+            None => {
+                eprintln!(
+                    "error: {}: neither plant samples nor the vehicle's ATTITUDE and ATTITUDE_TARGET in {} messages",
+                    args.file.display(),
+                    log.counts.values().sum::<u64>()
+                );
+                ExitCode::from(2)
+            }
+        };
     }
     if !log.has_truth {
         eprintln!(
@@ -355,6 +363,33 @@ fn report(args: ReportArgs) -> ExitCode {
         vec![RunMetrics::compute(&log.record, &ideal)],
     );
     print_summary(&summary, args.json)
+}
+
+fn reference_report(args: &ReportArgs, t: &tern_sitl::flightlog::ReferenceTracking) -> ExitCode {
+    eprintln!(
+        "note: {} has no plant samples (a ground station's recording?): the estimate against the reference",
+        args.file.display()
+    );
+    let text = if args.json {
+        serde_json::json!({ "reference_tracking": t }).to_string() + "\n"
+    } else {
+        let mut out = format!(
+            "{} vehicle ATTITUDE messages, {} reference steps\n  estimate - reference, RMS [rad]: {:.4} {:.4} {:.4}\n",
+            t.attitudes, t.steps, t.rms_rad[0], t.rms_rad[1], t.rms_rad[2]
+        );
+        for (axis, s) in &t.first_step {
+            out += &format!(
+                "  first step, {}: rise {} s, overshoot {:.1} %, settling {} s, steady-state error {:.2} deg\n",
+                ["roll", "pitch", "yaw"][*axis],
+                s.rise_time_s.map_or("-".into(), |v| format!("{v:.2}")),
+                s.overshoot_pct,
+                s.settling_time_s.map_or("-".into(), |v| format!("{v:.2}")),
+                s.steady_state_error
+            );
+        }
+        out
+    };
+    write_text(std::path::Path::new("-"), &text)
 }
 
 fn main() -> ExitCode {

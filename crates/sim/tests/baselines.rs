@@ -51,7 +51,10 @@ fn under_gaussian_noise_the_pf_is_within_5_percent_of_the_ekf() {
         &[ControllerKind::FlLqr],
         20,
     );
-    let (pf, ekf) = (est(&rows, EstimatorKind::Pf), est(&rows, EstimatorKind::Ekf));
+    let (pf, ekf) = (
+        est(&rows, EstimatorKind::Pf),
+        est(&rows, EstimatorKind::Ekf),
+    );
     assert!(pf <= 1.05 * ekf, "pf {pf} vs ekf {ekf}");
 }
 
@@ -59,7 +62,11 @@ fn under_gaussian_noise_the_pf_is_within_5_percent_of_the_ekf() {
 fn with_20_percent_outliers_the_pf_beats_the_gated_ekf_by_15_percent_and_the_ekf_by_far() {
     let rows = sweep(
         NoiseFamily::Outliers,
-        &[EstimatorKind::Pf, EstimatorKind::EkfGated, EstimatorKind::Ekf],
+        &[
+            EstimatorKind::Pf,
+            EstimatorKind::EkfGated,
+            EstimatorKind::Ekf,
+        ],
         &[ControllerKind::FlLqr],
         10,
     );

@@ -216,3 +216,87 @@ impl Drop for DaemonLog {
         self.flush();
     }
 }
+
+/// What a ground-station recording shows without the plant's samples: the vehicle's
+/// estimate against its own reference.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ReferenceTracking {
+    /// Vehicle ATTITUDE messages used.
+    pub attitudes: usize,
+    /// Reference changes seen (ATTITUDE_TARGET whose attitude moved by more than 0.5°).
+    pub steps: usize,
+    /// RMS of estimate − active reference per axis over the log, rad (transients included).
+    pub rms_rad: [f64; 3],
+    /// Step figures of the first reference change, per axis with a step (angles in deg).
+    pub first_step: Vec<(usize, tern_sim::stepinfo::StepInfo)>,
+}
+
+/// The estimate against the reference, from the vehicle's ATTITUDE and ATTITUDE_TARGET
+/// (both as any ground station records them); `None` if either is missing.
+pub fn reference_tracking(entries: &[TlogEntry]) -> Option<ReferenceTracking> {
+    let vehicle = u32::from(VEHICLE_SYSID);
+    let mut reference: Option<[f64; 3]> = None;
+    let mut changes: Vec<(u64, [f64; 3], [f64; 3])> = Vec::new();
+    let mut attitudes: Vec<(u64, [f64; 3], [f64; 3])> = Vec::new();
+    for e in entries.iter().filter(|e| e.header.system_id == vehicle) {
+        match &e.message {
+            MavMessage::ATTITUDE_TARGET(t) => {
+                let Ok(r) = tern_model::euler_from_wire_quat(t.q) else {
+                    continue;
+                };
+                if let Some(old) = reference {
+                    let moved = (0..3)
+                        .any(|k| tern_model::wrap_pi(r[k] - old[k]).abs() > 0.5f64.to_radians());
+                    if moved {
+                        changes.push((e.time_us, old, r));
+                    }
+                }
+                reference = Some(r);
+            }
+            MavMessage::ATTITUDE(a) => {
+                if let Some(r) = reference {
+                    attitudes.push((e.time_us, [a.roll, a.pitch, a.yaw].map(f64::from), r));
+                }
+            }
+            _ => {}
+        }
+    }
+    if attitudes.is_empty() {
+        return None;
+    }
+    let n = attitudes.len() as f64;
+    let rms_rad = std::array::from_fn(|k| {
+        (attitudes
+            .iter()
+            .map(|(_, x, r)| tern_model::wrap_pi(x[k] - r[k]).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt()
+    });
+    let mut first_step = Vec::new();
+    if let Some((t0, from, to)) = changes.first() {
+        let end = changes.get(1).map(|c| c.0).unwrap_or(u64::MAX);
+        for k in 0..3 {
+            let samples: Vec<(f64, f64)> = attitudes
+                .iter()
+                .filter(|(t, _, _)| *t >= *t0 && *t < end)
+                .map(|(t, x, _)| ((t - t0) as f64 * 1e-6, x[k].to_degrees()))
+                .collect();
+            if let Some(info) = tern_sim::stepinfo::step_info(
+                &samples,
+                from[k].to_degrees(),
+                to[k].to_degrees(),
+                0.02,
+                0.5,
+            ) {
+                first_step.push((k, info));
+            }
+        }
+    }
+    Some(ReferenceTracking {
+        attitudes: attitudes.len(),
+        steps: changes.len(),
+        rms_rad,
+        first_step,
+    })
+}
