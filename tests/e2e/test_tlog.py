@@ -98,7 +98,8 @@ def test_the_daemon_logs_both_links_and_a_log_without_truth_still_reports(tmp_pa
         assert arm(gcs)
         q = quat(math.radians(10), 0, 0)
         sent = 0
-        end = time.monotonic() + 2.0
+        # Long enough for the step to rise (the designed loop's time constant is 1 s).
+        end = time.monotonic() + 4.0
         while time.monotonic() < end:
             send_setpoint(gcs, q)
             sent += 1
@@ -109,7 +110,7 @@ def test_the_daemon_logs_both_links_and_a_log_without_truth_still_reports(tmp_pa
         gcs.close()
     c = counts(tlog)
     assert c[("HEARTBEAT", SYS)] >= 2
-    assert c[("ATTITUDE", PLANT_SYS)] >= 15  # 10 Hz samples from the plant, for 2 s and more
+    assert c[("ATTITUDE", PLANT_SYS)] >= 30  # 10 Hz samples from the plant, for 4 s and more
     assert c[("HIL_ACTUATOR_CONTROLS", SYS)] >= 250  # 250 Hz outputs to the plant
     assert c[("COMMAND_LONG", 255)] >= 1 and c[("COMMAND_ACK", SYS)] >= 1  # the arming
     assert c[("SET_ATTITUDE_TARGET", 255)] == sent
@@ -121,7 +122,7 @@ def test_the_daemon_logs_both_links_and_a_log_without_truth_still_reports(tmp_pa
     # with the estimate the vehicle streamed next.
     report = json.loads(rep.stdout)
     assert report["has_truth"] is False
-    assert report["samples"] >= 15
+    assert report["samples"] >= 30
     assert "no ground truth" in rep.stderr
     recording.close()
     # The ground station's own recording has no plant samples: the report judges the
@@ -133,4 +134,4 @@ def test_the_daemon_logs_both_links_and_a_log_without_truth_still_reports(tmp_pa
     t = json.loads(rep.stdout)["reference_tracking"]
     assert t["steps"] == 1 and t["attitudes"] > 20
     roll = dict((axis, info) for axis, info in t["first_step"])[0]
-    assert roll["rise_time_s"] is not None and roll["rise_time_s"] < 2.0
+    assert roll["rise_time_s"] is not None and roll["rise_time_s"] < 3.5, roll

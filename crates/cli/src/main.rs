@@ -9,12 +9,15 @@
 //! - `tern compare` flies a matrix of estimators × controllers × noise families ×
 //!   scenarios over many seeds on all cores (or one shard of it, for a batch engine), and
 //!   `tern compare merge` joins the shards: Markdown, JSON, CSV and bar charts;
+//! - `tern report` recomputes the tables and figures from a `.tlog`; `tern bench` measures
+//!   the speed figures (PF, `tern sim`, lockstep SITL, real-time latency, a NumPy peer);
 //! - `--plot DIR` on `tern sim` draws the chapter's Figs. 8.5-8.8 for the first seed.
 //!
 //! Exit codes: 0 success, 1 runtime failure (e.g. a CSV file that cannot be written, a
 //! daemon that does not answer), 2 bad input (command line or scenario file; nothing is
 //! printed on stdout then).
 
+mod bench;
 mod compare;
 mod plot;
 
@@ -49,6 +52,9 @@ enum Command {
     Compare(Box<compare::CompareCmd>),
     /// Recompute the tables (and figures) from a flight log (.tlog).
     Report(ReportArgs),
+    /// Measure the speed figures: PF updates/s (1 thread, all threads, NumPy peer), tern
+    /// sim and lockstep SITL real-time factors, real-time latency.
+    Bench(bench::BenchArgs),
 }
 
 #[derive(clap::Args)]
@@ -400,5 +406,6 @@ fn main() -> ExitCode {
         Command::Step(args) => tern_sitl::step::main(args),
         Command::Compare(cmd) => compare::main(*cmd),
         Command::Report(args) => report(args),
+        Command::Bench(args) => bench::main(args),
     }
 }

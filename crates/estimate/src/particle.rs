@@ -40,6 +40,10 @@ pub struct PfConfig {
     /// Divergence gate: an update whose largest angle innovation exceeds this many
     /// standard deviations of the angle likelihood counts as a miss (0 disables).
     pub gate_sigma: f64,
+    /// Threads for the propagation of large clouds (from [`PARALLEL_MIN_PARTICLES`]
+    /// particles): 1 keeps it on the caller's thread, 0 uses every core (rayon's pool).
+    /// The result is the same bit for bit either way.
+    pub threads: usize,
     /// Consecutive misses of one axis that make the filter re-initialise that axis, or
     /// consecutive ESS collapses below two particles that make it re-initialise entirely,
     /// from the median of the last few samples (robust to outliers, unlike the sample at
@@ -59,6 +63,7 @@ impl Default for PfConfig {
             shrinkage: 0.5,
             max_step_s: 0.005,
             gate_sigma: 6.0,
+            threads: 0,
             gate_count: 3,
         }
     }
@@ -115,6 +120,8 @@ pub struct ParticleFilter {
     x: [Vec<f64>; 6],
     /// Scratch copy used by resampling.
     scratch: [Vec<f64>; 6],
+    /// Per-chunk partial sums of the weighted mean (allocated once).
+    partials: Vec<[f64; 6]>,
     /// Log weights (normalised so that the largest is 0 after each update).
     log_w: Vec<f64>,
     /// Normalised weights of the last update.
@@ -151,6 +158,7 @@ impl ParticleFilter {
             rng: ChaCha8Rng::seed_from_u64(seed),
             x: std::array::from_fn(|_| vec![0.0; n]),
             scratch: std::array::from_fn(|_| vec![0.0; n]),
+            partials: vec![[0.0; 6]; n.div_ceil(PARALLEL_CHUNK)],
             log_w: vec![0.0; n],
             w: vec![1.0 / n as f64; n],
             initialized: false,
@@ -241,25 +249,54 @@ impl ParticleFilter {
     }
 
     /// Weighted mean; roll and yaw on the circle (around the previous estimate, which is
-    /// exact for clouds narrower than ±π and needs no trigonometry).
+    /// exact for clouds narrower than ±π and needs no trigonometry). Summed in fixed
+    /// chunks whose partial sums are added in order, so the result is the same bits on one
+    /// thread or many; large clouds are summed in parallel.
     fn refresh_estimate(&mut self) {
-        let center = self.estimate;
+        let (c0, c2) = (self.estimate.euler_rad[0], self.estimate.euler_rad[2]);
+        let n = self.cfg.particles;
+        let ch = PARALLEL_CHUNK;
+        let (w, x) = (&self.w, &self.x);
+        let partial = |k: usize| {
+            let r = k * ch..((k + 1) * ch).min(n);
+            weighted_sums(
+                &w[r.clone()],
+                [
+                    &x[0][r.clone()],
+                    &x[1][r.clone()],
+                    &x[2][r.clone()],
+                    &x[3][r.clone()],
+                    &x[4][r.clone()],
+                    &x[5][r],
+                ],
+                c0,
+                c2,
+            )
+        };
+        if n >= PARALLEL_MIN_PARTICLES && self.cfg.threads != 1 {
+            use rayon::prelude::*;
+            self.partials
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(k, p)| *p = partial(k));
+        } else {
+            for (k, p) in self.partials.iter_mut().enumerate() {
+                *p = partial(k);
+            }
+        }
+        self.finish_estimate(c0, c2);
+    }
+
+    /// The estimate from the chunks' partial sums, added in order.
+    fn finish_estimate(&mut self, c0: f64, c2: f64) {
         let mut acc = [0.0; 6];
-        for i in 0..self.cfg.particles {
-            let w = self.w[i];
-            acc[0] += w * wrap_pi(self.x[0][i] - center.euler_rad[0]);
-            acc[1] += w * self.x[1][i];
-            acc[2] += w * wrap_pi(self.x[2][i] - center.euler_rad[2]);
-            for k in 3..6 {
-                acc[k] += w * self.x[k][i];
+        for p in &self.partials {
+            for k in 0..6 {
+                acc[k] += p[k];
             }
         }
         let est = State::new(
-            [
-                wrap_pi(center.euler_rad[0] + acc[0]),
-                acc[1],
-                wrap_pi(center.euler_rad[2] + acc[2]),
-            ],
+            [wrap_pi(c0 + acc[0]), acc[1], wrap_pi(c2 + acc[2])],
             [acc[3], acc[4], acc[5]],
         );
         if est.is_finite() {
@@ -353,6 +390,54 @@ impl ParticleFilter {
     }
 }
 
+/// Particle counts from which propagation is split over threads (measured on the 2-core
+/// development machine: below it the fork-join costs more than it saves).
+pub const PARALLEL_MIN_PARTICLES: usize = 4096;
+/// Particles per parallel task.
+const PARALLEL_CHUNK: usize = 1024;
+
+/// `Σ w_i x_i` over one chunk, roll and yaw as offsets from `c0`, `c2` wrapped to ±π
+/// without branches, in four interleaved partial sums (so the loop vectorizes; the
+/// order is fixed, so is the result).
+fn weighted_sums(w: &[f64], x: [&[f64]; 6], c0: f64, c2: f64) -> [f64; 6] {
+    use std::f64::consts::TAU;
+    const L: usize = 4;
+    let wrap = |d: f64| d - TAU * (d * (1.0 / TAU)).round();
+    let [x0, x1, x2, x3, x4, x5] = x;
+    let n = w
+        .len()
+        .min(x0.len())
+        .min(x1.len())
+        .min(x2.len())
+        .min(x3.len())
+        .min(x4.len())
+        .min(x5.len());
+    let mut acc = [[0.0; L]; 6];
+    let body = n - n % L;
+    for i in (0..body).step_by(L) {
+        for l in 0..L {
+            let j = i + l;
+            let wi = w[j];
+            acc[0][l] += wi * wrap(x0[j] - c0);
+            acc[1][l] += wi * x1[j];
+            acc[2][l] += wi * wrap(x2[j] - c2);
+            acc[3][l] += wi * x3[j];
+            acc[4][l] += wi * x4[j];
+            acc[5][l] += wi * x5[j];
+        }
+    }
+    for j in body..n {
+        let wi = w[j];
+        acc[0][0] += wi * wrap(x0[j] - c0);
+        acc[1][0] += wi * x1[j];
+        acc[2][0] += wi * wrap(x2[j] - c2);
+        acc[3][0] += wi * x3[j];
+        acc[4][0] += wi * x4[j];
+        acc[5][0] += wi * x5[j];
+    }
+    acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]))
+}
+
 impl Observer for ParticleFilter {
     fn name(&self) -> &'static str {
         "pf"
@@ -368,21 +453,55 @@ impl Observer for ParticleFilter {
         }
         let steps = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
         let h = dt_s / steps as f64;
+        // One pass per chunk: propagate it, then its share of the weighted mean while it
+        // is in cache; chunks in parallel for large clouds. Same bits either way.
+        let dynamics = self.dynamics;
+        let (c0, c2) = (self.estimate.euler_rad[0], self.estimate.euler_rad[2]);
+        let work = |x: [&mut [f64]; 6], w: &[f64]| -> [f64; 6] {
+            let [a, b, c, d, e, f] = x;
+            dynamics.propagate_soa(
+                [&mut *a, &mut *b, &mut *c, &mut *d, &mut *e, &mut *f],
+                &torque,
+                h,
+                steps,
+            );
+            weighted_sums(w, [a, b, c, d, e, f], c0, c2)
+        };
         let [x0, x1, x2, x3, x4, x5] = &mut self.x;
-        for i in 0..self.cfg.particles {
-            let mut s = [x0[i], x1[i], x2[i], x3[i], x4[i], x5[i]];
-            for _ in 0..steps {
-                s = self.dynamics.rk4_step_array(&s, &torque, h);
+        let n = self.cfg.particles;
+        let ch = PARALLEL_CHUNK;
+        if n >= PARALLEL_MIN_PARTICLES && self.cfg.threads != 1 {
+            use rayon::prelude::*;
+            (
+                self.partials.par_iter_mut(),
+                x0.par_chunks_mut(ch),
+                x1.par_chunks_mut(ch),
+                x2.par_chunks_mut(ch),
+                x3.par_chunks_mut(ch),
+                x4.par_chunks_mut(ch),
+                x5.par_chunks_mut(ch),
+                self.w.par_chunks(ch),
+            )
+                .into_par_iter()
+                .for_each(|(p, a, b, c, d, e, f, w)| *p = work([a, b, c, d, e, f], w));
+        } else {
+            for (k, p) in self.partials.iter_mut().enumerate() {
+                let r = k * ch..((k + 1) * ch).min(n);
+                *p = work(
+                    [
+                        &mut x0[r.clone()],
+                        &mut x1[r.clone()],
+                        &mut x2[r.clone()],
+                        &mut x3[r.clone()],
+                        &mut x4[r.clone()],
+                        &mut x5[r.clone()],
+                    ],
+                    &self.w[r],
+                );
             }
-            x0[i] = s[0];
-            x1[i] = s[1];
-            x2[i] = s[2];
-            x3[i] = s[3];
-            x4[i] = s[4];
-            x5[i] = s[5];
         }
         self.since_update_s += dt_s;
-        self.refresh_estimate();
+        self.finish_estimate(c0, c2);
     }
 
     fn update(&mut self, m: &Measurement) {
@@ -679,6 +798,32 @@ mod tests {
         pf.update(&m(30, 0.0));
         assert_eq!(pf.health().reinits, 0);
         assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.05);
+    }
+
+    #[test]
+    fn threads_change_nothing_bit_for_bit() {
+        let p = VehicleParams::default();
+        let fly = |threads: usize| {
+            let cfg = PfConfig {
+                particles: PARALLEL_MIN_PARTICLES + 1500,
+                threads,
+                ..Default::default()
+            };
+            let mut pf = ParticleFilter::new(p, cfg, 9).unwrap();
+            let mut out = Vec::new();
+            for k in 0..30u64 {
+                let a = 0.01 * k as f64;
+                pf.update(&Measurement {
+                    time_us: k * 4000,
+                    euler_rad: [a, -a, 0.5 * a],
+                    rates_rad_s: [0.1, -0.1, 0.05],
+                });
+                pf.predict([1.3, 1.2, 1.25, 1.2], 0.004);
+                out.push(pf.estimate().unwrap());
+            }
+            out
+        };
+        assert_eq!(fly(1), fly(0));
     }
 
     #[test]

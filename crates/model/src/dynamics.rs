@@ -156,12 +156,228 @@ impl Dynamics {
         let k4 = self.derivative(&axpy(x, &k3, dt_s), torque_nm);
         std::array::from_fn(|i| x[i] + dt_s / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]))
     }
+
+    /// [`Dynamics::derivative`] with `sin`/`cos` of roll and pitch given.
+    #[inline(always)]
+    fn derivative_sc(&self, x: &[f64; 6], sc: [f64; 4], torque_nm: &[f64; 3]) -> [f64; 6] {
+        let [_, _, _, p, q, r] = *x;
+        let [sphi, cphi, stheta, ctheta] = sc;
+        let inv_c = 1.0 / ctheta;
+        let tan_t = stheta * inv_c;
+        let qs_rc = q * sphi + r * cphi;
+        [
+            p + qs_rc * tan_t,
+            q * cphi - r * sphi,
+            qs_rc * inv_c,
+            (self.gyro_coeff[0] * q * r + torque_nm[0] - self.kr * p) * self.inv_inertia[0],
+            (self.gyro_coeff[1] * r * p + torque_nm[1] - self.kr * q) * self.inv_inertia[1],
+            (self.gyro_coeff[2] * p * q + torque_nm[2] - self.kr * r) * self.inv_inertia[2],
+        ]
+    }
+
+    /// [`Dynamics::rk4_step_array`] with [`sin_cos_poly`] in place of the library's
+    /// `sin_cos`: the same arithmetic otherwise, branch-free, so a loop of it over
+    /// particles stored as structure of arrays vectorizes ([`Dynamics::propagate_soa`]).
+    /// Agrees with the reference step to rounding (tested to 1e-12).
+    #[inline(always)]
+    pub fn rk4_step_fast(&self, x: &[f64; 6], torque_nm: &[f64; 3], dt_s: f64) -> [f64; 6] {
+        let axpy = |a: &[f64; 6], k: &[f64; 6], h: f64| -> [f64; 6] {
+            std::array::from_fn(|i| a[i] + h * k[i])
+        };
+        let f = |y: &[f64; 6]| {
+            let (sp, cp) = sin_cos_poly(y[0]);
+            let (st, ct) = sin_cos_poly(y[1]);
+            self.derivative_sc(y, [sp, cp, st, ct], torque_nm)
+        };
+        let k1 = f(x);
+        let k2 = f(&axpy(x, &k1, 0.5 * dt_s));
+        let k3 = f(&axpy(x, &k2, 0.5 * dt_s));
+        let k4 = f(&axpy(x, &k3, dt_s));
+        std::array::from_fn(|i| x[i] + dt_s / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]))
+    }
+
+    /// `steps` RK4 steps of `dt_s` for every particle of a cloud stored as six component
+    /// slices (`x[k][i]` is component k of particle i), with the torque held. On x86-64 a
+    /// version compiled for AVX2 is picked at run time when the CPU has it (one binary runs
+    /// everywhere; no FMA contraction, so both versions give the same bits).
+    pub fn propagate_soa(&self, x: [&mut [f64]; 6], torque_nm: &[f64; 3], dt_s: f64, steps: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // The workspace denies unsafe code; this is its one exception.
+                #[allow(unsafe_code)]
+                // SAFETY: calling a function compiled for AVX2 needs a CPU with AVX2,
+                // which was checked just above.
+                unsafe {
+                    self.propagate_soa_avx2(x, torque_nm, dt_s, steps)
+                };
+                return;
+            }
+        }
+        self.propagate_soa_generic(x, torque_nm, dt_s, steps);
+    }
+
+    /// [`Dynamics::propagate_soa`] compiled for AVX2 (4 particles per instruction).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn propagate_soa_avx2(
+        &self,
+        x: [&mut [f64]; 6],
+        torque_nm: &[f64; 3],
+        dt_s: f64,
+        steps: usize,
+    ) {
+        self.propagate_soa_generic(x, torque_nm, dt_s, steps);
+    }
+
+    #[inline(always)]
+    fn propagate_soa_generic(
+        &self,
+        x: [&mut [f64]; 6],
+        torque_nm: &[f64; 3],
+        dt_s: f64,
+        steps: usize,
+    ) {
+        let [x0, x1, x2, x3, x4, x5] = x;
+        let n = x0
+            .len()
+            .min(x1.len())
+            .min(x2.len())
+            .min(x3.len())
+            .min(x4.len())
+            .min(x5.len());
+        let (x0, x1, x2) = (&mut x0[..n], &mut x1[..n], &mut x2[..n]);
+        let (x3, x4, x5) = (&mut x3[..n], &mut x4[..n], &mut x5[..n]);
+        for _ in 0..steps {
+            for i in 0..n {
+                let s = self.rk4_step_fast(
+                    &[x0[i], x1[i], x2[i], x3[i], x4[i], x5[i]],
+                    torque_nm,
+                    dt_s,
+                );
+                x0[i] = s[0];
+                x1[i] = s[1];
+                x2[i] = s[2];
+                x3[i] = s[3];
+                x4[i] = s[4];
+                x5[i] = s[5];
+            }
+        }
+    }
+}
+
+/// `sin x` and `cos x` without a library call and without branches (so that loops over
+/// many angles vectorize): Cody-Waite reduction to `|r| ≤ π/4` with a two-part `π/2`, then
+/// the Taylor series of both to `r¹⁷`/`r¹⁸` (truncation below 5e-17) and the quadrant
+/// chosen by selects. Within 1e-15 of the library's for `|x| ≤ 10π` (tested), 1e-12 at
+/// 1e4; beyond `1e6`, or NaN (a diverged particle, never an attitude), it gives `(0, 1)`:
+/// finite, so one bad particle cannot poison the weights of the rest.
+#[inline(always)]
+pub fn sin_cos_poly(x: f64) -> (f64, f64) {
+    const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
+    // π/2 split so that n × PIO2_HI is exact for |n| < 2^20.
+    const PIO2_HI: f64 = 1.570_796_326_734_125_6;
+    const PIO2_LO: f64 = 6.077_100_506_506_192e-11;
+    let n = (x * TWO_OVER_PI).round();
+    let r = (x - n * PIO2_HI) - n * PIO2_LO;
+    let z = r * r;
+    let s = r
+        * (1.0
+            + z * (-1.0 / 6.0
+                + z * (1.0 / 120.0
+                    + z * (-1.0 / 5040.0
+                        + z * (1.0 / 362_880.0
+                            + z * (-1.0 / 39_916_800.0
+                                + z * (1.0 / 6_227_020_800.0
+                                    + z * (-1.0 / 1_307_674_368_000.0))))))));
+    let c = 1.0
+        + z * (-0.5
+            + z * (1.0 / 24.0
+                + z * (-1.0 / 720.0
+                    + z * (1.0 / 40_320.0
+                        + z * (-1.0 / 3_628_800.0
+                            + z * (1.0 / 479_001_600.0
+                                + z * (-1.0 / 87_178_291_200.0
+                                    + z * (1.0 / 20_922_789_888_000.0))))))));
+    // Quadrant q = n mod 4, in floating point (vectorizes without integer conversions).
+    let q = n - 4.0 * (n * 0.25).floor();
+    let odd = q == 1.0 || q == 3.0;
+    let (s1, c1) = if odd { (c, s) } else { (s, c) };
+    let sin = if q >= 2.0 { -s1 } else { s1 };
+    let cos = if q == 1.0 || q == 2.0 { -c1 } else { c1 };
+    if x.abs() <= 1e6 {
+        (sin, cos)
+    } else {
+        (0.0, 1.0)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn the_fast_rk4_step_is_the_reference_step_to_rounding(
+            a in proptest::array::uniform3(-3.1f64..3.1),
+            w in proptest::array::uniform3(-20.0f64..20.0),
+            t in proptest::array::uniform3(-0.5f64..0.5),
+            h in 1e-4f64..0.02,
+        ) {
+            let d = Dynamics::new(&VehicleParams::default());
+            let x = [a[0], a[1].clamp(-1.5, 1.5), a[2], w[0], w[1], w[2]];
+            let r = d.rk4_step_array(&x, &t, h);
+            let f = d.rk4_step_fast(&x, &t, h);
+            for i in 0..6 {
+                prop_assert!((r[i] - f[i]).abs() <= 1e-12 * (1.0 + r[i].abs()), "{i}: {} vs {}", r[i], f[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn the_polynomial_sin_cos_is_the_librarys_to_rounding() {
+        let mut worst = 0.0f64;
+        for k in -200_000..=200_000 {
+            let x = k as f64 * 5e-5 * std::f64::consts::PI; // ±10π, every quadrant
+            let (s, c) = sin_cos_poly(x);
+            worst = worst.max((s - x.sin()).abs()).max((c - x.cos()).abs());
+        }
+        assert!(worst < 1e-15, "worst {worst}");
+        let (s, c) = sin_cos_poly(12_345.678);
+        assert!((s - 12_345.678f64.sin()).abs() < 1e-12 && (c - 12_345.678f64.cos()).abs() < 1e-12);
+        // A diverged particle stays finite.
+        assert_eq!(sin_cos_poly(1e300), (0.0, 1.0));
+        assert_eq!(sin_cos_poly(f64::NAN), (0.0, 1.0));
+    }
+
+    #[test]
+    fn the_soa_propagation_is_the_fast_step_per_particle() {
+        let d = Dynamics::new(&VehicleParams::default());
+        let n = 37; // not a multiple of any vector width
+        let mut cloud: [Vec<f64>; 6] = std::array::from_fn(|k| {
+            (0..n)
+                .map(|i| 0.01 * (i as f64) * (k as f64 + 1.0) - 0.2)
+                .collect()
+        });
+        let t = [0.02, -0.01, 0.003];
+        let expect: Vec<[f64; 6]> = (0..n)
+            .map(|i| {
+                let mut s: [f64; 6] = std::array::from_fn(|k| cloud[k][i]);
+                for _ in 0..3 {
+                    s = d.rk4_step_fast(&s, &t, 0.002);
+                }
+                s
+            })
+            .collect();
+        let [a, b, c, e, f, g] = &mut cloud;
+        d.propagate_soa([a, b, c, e, f, g], &t, 0.002, 3);
+        for (i, s) in expect.iter().enumerate() {
+            for k in 0..6 {
+                assert_eq!(cloud[k][i], s[k], "particle {i} component {k}");
+            }
+        }
+    }
 
     #[test]
     fn the_medoid_ignores_a_minority_of_outliers_and_wraps_on_the_circle() {

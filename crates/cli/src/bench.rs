@@ -1,0 +1,296 @@
+//! `tern bench`: the speed figures of issue 7, measured on this machine in one session
+//! (never asserted anywhere: machines are shared and noisy; compare ratios).
+
+use crate::write_text;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+use tern_estimate::{Observer, ParticleFilter, PfConfig};
+use tern_model::{Dynamics, Measurement, VehicleParams};
+
+/// Options of `tern bench`.
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Also run the NumPy peer (`bench/pf_numpy.py`: the same RK4 step, same N) in this
+    /// session and report Tern's ratio to it.
+    #[arg(long)]
+    peer: bool,
+    /// Python for the peer (default: `.venv/bin/python` if present, else `python3`).
+    #[arg(long)]
+    python: Option<PathBuf>,
+    /// Seconds per particle-filter measurement.
+    #[arg(long, default_value_t = 1.0)]
+    seconds: f64,
+    /// Skip the SITL figures (lockstep through the daemons, real-time latency).
+    #[arg(long)]
+    no_sitl: bool,
+    /// Scenario of the `tern sim` and SITL figures.
+    #[arg(long, default_value = "sitl/scenarios/paper-1.toml")]
+    scenario: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Serialize)]
+struct PfFigure {
+    particles: usize,
+    single_thread_updates_per_s: f64,
+    all_threads_updates_per_s: f64,
+    threads: usize,
+    numpy_updates_per_s: Option<f64>,
+}
+
+#[derive(Serialize)]
+struct Report {
+    pf: Vec<PfFigure>,
+    rk4_reference_updates_per_s: f64,
+    rk4_fast_updates_per_s: f64,
+    sim_realtime_factor: f64,
+    sim_particles: usize,
+    lockstep: Vec<tern_sitl::bench::LockstepFigure>,
+    realtime_latency: Option<tern_sitl::bench::LatencyFigure>,
+    numpy: Option<String>,
+}
+
+/// Particle-updates per second of the PF's propagation (one 4 ms RK4 step per call).
+fn pf_rate(n: usize, threads: usize, seconds: f64) -> f64 {
+    let cfg = PfConfig {
+        particles: n,
+        threads,
+        ..Default::default()
+    };
+    let Ok(mut pf) = ParticleFilter::new(VehicleParams::default(), cfg, 1) else {
+        return f64::NAN;
+    };
+    pf.update(&Measurement {
+        time_us: 0,
+        euler_rad: [0.1, -0.2, 0.3],
+        rates_rad_s: [0.0; 3],
+    });
+    let forces = [1.3, 1.2, 1.25, 1.2];
+    pf.predict(forces, 0.004); // warm-up (and the thread pool's start)
+    let (mut calls, t0) = (0u64, Instant::now());
+    while t0.elapsed().as_secs_f64() < seconds || calls < 3 {
+        pf.predict(std::hint::black_box(forces), 0.004);
+        calls += 1;
+    }
+    (n as u64 * calls) as f64 / t0.elapsed().as_secs_f64()
+}
+
+/// Particle-updates per second of the RK4 propagation of an SoA cloud of 10000 on one
+/// thread: the reference step (the library's `sin_cos`, particle by particle) or the
+/// vectorized one ([`Dynamics::propagate_soa`]).
+fn kernel_rate(fast: bool, seconds: f64) -> f64 {
+    let d = Dynamics::new(&VehicleParams::default());
+    let n = 10_000;
+    let mut x: [Vec<f64>; 6] = std::array::from_fn(|k| {
+        (0..n)
+            .map(|i| 0.1 * k as f64 - 0.2 + i as f64 * 1e-5)
+            .collect()
+    });
+    let t = [0.01, -0.02, 0.001];
+    let (mut rounds, t0) = (0u64, Instant::now());
+    while t0.elapsed().as_secs_f64() < seconds || rounds < 3 {
+        let [a, b, c, e, f, g] = &mut x;
+        if fast {
+            d.propagate_soa([a, b, c, e, f, g], &t, 0.004, 1);
+        } else {
+            for i in 0..n {
+                let s = d.rk4_step_array(&[a[i], b[i], c[i], e[i], f[i], g[i]], &t, 0.004);
+                (a[i], b[i], c[i], e[i], f[i], g[i]) = (s[0], s[1], s[2], s[3], s[4], s[5]);
+            }
+        }
+        rounds += 1;
+    }
+    std::hint::black_box(&x);
+    (n as u64 * rounds) as f64 / t0.elapsed().as_secs_f64()
+}
+
+fn numpy_peer(
+    python: &std::path::Path,
+    sizes: &[usize],
+    seconds: f64,
+) -> Result<(String, Vec<f64>), String> {
+    let script = PathBuf::from("bench/pf_numpy.py");
+    let mut cmd = std::process::Command::new(python);
+    cmd.arg(&script)
+        .arg("--min-seconds")
+        .arg(seconds.to_string())
+        .arg("--particles");
+    for n in sizes {
+        cmd.arg(n.to_string());
+    }
+    let out = cmd
+        .output()
+        .map_err(|e| format!("cannot run {} {}: {e}", python.display(), script.display()))?;
+    if !out.status.success() {
+        return Err(format!(
+            "the NumPy peer failed (is numpy installed? `pip install -r tests/requirements.txt`): {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        ));
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).map_err(|e| format!("peer output: {e}"))?;
+    let version = v["numpy"].as_str().unwrap_or("?").to_string();
+    let rates = v["results"]
+        .as_array()
+        .ok_or("peer output: no results")?
+        .iter()
+        .map(|r| r["updates_per_s"].as_f64().unwrap_or(f64::NAN))
+        .collect();
+    Ok((version, rates))
+}
+
+/// Runs `tern bench`.
+pub fn main(a: BenchArgs) -> ExitCode {
+    let sizes = [100usize, 1000, 10_000, 100_000];
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut pf: Vec<PfFigure> = sizes
+        .iter()
+        .map(|&n| PfFigure {
+            particles: n,
+            single_thread_updates_per_s: pf_rate(n, 1, a.seconds),
+            all_threads_updates_per_s: pf_rate(n, 0, a.seconds),
+            threads,
+            numpy_updates_per_s: None,
+        })
+        .collect();
+    let mut numpy = None;
+    if a.peer {
+        let python = a.python.clone().unwrap_or_else(|| {
+            let venv = PathBuf::from(".venv/bin/python");
+            if venv.exists() {
+                venv
+            } else {
+                PathBuf::from("python3")
+            }
+        });
+        match numpy_peer(&python, &sizes, a.seconds) {
+            Ok((version, rates)) => {
+                for (f, r) in pf.iter_mut().zip(rates) {
+                    f.numpy_updates_per_s = Some(r);
+                }
+                numpy = Some(version);
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(1);
+            }
+        }
+    }
+    let (rk4_reference_updates_per_s, rk4_fast_updates_per_s) =
+        (kernel_rate(false, a.seconds), kernel_rate(true, a.seconds));
+    let scn = match tern_sim::Scenario::load(&a.scenario) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let t0 = Instant::now();
+    if let Err(e) = tern_sim::run(&scn, scn.seed, false) {
+        eprintln!("error: {e}");
+        return ExitCode::from(1);
+    }
+    let sim_realtime_factor = scn.duration_s / t0.elapsed().as_secs_f64();
+    let (mut lockstep, mut realtime_latency) = (Vec::new(), None);
+    if !a.no_sitl {
+        let rt = match tern_sitl::runtime() {
+            Ok(rt) => rt,
+            Err(code) => return code,
+        };
+        let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
+        let r: Result<(), String> = rt.block_on(async {
+            for n in [1000usize, 100] {
+                lockstep.push(tern_sitl::bench::lockstep(&daemons, &a.scenario, n, 2).await?);
+            }
+            realtime_latency = Some(tern_sitl::bench::realtime_latency(&daemons, 1000).await?);
+            Ok(())
+        });
+        if let Err(e) = r {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    }
+    let report = Report {
+        pf,
+        rk4_reference_updates_per_s,
+        rk4_fast_updates_per_s,
+        sim_realtime_factor,
+        sim_particles: scn.autopilot.pf.particles,
+        lockstep,
+        realtime_latency,
+        numpy,
+    };
+    let text = if a.json {
+        serde_json::to_string(&report).unwrap_or_default() + "\n"
+    } else {
+        text(&report)
+    };
+    write_text(std::path::Path::new("-"), &text)
+}
+
+fn text(r: &Report) -> String {
+    use std::fmt::Write as _;
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "Particle filter, one RK4 step of 4 ms per particle (particle-updates/s):"
+    );
+    let _ = writeln!(
+        o,
+        "  {:>8} {:>12} {:>14} {:>8} {:>12} {:>10}",
+        "N", "1 thread", "all threads", "(x)", "NumPy", "Tern/NumPy"
+    );
+    for f in &r.pf {
+        let np = f.numpy_updates_per_s;
+        let _ = writeln!(
+            o,
+            "  {:>8} {:>12.3e} {:>14.3e} {:>8.2} {:>12} {:>10}",
+            f.particles,
+            f.single_thread_updates_per_s,
+            f.all_threads_updates_per_s,
+            f.all_threads_updates_per_s / f.single_thread_updates_per_s,
+            np.map_or("-".into(), |v| format!("{v:.3e}")),
+            np.map_or("-".into(), |v| format!(
+                "{:.1}",
+                f.single_thread_updates_per_s / v
+            )),
+        );
+    }
+    let _ = writeln!(
+        o,
+        "  ({} threads; NumPy {})",
+        r.pf.first().map_or(1, |f| f.threads),
+        r.numpy.as_deref().unwrap_or("not run: --peer")
+    );
+    let _ = writeln!(
+        o,
+        "RK4 propagation at N = 10000, one thread: reference (libm sin_cos) {:.3e}/s, vectorized {:.3e}/s ({:.2}x)",
+        r.rk4_reference_updates_per_s,
+        r.rk4_fast_updates_per_s,
+        r.rk4_fast_updates_per_s / r.rk4_reference_updates_per_s
+    );
+    let _ = writeln!(
+        o,
+        "tern sim (N = {}): {:.1}x real time",
+        r.sim_particles, r.sim_realtime_factor
+    );
+    for l in &r.lockstep {
+        let _ = writeln!(
+            o,
+            "lockstep SITL over UDP (N = {}): {:.1}x real time (best {:.3} s wall for {} s)",
+            l.particles, l.realtime_factor, l.wall_s, l.sim_s
+        );
+    }
+    if let Some(l) = &r.realtime_latency {
+        let _ = writeln!(
+            o,
+            "real-time ATTITUDE -> actuator on loopback ({} samples): p50 {:.0} µs, p99 {:.0} µs",
+            l.samples, l.p50_us, l.p99_us
+        );
+    }
+    o
+}

@@ -1,0 +1,173 @@
+//! SITL speed measurements, shared by `cargo bench -p tern-sitl --bench sitl` and
+//! `tern bench`: measured, never asserted.
+//!
+//! - [`lockstep`]: a scenario flown through the two real daemons over loopback UDP in
+//!   lockstep; simulated seconds per wall second (best of a few flights).
+//! - [`realtime_latency`]: ATTITUDE → HIL_ACTUATOR_CONTROLS round trip on loopback against
+//!   the real `tern-autopilot` in real time; outputs are stamped in the plant's clock, so the
+//!   answer to a sample is the first one stamped at or after it.
+
+use crate::args::ScenarioArgs;
+use crate::orchestrate::{fly, ready_field, Daemons, GcsClient};
+use serde::Serialize;
+use std::net::SocketAddr;
+use std::path::Path;
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+use tern_link::codec::{self, Frame};
+use tern_link::{convert, MavMessage};
+use tern_model::Measurement;
+use tokio::io::{AsyncBufReadExt, BufReader};
+use tokio::net::UdpSocket;
+
+/// A lockstep speed figure.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LockstepFigure {
+    /// Particle count.
+    pub particles: usize,
+    /// Simulated seconds per wall second (best flight).
+    pub realtime_factor: f64,
+    /// Wall time of the best flight, s.
+    pub wall_s: f64,
+    /// Simulated time of a flight, s.
+    pub sim_s: f64,
+}
+
+/// Flies `scenario` with `particles` particles `tries` times through the daemons.
+pub async fn lockstep(
+    daemons: &Daemons,
+    scenario: &Path,
+    particles: usize,
+    tries: u32,
+) -> Result<LockstepFigure, String> {
+    let a = ScenarioArgs {
+        scenario: scenario.to_path_buf(),
+        seed: None,
+        sensor_hz: None,
+        estimator: None,
+        controller: None,
+        particles: Some(particles),
+        matched: false,
+    };
+    let scn = a.load().map_err(|e| e.to_string())?;
+    let mut best = f64::INFINITY;
+    for _ in 0..tries.max(1) {
+        let f = fly(daemons, &a, &scn, 1).await?;
+        best = best.min(f.wall_s);
+    }
+    Ok(LockstepFigure {
+        particles,
+        realtime_factor: scn.duration_s / best,
+        wall_s: best,
+        sim_s: scn.duration_s,
+    })
+}
+
+/// A latency figure.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct LatencyFigure {
+    /// Round trips measured.
+    pub samples: usize,
+    /// Median, µs.
+    pub p50_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+}
+
+/// Sends `samples` ATTITUDE samples at 50 Hz of wall time to a real-time autopilot (the
+/// PF at its default N = 1000), armed after the first 50, and times each answer; the
+/// first 200 are warm-up.
+pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<LatencyFigure, String> {
+    let mut child = tokio::process::Command::new(&daemons.autopilot)
+        .args([
+            "--mode",
+            "realtime",
+            "--plant",
+            "udpin:127.0.0.1:0",
+            "--gcs",
+            "udpin:127.0.0.1:0",
+        ])
+        .args(["--gcs-peer", "udpout:127.0.0.1:9"])
+        .stdout(Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .map_err(|e| format!("cannot start {}: {e}", daemons.autopilot.display()))?;
+    let stdout = child.stdout.take().ok_or("no stdout")?;
+    let mut lines = BufReader::new(stdout).lines();
+    let ready = tokio::time::timeout(Duration::from_secs(10), lines.next_line())
+        .await
+        .map_err(|_| "the autopilot did not report ready")?
+        .map_err(|e| e.to_string())?
+        .ok_or("the autopilot exited")?;
+    let plant_addr: SocketAddr = ready_field(&ready, "plant").ok_or("no plant address")?;
+    let gcs_addr: SocketAddr = ready_field(&ready, "gcs").ok_or("no gcs address")?;
+    let plant = UdpSocket::bind("127.0.0.1:0")
+        .await
+        .map_err(|e| e.to_string())?;
+    let gcs_sock = UdpSocket::bind("127.0.0.1:0")
+        .await
+        .map_err(|e| e.to_string())?;
+    let mut gcs = GcsClient::new(gcs_sock, gcs_addr).await;
+    let mut buf = vec![0u8; 2048];
+    let mut times = Vec::new();
+    let start = Instant::now();
+    for k in 0..samples.max(250) {
+        if k == 50 {
+            // Force-arm once the filter has started, so the answers are real control.
+            let arm = MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+                param1: 1.0,
+                param2: 21196.0,
+                command: mavlink::dialects::common::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                target_system: 1,
+                target_component: 1,
+                ..Default::default()
+            });
+            gcs.request(
+                &[arm],
+                mavlink::dialects::common::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            )
+            .await?;
+        }
+        let t_us = (k + 1) * 20_000;
+        let m = Measurement {
+            time_us: t_us,
+            euler_rad: [0.1, -0.05, 0.2],
+            rates_rad_s: [0.0; 3],
+        };
+        let d = codec::encode(250, 1, k as u8, &convert::attitude_from_measurement(&m));
+        let sent = Instant::now();
+        plant
+            .send_to(&d, plant_addr)
+            .await
+            .map_err(|e| e.to_string())?;
+        let deadline = tokio::time::Instant::now() + Duration::from_millis(100);
+        'wait: while let Ok(Ok((n, _))) =
+            tokio::time::timeout_at(deadline, plant.recv_from(&mut buf)).await
+        {
+            for f in codec::decode(&buf[..n]).frames {
+                if let Frame::Message(_, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
+                    if h.time_usec >= t_us {
+                        if k >= 200 {
+                            times.push(sent.elapsed().as_secs_f64() * 1e6);
+                        }
+                        break 'wait;
+                    }
+                }
+            }
+        }
+        // Pace the samples at 50 Hz of wall time.
+        let next = start + Duration::from_micros(t_us);
+        tokio::time::sleep_until(tokio::time::Instant::from_std(next)).await;
+    }
+    let _ = child.kill().await;
+    if times.is_empty() {
+        return Err("no answers".into());
+    }
+    times.sort_by(f64::total_cmp);
+    let pct = |p: f64| times[((times.len() as f64 - 1.0) * p).round() as usize];
+    Ok(LatencyFigure {
+        samples: times.len(),
+        p50_us: pct(0.5),
+        p99_us: pct(0.99),
+    })
+}
