@@ -83,6 +83,36 @@ impl Series {
     }
 }
 
+/// One axis's panel: time on x (s), radians on y, with its mesh drawn.
+fn time_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    caption: &str,
+    t_max: f64,
+    (lo, hi): (f64, f64),
+) -> Result<
+    ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    String,
+> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 18))
+        .margin(8)
+        .x_label_area_size(40)
+        .y_label_area_size(52)
+        .build_cartesian_2d(0f64..t_max, lo..hi)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc("rad")
+        .draw()
+        .map_err(err)?;
+    Ok(chart)
+}
+
 fn response_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     s: &Series,
@@ -97,19 +127,7 @@ fn response_panel<DB: DrawingBackend>(
             .chain(&s.truth)
             .map(|v| v[axis]),
     );
-    let mut chart = ChartBuilder::on(area)
-        .caption(format!("{title}: {}", AXES[axis]), ("sans-serif", 18))
-        .margin(8)
-        .x_label_area_size(40)
-        .y_label_area_size(52)
-        .build_cartesian_2d(0f64..t_max, lo..hi)
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .x_desc("t [s]")
-        .y_desc("rad")
-        .draw()
-        .map_err(err)?;
+    let mut chart = time_chart(area, &format!("{title}: {}", AXES[axis]), t_max, (lo, hi))?;
     let pts = s.t.iter().zip(&s.meas).map(|(t, m)| (*t, m[axis]));
     chart
         .draw_series(pts.map(|p| Circle::new(p, 2, RGBColor(160, 160, 160).filled())))
@@ -164,19 +182,7 @@ fn error_panel<DB: DrawingBackend>(
             .map(|(t, (e, x))| (*t, tern_model::wrap_pi(e[axis] - x[axis])))
             .collect();
     let (lo, hi) = span(noise.iter().chain(&est).map(|p| p.1));
-    let mut chart = ChartBuilder::on(area)
-        .caption(format!("{title}: {}", AXES[axis]), ("sans-serif", 18))
-        .margin(8)
-        .x_label_area_size(40)
-        .y_label_area_size(52)
-        .build_cartesian_2d(0f64..t_max, lo..hi)
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .x_desc("t [s]")
-        .y_desc("rad")
-        .draw()
-        .map_err(err)?;
+    let mut chart = time_chart(area, &format!("{title}: {}", AXES[axis]), t_max, (lo, hi))?;
     chart
         .draw_series(
             noise

@@ -1,8 +1,8 @@
 //! The baseline controllers the chapter's FL+LQR is compared with: an LQR designed on the
 //! model linearized at hover, and a PX4-style cascaded PID.
 
-use crate::lqr::{LqrConfig, LqrDesign};
-use crate::riccati::{c2d_zoh, dlqr, lqr, RiccatiError};
+use crate::lqr::{design_gain, LqrConfig};
+use crate::riccati::RiccatiError;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use tern_model::{euler_to_quat, require_non_negative, wrap_pi, FieldError, State, VehicleParams};
@@ -83,17 +83,7 @@ impl HoverLqr {
                 cfg.q_rate,
             ]));
             let r = DMatrix::from_element(1, 1, cfg.r);
-            let k = match cfg.design {
-                LqrDesign::Continuous => lqr(&a, &b, &q, &r)?.0,
-                LqrDesign::Discrete => {
-                    let dt = control_period_s;
-                    if !(dt.is_finite() && dt > 0.0) {
-                        return Err(RiccatiError::NotFinite);
-                    }
-                    let (ad, bd) = c2d_zoh(&a, &b, dt);
-                    dlqr(&ad, &bd, &(q * dt), &(r * dt))?.0
-                }
-            };
+            let k = design_gain(cfg.design, &a, &b, q, r, control_period_s)?;
             *g = [k[(0, 0)], k[(0, 1)]];
         }
         Ok(Self {

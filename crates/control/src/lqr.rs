@@ -61,6 +61,29 @@ impl LqrConfig {
     }
 }
 
+/// The LQR gain of `ẋ = A x + B u` with weights `Q`, `R`: continuous (CARE), or discrete
+/// for a sampled loop of period `control_period_s` (ZOH, `Q·dt` and `R·dt` per step).
+pub(crate) fn design_gain(
+    design: LqrDesign,
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: DMatrix<f64>,
+    r: DMatrix<f64>,
+    control_period_s: f64,
+) -> Result<DMatrix<f64>, RiccatiError> {
+    Ok(match design {
+        LqrDesign::Continuous => lqr(a, b, &q, &r)?.0,
+        LqrDesign::Discrete => {
+            let dt = control_period_s;
+            if !(dt.is_finite() && dt > 0.0) {
+                return Err(RiccatiError::NotFinite);
+            }
+            let (ad, bd) = c2d_zoh(a, b, dt);
+            dlqr(&ad, &bd, &(q * dt), &(r * dt))?.0
+        }
+    })
+}
+
 /// The outer loop `v = −K (z − z_ref)` on `z = [φ, φ̇, θ, θ̇, ψ, ψ̇]` (eq. 8.55).
 #[derive(Debug, Clone, PartialEq)]
 pub struct BrunovskyLqr {
@@ -86,17 +109,7 @@ impl BrunovskyLqr {
             }
         }));
         let r = DMatrix::identity(3, 3) * cfg.r;
-        let k = match cfg.design {
-            LqrDesign::Continuous => lqr(&a, &b, &q, &r)?.0,
-            LqrDesign::Discrete => {
-                let dt = control_period_s;
-                if !(dt.is_finite() && dt > 0.0) {
-                    return Err(RiccatiError::NotFinite);
-                }
-                let (ad, bd) = c2d_zoh(&a, &b, dt);
-                dlqr(&ad, &bd, &(q * dt), &(r * dt))?.0
-            }
-        };
+        let k = design_gain(cfg.design, &a, &b, q, r, control_period_s)?;
         let gain = std::array::from_fn(|i| std::array::from_fn(|j| k[(i, j)]));
         Ok(Self { gain, config: *cfg })
     }

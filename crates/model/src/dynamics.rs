@@ -122,20 +122,9 @@ impl Dynamics {
     /// `ẋ = f(x, u)`: the time derivative of the state for body torques `torque_nm`.
     #[inline]
     pub fn derivative(&self, x: &[f64; 6], torque_nm: &[f64; 3]) -> [f64; 6] {
-        let [phi, theta, _psi, p, q, r] = *x;
-        let (sphi, cphi) = phi.sin_cos();
-        let (stheta, ctheta) = theta.sin_cos();
-        let inv_c = 1.0 / ctheta;
-        let tan_t = stheta * inv_c;
-        let qs_rc = q * sphi + r * cphi;
-        [
-            p + qs_rc * tan_t,
-            q * cphi - r * sphi,
-            qs_rc * inv_c,
-            (self.gyro_coeff[0] * q * r + torque_nm[0] - self.kr * p) * self.inv_inertia[0],
-            (self.gyro_coeff[1] * r * p + torque_nm[1] - self.kr * q) * self.inv_inertia[1],
-            (self.gyro_coeff[2] * p * q + torque_nm[2] - self.kr * r) * self.inv_inertia[2],
-        ]
+        let (sphi, cphi) = x[0].sin_cos();
+        let (stheta, ctheta) = x[1].sin_cos();
+        self.derivative_sc(x, [sphi, cphi, stheta, ctheta], torque_nm)
     }
 
     /// One classical fourth-order Runge-Kutta step of length `dt_s` with the torque held
