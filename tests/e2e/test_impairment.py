@@ -1,6 +1,7 @@
 """Real-time SITL through an impairing UDP proxy of our own between plant and autopilot:
 loss, 0-50 ms delay (hence reordering) and duplication, both directions. Attitude tracking
-stays bounded, and the vehicle keeps its mode (no flapping).
+stays bounded, and the vehicle keeps its mode (no flapping). And the same proxy on the
+ground link: no stale setpoint is ever applied.
 
 The operator's side of it: a link with 50 ms of jitter cannot carry the default 100 rad/s
 rate loop (its phase margin is gone at ~10 ms), so the flight first lowers the LQR weights
@@ -165,3 +166,63 @@ def test_tracking_stays_bounded_under_loss_delay_reordering_and_duplication(loss
     # after each manoeuvre, which the 10° sensor noise then averages out only slowly.
     assert worst < 20.0, f"tracking not bounded: {worst:.2f}°"
     assert len(modes) == 1, f"mode flapped: {modes}"
+
+
+def test_no_stale_setpoint_is_applied_through_a_reordering_ground_link():
+    """The GCS link through the impairing proxy (20 % loss, 0-50 ms delay, so reordering,
+    and duplication): a ramp of roll setpoints, each newer (time_boot_ms) and larger than
+    the last, is streamed; the vehicle's reported target must never step back to an older,
+    smaller one, although older setpoints keep arriving after newer ones."""
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    ap = Daemon([
+        str(BIN / "tern-autopilot"), "--scenario", str(SCENARIO), "--mode", "realtime",
+        "--plant", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0",
+        "--gcs-peer", "udpout:127.0.0.1:9",
+    ])
+    proxy = Proxy(ap.addr("gcs"), 0.20, 0.05, 0.05, seed=3)
+    host, port = proxy.addr()
+    link = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=255, source_component=190)
+    host_p, port_p = ap.addr("plant")
+    plant = Daemon([
+        str(BIN / "tern-plant"), "--scenario", str(SCENARIO), "--mode", "realtime", "--forever",
+        "--autopilot", f"udpout:{host_p}:{port_p}", "--bind", "udpin:127.0.0.1:0",
+    ])
+    targets = []
+    try:
+        assert wait_heartbeat(link, 10) is not None
+        assert arm(link)
+        for _ in range(10):  # the link loses 20 %: ask until the vehicle confirms
+            link.mav.param_set_send(SYS, COMP, b"SR_ATTTGT_HZ", 250.0, mav.MAV_PARAM_TYPE_REAL32)
+            if recv(link, "PARAM_VALUE", 0.5, lambda m: m.param_id == "SR_ATTTGT_HZ" and m.param_value == 250.0):
+                break
+        t0 = time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < 6.0:
+            # Roll 0.1° more every 10 ms setpoint, time stamps strictly increasing; the
+            # target is reported at 250 Hz, so a stale one applied even briefly shows.
+            k += 1
+            q = quat(math.radians(min(0.1 * k, 45.0)), 0, 0)
+            link.mav.set_attitude_target_send(10 * k, SYS, COMP, 7, q, 0, 0, 0, 0.5)
+            if k % 20 == 0:
+                link.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            end = time.monotonic() + 0.01
+            while time.monotonic() < end:
+                m = link.recv_match(type="ATTITUDE_TARGET", blocking=True, timeout=max(0.001, end - time.monotonic()))
+                if m is not None and m.get_srcSystem() == SYS:
+                    w, x, y, z = m.q
+                    roll = math.degrees(math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+                    targets.append((m.time_boot_ms, roll))
+    finally:
+        proxy.close()
+        plant.stop()
+        ap.stop()
+        link.close()
+        gcs.close()
+    assert len(targets) > 200, "too few ATTITUDE_TARGET through the impaired link"
+    # The reports come back through the proxy too, reordered: put them in the vehicle's
+    # order (its time stamps); then the applied target may only rise (float32 rounding of
+    # the quaternion aside). A stale setpoint applied would show as a step back.
+    ordered = [r for _, r in sorted(targets)]
+    assert max(ordered) > 20.0, "the ramp did not get through"
+    steps_back = [(a, b) for a, b in zip(ordered, ordered[1:]) if b < a - 0.005]
+    assert not steps_back, f"stale setpoints applied: {steps_back[:5]}"
