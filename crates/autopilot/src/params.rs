@@ -117,8 +117,6 @@ specs! {
     "LQR_R", 1e-6, 1e3, false, "LQR weight on the virtual input";
     "LQR_DISCRETE", 0.0, 1.0, true, "0 continuous design (paper), 1 discrete at the control period";
     "EST_TYPE", 0.0, 3.0, true, "observer: 0 particle filter, 1 raw measurement, 2 EKF, 3 gated EKF";
-    "CTRL_TYPE", 0.0, 2.0, true, "attitude law: 0 FL+LQR (paper), 1 LQR linearized at hover, 2 cascaded PID";
-    "EKF_GATE", 0.0, 100.0, false, "gated EKF chi-square gate per component (1 dof)";
     "PF_PARTICLES", 1.0, 100000.0, true, "particle count";
     "PF_ANG_VAR", 1e-6, 10.0, false, "PF angle likelihood variance, rad²";
     "PF_RATE_VAR", 1e-8, 10.0, false, "PF gyro likelihood variance, (rad/s)²";
@@ -140,6 +138,9 @@ specs! {
     "SR_SERVO_HZ", 0.0, 500.0, false, "SERVO_OUTPUT_RAW stream rate, Hz";
     "SR_OBS_HZ", 0.0, 100.0, false, "observer health (NAMED_VALUE_FLOAT) rate, Hz";
     "SR_SYS_HZ", 0.0, 50.0, false, "SYS_STATUS stream rate, Hz";
+    // Appended, not inserted, so that the older parameters keep their indices.
+    "CTRL_TYPE", 0.0, 2.0, true, "attitude law: 0 FL+LQR (paper), 1 LQR linearized at hover, 2 cascaded PID";
+    "EKF_GATE", 0.0, 100.0, false, "gated EKF chi-square gate per component (1 dof)";
 }
 
 /// Index of a parameter by name.

@@ -48,6 +48,8 @@ struct Report {
     rk4_reference_updates_per_s: f64,
     rk4_fast_updates_per_s: f64,
     sim_realtime_factor: f64,
+    sim_seeds_realtime_factor: f64,
+    sim_seeds: u32,
     sim_particles: usize,
     lockstep: Vec<tern_sitl::bench::LockstepFigure>,
     realtime_latency: Option<tern_sitl::bench::LatencyFigure>,
@@ -195,6 +197,14 @@ pub fn main(a: BenchArgs) -> ExitCode {
         return ExitCode::from(1);
     }
     let sim_realtime_factor = scn.duration_s / t0.elapsed().as_secs_f64();
+    // As `tern sim --seeds N` flies: seeds in parallel on every core.
+    let seeds = (2 * threads) as u32;
+    let t0 = Instant::now();
+    if let Err(e) = tern_sim::monte_carlo(&scn, scn.seed, seeds, &|| {}) {
+        eprintln!("error: {e}");
+        return ExitCode::from(1);
+    }
+    let sim_seeds_realtime_factor = f64::from(seeds) * scn.duration_s / t0.elapsed().as_secs_f64();
     let (mut lockstep, mut realtime_latency) = (Vec::new(), None);
     if !a.no_sitl {
         let rt = match tern_sitl::runtime() {
@@ -219,6 +229,8 @@ pub fn main(a: BenchArgs) -> ExitCode {
         rk4_reference_updates_per_s,
         rk4_fast_updates_per_s,
         sim_realtime_factor,
+        sim_seeds_realtime_factor,
+        sim_seeds: seeds,
         sim_particles: scn.autopilot.pf.particles,
         lockstep,
         realtime_latency,
@@ -275,8 +287,8 @@ fn text(r: &Report) -> String {
     );
     let _ = writeln!(
         o,
-        "tern sim (N = {}): {:.1}x real time",
-        r.sim_particles, r.sim_realtime_factor
+        "tern sim (N = {}): {:.1}x real time for one flight (one core); {:.1}x over {} seeds on all cores",
+        r.sim_particles, r.sim_realtime_factor, r.sim_seeds_realtime_factor, r.sim_seeds
     );
     for l in &r.lockstep {
         let _ = writeln!(

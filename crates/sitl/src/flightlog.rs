@@ -139,19 +139,18 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
         let Some(e) = exact.or_else(after) else {
             continue;
         };
-        let e = &e;
         let t = match truth.get(&stamp) {
             Some(t) => *t,
             None => {
                 has_truth = false;
-                *e
+                e
             }
         };
         samples.push(Sample {
             t_s: m.time_us as f64 * 1e-6,
             truth: t,
             measurement: m,
-            estimate: *e,
+            estimate: e,
         });
     }
     LogSamples {
