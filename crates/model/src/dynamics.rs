@@ -164,12 +164,22 @@ impl Dynamics {
         ]
     }
 
-    /// [`Dynamics::rk4_step_array`] with [`sin_cos_poly`] in place of the library's
-    /// `sin_cos`: the same arithmetic otherwise, branch-free, so a loop of it over
-    /// particles stored as structure of arrays vectorizes ([`Dynamics::propagate_soa`]).
-    /// Agrees with the reference step to rounding (tested to 1e-12).
+    /// [`Dynamics::rk4_step_array`] without a library call, agreeing with it to rounding
+    /// (tested to 1e-12): the rotated step ([`Dynamics::rk4_step_rotated`]) where it is
+    /// exact, else the polynomial one ([`Dynamics::rk4_step_poly`]).
     #[inline(always)]
     pub fn rk4_step_fast(&self, x: &[f64; 6], torque_nm: &[f64; 3], dt_s: f64) -> [f64; 6] {
+        let (y, exact) = self.rk4_step_rotated(x, torque_nm, dt_s);
+        if exact {
+            y
+        } else {
+            self.rk4_step_poly(x, torque_nm, dt_s)
+        }
+    }
+
+    /// [`Dynamics::rk4_step_array`] with [`sin_cos_poly`] at every stage.
+    #[inline(always)]
+    pub fn rk4_step_poly(&self, x: &[f64; 6], torque_nm: &[f64; 3], dt_s: f64) -> [f64; 6] {
         let axpy = |a: &[f64; 6], k: &[f64; 6], h: f64| -> [f64; 6] {
             std::array::from_fn(|i| a[i] + h * k[i])
         };
@@ -183,6 +193,46 @@ impl Dynamics {
         let k3 = f(&axpy(x, &k2, 0.5 * dt_s));
         let k4 = f(&axpy(x, &k3, dt_s));
         std::array::from_fn(|i| x[i] + dt_s / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]))
+    }
+
+    /// The cheapest step: `sin`/`cos` of roll and pitch by [`sin_cos_poly`] at the first
+    /// stage only, and at the later ones by rotating those by the stage's increment `δ`
+    /// (Taylor series of `sin δ`, `cos δ`, exact to rounding for `|δ| ≤ 0.25`). Returns the
+    /// step and whether every increment was within that range (a step near gimbal lock or
+    /// at extreme rates is not, and must be redone with [`Dynamics::rk4_step_poly`]).
+    /// Branch-free, so a loop of it vectorizes.
+    #[inline(always)]
+    pub fn rk4_step_rotated(
+        &self,
+        x: &[f64; 6],
+        torque_nm: &[f64; 3],
+        dt_s: f64,
+    ) -> ([f64; 6], bool) {
+        let axpy = |a: &[f64; 6], k: &[f64; 6], h: f64| -> [f64; 6] {
+            std::array::from_fn(|i| a[i] + h * k[i])
+        };
+        let (sp, cp) = sin_cos_poly(x[0]);
+        let (st, ct) = sin_cos_poly(x[1]);
+        let at = |k: &[f64; 6], h: f64| -> [f64; 4] {
+            let (a, b) = rotate(sp, cp, h * k[0]);
+            let (c, d) = rotate(st, ct, h * k[1]);
+            [a, b, c, d]
+        };
+        let half = 0.5 * dt_s;
+        let k1 = self.derivative_sc(x, [sp, cp, st, ct], torque_nm);
+        let k2 = self.derivative_sc(&axpy(x, &k1, half), at(&k1, half), torque_nm);
+        let k3 = self.derivative_sc(&axpy(x, &k2, half), at(&k2, half), torque_nm);
+        let k4 = self.derivative_sc(&axpy(x, &k3, dt_s), at(&k3, dt_s), torque_nm);
+        let worst = (half * k1[0])
+            .abs()
+            .max((half * k1[1]).abs())
+            .max((half * k2[0]).abs())
+            .max((half * k2[1]).abs())
+            .max((dt_s * k3[0]).abs())
+            .max((dt_s * k3[1]).abs());
+        let y =
+            std::array::from_fn(|i| x[i] + dt_s / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]));
+        (y, worst <= ROTATE_MAX)
     }
 
     /// `steps` RK4 steps of `dt_s` for every particle of a cloud stored as six component
@@ -227,6 +277,7 @@ impl Dynamics {
         dt_s: f64,
         steps: usize,
     ) {
+        const B: usize = 64;
         let [x0, x1, x2, x3, x4, x5] = x;
         let n = x0
             .len()
@@ -235,24 +286,71 @@ impl Dynamics {
             .min(x3.len())
             .min(x4.len())
             .min(x5.len());
-        let (x0, x1, x2) = (&mut x0[..n], &mut x1[..n], &mut x2[..n]);
-        let (x3, x4, x5) = (&mut x3[..n], &mut x4[..n], &mut x5[..n]);
-        for _ in 0..steps {
-            for i in 0..n {
-                let s = self.rk4_step_fast(
-                    &[x0[i], x1[i], x2[i], x3[i], x4[i], x5[i]],
-                    torque_nm,
-                    dt_s,
-                );
-                x0[i] = s[0];
-                x1[i] = s[1];
-                x2[i] = s[2];
-                x3[i] = s[3];
-                x4[i] = s[4];
-                x5[i] = s[5];
+        let mut start = 0;
+        while start < n {
+            let len = B.min(n - start);
+            let r = start..start + len;
+            let (a, b, c) = (&mut x0[r.clone()], &mut x1[r.clone()], &mut x2[r.clone()]);
+            let (d, e, f) = (&mut x3[r.clone()], &mut x4[r.clone()], &mut x5[r]);
+            for _ in 0..steps {
+                // The block's inputs, kept for the few particles the rotated step cannot
+                // do exactly; the loop over the block vectorizes.
+                let mut keep = [[0.0; B]; 6];
+                let mut redo = [0u8; B];
+                for i in 0..len {
+                    let s = [a[i], b[i], c[i], d[i], e[i], f[i]];
+                    for k in 0..6 {
+                        keep[k][i] = s[k];
+                    }
+                    let (y, exact) = self.rk4_step_rotated(&s, torque_nm, dt_s);
+                    redo[i] = u8::from(!exact);
+                    a[i] = y[0];
+                    b[i] = y[1];
+                    c[i] = y[2];
+                    d[i] = y[3];
+                    e[i] = y[4];
+                    f[i] = y[5];
+                }
+                if redo[..len].iter().any(|&r| r != 0) {
+                    for i in (0..len).filter(|&i| redo[i] != 0) {
+                        let s = std::array::from_fn(|k| keep[k][i]);
+                        let y = self.rk4_step_poly(&s, torque_nm, dt_s);
+                        a[i] = y[0];
+                        b[i] = y[1];
+                        c[i] = y[2];
+                        d[i] = y[3];
+                        e[i] = y[4];
+                        f[i] = y[5];
+                    }
+                }
             }
+            start += len;
         }
     }
+}
+
+/// Largest stage increment `δ` the rotated step takes exactly.
+const ROTATE_MAX: f64 = 0.25;
+
+/// `(sin(a + δ), cos(a + δ))` from `sin a`, `cos a` and a small `δ` (clamped to
+/// ±[`ROTATE_MAX`], beyond which the caller redoes the step).
+#[inline(always)]
+fn rotate(sin_a: f64, cos_a: f64, delta: f64) -> (f64, f64) {
+    let d = delta.clamp(-ROTATE_MAX, ROTATE_MAX);
+    let z = d * d;
+    // Taylor to δ¹¹ and δ¹²: truncation below 3e-18 for |δ| ≤ 0.25.
+    let sd = d
+        * (1.0
+            + z * (-1.0 / 6.0
+                + z * (1.0 / 120.0
+                    + z * (-1.0 / 5040.0 + z * (1.0 / 362_880.0 + z * (-1.0 / 39_916_800.0))))));
+    let cd = 1.0
+        + z * (-0.5
+            + z * (1.0 / 24.0
+                + z * (-1.0 / 720.0
+                    + z * (1.0 / 40_320.0
+                        + z * (-1.0 / 3_628_800.0 + z * (1.0 / 479_001_600.0))))));
+    (sin_a * cd + cos_a * sd, cos_a * cd - sin_a * sd)
 }
 
 /// `sin x` and `cos x` without a library call and without branches (so that loops over
