@@ -439,7 +439,7 @@ mod tests {
     }
 
     #[test]
-    fn the_soa_propagation_is_the_fast_step_per_particle() {
+    fn the_soa_propagation_is_the_fast_step_per_particle_and_the_reference_to_rounding() {
         let d = Dynamics::new(&VehicleParams::default());
         let n = 37; // not a multiple of any vector width
         let mut cloud: [Vec<f64>; 6] = std::array::from_fn(|k| {
@@ -447,6 +447,20 @@ mod tests {
                 .map(|i| 0.01 * (i as f64) * (k as f64 + 1.0) - 0.2)
                 .collect()
         });
+        // Two particles whose stage increments exceed the rotated step's range (near
+        // gimbal lock, fast): the block redoes them with the all-polynomial step.
+        for (i, v) in [
+            (5, [0.3, 1.55, 0.1, 20.0, -15.0, 10.0]),
+            (36, [-2.0, -1.52, 3.0, -30.0, 25.0, 5.0]),
+        ] {
+            for k in 0..6 {
+                cloud[k][i] = v[k];
+            }
+        }
+        let dd = Dynamics::new(&VehicleParams::default());
+        let (_, exact) =
+            dd.rk4_step_rotated(&[0.3, 1.55, 0.1, 20.0, -15.0, 10.0], &[0.0; 3], 0.002);
+        assert!(!exact, "the test must exercise the redo path");
         let t = [0.02, -0.01, 0.003];
         let expect: Vec<[f64; 6]> = (0..n)
             .map(|i| {
@@ -457,11 +471,20 @@ mod tests {
                 s
             })
             .collect();
+        let start = cloud.clone();
         let [a, b, c, e, f, g] = &mut cloud;
         d.propagate_soa([a, b, c, e, f, g], &t, 0.002, 3);
         for (i, s) in expect.iter().enumerate() {
+            let mut r: [f64; 6] = std::array::from_fn(|k| start[k][i]);
+            for _ in 0..3 {
+                r = d.rk4_step_array(&r, &t, 0.002);
+            }
             for k in 0..6 {
                 assert_eq!(cloud[k][i], s[k], "particle {i} component {k}");
+                assert!(
+                    (cloud[k][i] - r[k]).abs() <= 1e-12 * (1.0 + r[k].abs()),
+                    "particle {i} component {k}"
+                );
             }
         }
     }
