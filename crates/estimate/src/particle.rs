@@ -396,13 +396,42 @@ pub const PARALLEL_MIN_PARTICLES: usize = 4096;
 /// Particles per parallel task.
 const PARALLEL_CHUNK: usize = 1024;
 
+/// One chunk of a prediction: propagate it, then its share of the weighted mean, compiled
+/// for AVX2 where the CPU has it.
+struct ChunkStep<'a> {
+    d: &'a Dynamics,
+    x: [&'a mut [f64]; 6],
+    w: &'a [f64],
+    torque: &'a [f64; 3],
+    h: f64,
+    steps: usize,
+    c0: f64,
+    c2: f64,
+}
+
+impl tern_model::simd::Kernel for ChunkStep<'_> {
+    type Output = [f64; 6];
+    #[inline(always)]
+    fn run(self) -> [f64; 6] {
+        let [a, b, c, d, e, f] = self.x;
+        self.d.propagate_soa_inline(
+            [&mut *a, &mut *b, &mut *c, &mut *d, &mut *e, &mut *f],
+            self.torque,
+            self.h,
+            self.steps,
+        );
+        weighted_sums(self.w, [a, b, c, d, e, f], self.c0, self.c2)
+    }
+}
+
 /// `Σ w_i x_i` over one chunk, roll and yaw as offsets from `c0`, `c2` wrapped to ±π
 /// without branches, in four interleaved partial sums (so the loop vectorizes; the
 /// order is fixed, so is the result).
+#[inline(always)]
 fn weighted_sums(w: &[f64], x: [&[f64]; 6], c0: f64, c2: f64) -> [f64; 6] {
     use std::f64::consts::TAU;
     const L: usize = 4;
-    let wrap = |d: f64| d - TAU * (d * (1.0 / TAU)).round();
+    let wrap = |d: f64| d - TAU * tern_model::round_even(d * (1.0 / TAU));
     let [x0, x1, x2, x3, x4, x5] = x;
     let n = w
         .len()
@@ -458,14 +487,16 @@ impl Observer for ParticleFilter {
         let dynamics = self.dynamics;
         let (c0, c2) = (self.estimate.euler_rad[0], self.estimate.euler_rad[2]);
         let work = |x: [&mut [f64]; 6], w: &[f64]| -> [f64; 6] {
-            let [a, b, c, d, e, f] = x;
-            dynamics.propagate_soa(
-                [&mut *a, &mut *b, &mut *c, &mut *d, &mut *e, &mut *f],
-                &torque,
+            tern_model::simd::dispatch(ChunkStep {
+                d: &dynamics,
+                x,
+                w,
+                torque: &torque,
                 h,
                 steps,
-            );
-            weighted_sums(w, [a, b, c, d, e, f], c0, c2)
+                c0,
+                c2,
+            })
         };
         let [x0, x1, x2, x3, x4, x5] = &mut self.x;
         let n = self.cfg.particles;

@@ -236,41 +236,37 @@ impl Dynamics {
     }
 
     /// `steps` RK4 steps of `dt_s` for every particle of a cloud stored as six component
-    /// slices (`x[k][i]` is component k of particle i), with the torque held. On x86-64 a
-    /// version compiled for AVX2 is picked at run time when the CPU has it (one binary runs
-    /// everywhere; no FMA contraction, so both versions give the same bits).
+    /// slices (`x[k][i]` is component k of particle i), with the torque held, compiled for
+    /// AVX2 where the CPU has it ([`crate::simd`]).
     pub fn propagate_soa(&self, x: [&mut [f64]; 6], torque_nm: &[f64; 3], dt_s: f64, steps: usize) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // The workspace denies unsafe code; this is its one exception.
-                #[allow(unsafe_code)]
-                // SAFETY: calling a function compiled for AVX2 needs a CPU with AVX2,
-                // which was checked just above.
-                unsafe {
-                    self.propagate_soa_avx2(x, torque_nm, dt_s, steps)
-                };
-                return;
+        struct Propagate<'a> {
+            d: &'a Dynamics,
+            x: [&'a mut [f64]; 6],
+            torque_nm: &'a [f64; 3],
+            dt_s: f64,
+            steps: usize,
+        }
+        impl crate::simd::Kernel for Propagate<'_> {
+            type Output = ();
+            #[inline(always)]
+            fn run(self) {
+                self.d
+                    .propagate_soa_inline(self.x, self.torque_nm, self.dt_s, self.steps);
             }
         }
-        self.propagate_soa_generic(x, torque_nm, dt_s, steps);
+        crate::simd::dispatch(Propagate {
+            d: self,
+            x,
+            torque_nm,
+            dt_s,
+            steps,
+        });
     }
 
-    /// [`Dynamics::propagate_soa`] compiled for AVX2 (4 particles per instruction).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn propagate_soa_avx2(
-        &self,
-        x: [&mut [f64]; 6],
-        torque_nm: &[f64; 3],
-        dt_s: f64,
-        steps: usize,
-    ) {
-        self.propagate_soa_generic(x, torque_nm, dt_s, steps);
-    }
-
+    /// [`Dynamics::propagate_soa`] without the dispatch, always inlined: for callers that
+    /// run it inside their own [`crate::simd::Kernel`] (with more work per chunk).
     #[inline(always)]
-    fn propagate_soa_generic(
+    pub fn propagate_soa_inline(
         &self,
         x: [&mut [f64]; 6],
         torque_nm: &[f64; 3],
@@ -286,6 +282,10 @@ impl Dynamics {
             .min(x3.len())
             .min(x4.len())
             .min(x5.len());
+        // The block's inputs, kept for the few particles the rotated step cannot do
+        // exactly (allocated, and zeroed, once per call).
+        let mut keep = [[0.0; B]; 6];
+        let mut redo = [0u8; B];
         let mut start = 0;
         while start < n {
             let len = B.min(n - start);
@@ -293,10 +293,7 @@ impl Dynamics {
             let (a, b, c) = (&mut x0[r.clone()], &mut x1[r.clone()], &mut x2[r.clone()]);
             let (d, e, f) = (&mut x3[r.clone()], &mut x4[r.clone()], &mut x5[r]);
             for _ in 0..steps {
-                // The block's inputs, kept for the few particles the rotated step cannot
-                // do exactly; the loop over the block vectorizes.
-                let mut keep = [[0.0; B]; 6];
-                let mut redo = [0u8; B];
+                // The loop over the block vectorizes.
                 for i in 0..len {
                     let s = [a[i], b[i], c[i], d[i], e[i], f[i]];
                     for k in 0..6 {
@@ -353,6 +350,16 @@ fn rotate(sin_a: f64, cos_a: f64, delta: f64) -> (f64, f64) {
     (sin_a * cd + cos_a * sd, cos_a * cd - sin_a * sd)
 }
 
+/// `x` rounded to the nearest integer (ties to even) by the 1.5 × 2⁵² trick: plain
+/// arithmetic, so it vectorizes on any x86-64 (`round` is a library call without
+/// SSE4.1). Exact for `|x| < 2⁵¹`; larger values come back as they are or off by one
+/// unit of their own magnitude, finite.
+#[inline(always)]
+pub fn round_even(x: f64) -> f64 {
+    const M: f64 = 6_755_399_441_055_744.0;
+    (x + M) - M
+}
+
 /// `sin x` and `cos x` without a library call and without branches (so that loops over
 /// many angles vectorize): Cody-Waite reduction to `|r| ≤ π/4` with a two-part `π/2`, then
 /// the Taylor series of both to `r¹⁷`/`r¹⁸` (truncation below 5e-17) and the quadrant
@@ -365,7 +372,7 @@ pub fn sin_cos_poly(x: f64) -> (f64, f64) {
     // π/2 split so that n × PIO2_HI is exact for |n| < 2^20.
     const PIO2_HI: f64 = 1.570_796_326_734_125_6;
     const PIO2_LO: f64 = 6.077_100_506_506_192e-11;
-    let n = (x * TWO_OVER_PI).round();
+    let n = round_even(x * TWO_OVER_PI);
     let r = (x - n * PIO2_HI) - n * PIO2_LO;
     let z = r * r;
     let s = r
@@ -387,7 +394,8 @@ pub fn sin_cos_poly(x: f64) -> (f64, f64) {
                                 + z * (-1.0 / 87_178_291_200.0
                                     + z * (1.0 / 20_922_789_888_000.0))))))));
     // Quadrant q = n mod 4, in floating point (vectorizes without integer conversions).
-    let q = n - 4.0 * (n * 0.25).floor();
+    // floor(n / 4) for integer n: n / 4 − 0.375 is never a tie.
+    let q = n - 4.0 * round_even(n * 0.25 - 0.375);
     let odd = q == 1.0 || q == 3.0;
     let (s1, c1) = if odd { (c, s) } else { (s, c) };
     let sin = if q >= 2.0 { -s1 } else { s1 };
@@ -418,6 +426,28 @@ mod tests {
             let f = d.rk4_step_fast(&x, &t, h);
             for i in 0..6 {
                 prop_assert!((r[i] - f[i]).abs() <= 1e-12 * (1.0 + r[i].abs()), "{i}: {} vs {}", r[i], f[i]);
+            }
+        }
+    }
+
+    #[test]
+    fn round_even_rounds_to_the_nearest_integer_ties_to_even() {
+        for (x, r) in [
+            (0.4, 0.0),
+            (0.5, 0.0),
+            (1.5, 2.0),
+            (2.5, 2.0),
+            (-2.5, -2.0),
+            (-0.6, -1.0),
+            (1e9 + 0.7, 1e9 + 1.0),
+        ] {
+            assert_eq!(round_even(x), r, "{x}");
+        }
+        for k in -1000..1000 {
+            let x = k as f64 * 0.37 + 0.01;
+            if (x.abs().fract() - 0.5).abs() > 1e-9 {
+                // Away from ties it is `round`.
+                assert_eq!(round_even(x), x.round(), "{x}");
             }
         }
     }

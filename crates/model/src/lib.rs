@@ -37,12 +37,16 @@ mod motor;
 mod noise;
 mod params;
 mod sensor;
+pub mod simd;
 
 pub use attitude::{
     euler_from_wire_quat, euler_to_quat, quat_to_euler, to_wire_f32, wire_quat_from_euler,
     QuatError, UNIT_QUAT_TOLERANCE,
 };
-pub use dynamics::{angle_medoid, kinetic_energy_j, torques_from_forces, wrap_pi, Dynamics, State};
+pub use dynamics::{
+    angle_medoid, kinetic_energy_j, round_even, sin_cos_poly, torques_from_forces, wrap_pi,
+    Dynamics, State,
+};
 pub use motor::Motors;
 pub use noise::{NoiseFamily, NoiseSpec};
 pub use params::{require_non_negative, require_positive, FieldError, MotorParams, VehicleParams};
