@@ -503,6 +503,7 @@ impl Observer for ParticleFilter {
         let ch = PARALLEL_CHUNK;
         if n >= PARALLEL_MIN_PARTICLES && self.cfg.threads != 1 {
             use rayon::prelude::*;
+            let per_thread = self.partials.len().div_ceil(rayon::current_num_threads());
             (
                 self.partials.par_iter_mut(),
                 x0.par_chunks_mut(ch),
@@ -514,6 +515,8 @@ impl Observer for ParticleFilter {
                 self.w.par_chunks(ch),
             )
                 .into_par_iter()
+                // One contiguous run of chunks per thread: fewer, larger tasks.
+                .with_min_len(per_thread)
                 .for_each(|(p, a, b, c, d, e, f, w)| *p = work([a, b, c, d, e, f], w));
         } else {
             for (k, p) in self.partials.iter_mut().enumerate() {
