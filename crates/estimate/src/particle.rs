@@ -40,7 +40,7 @@ pub struct PfConfig {
     /// Divergence gate: an update whose largest angle innovation exceeds this many
     /// standard deviations of the angle likelihood counts as a miss (0 disables).
     pub gate_sigma: f64,
-    /// Threads for the propagation of large clouds (from [`PARALLEL_MIN_PARTICLES`]
+    /// Threads for the propagation of large clouds (from 4096
     /// particles): 1 keeps it on the caller's thread, 0 uses every core (rayon's pool).
     /// The result is the same bit for bit either way.
     pub threads: usize,

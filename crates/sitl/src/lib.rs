@@ -14,7 +14,7 @@
 //!   scenario through them in lockstep as a ground station would, and scores it with the
 //!   same metrics as `tern sim`; and `tern step`, which scripts attitude steps against any
 //!   MAVLink vehicle.
-//! - [`bench`]: the SITL speed measurements (lockstep real-time factor, real-time
+//! - [`mod@bench`]: the SITL speed measurements (lockstep real-time factor, real-time
 //!   latency) behind `cargo bench` and `tern bench`.
 //! - [`flightlog`]: a flight as a `.tlog` (measurement, truth as SIM_STATE, estimate,
 //!   reference) and back to samples for `tern report`; the daemon's own `--tlog` of both
