@@ -418,6 +418,27 @@ mod tests {
     }
 
     #[test]
+    fn the_gate_refuses_a_far_sample_and_counts_it_the_plain_filter_takes_it() {
+        let p = VehicleParams::default();
+        let at = |roll: f64| Measurement {
+            time_us: 0,
+            euler_rad: [roll, 0.0, 0.0],
+            rates_rad_s: [0.0; 3],
+        };
+        let mut gated = Ekf::new(p, EkfConfig::gated()).unwrap();
+        let mut plain = Ekf::new(p, EkfConfig::default()).unwrap();
+        for f in [&mut gated, &mut plain] {
+            for _ in 0..10 {
+                f.update(&at(0.0));
+            }
+            f.update(&at(2.0)); // 2 rad off: y²/S ≈ 4 / 0.033 ≫ 6.63
+        }
+        assert_eq!((gated.gated(), plain.gated()), (1, 0));
+        assert_eq!(gated.estimate().unwrap().euler_rad[0], 0.0);
+        assert!(plain.estimate().unwrap().euler_rad[0] > 0.1);
+    }
+
+    #[test]
     fn never_nan_on_hostile_measurements() {
         let p = VehicleParams::default();
         let mut ekf = Ekf::new(p, EkfConfig::gated()).unwrap();

@@ -253,35 +253,62 @@ impl ParticleFilter {
     /// chunks whose partial sums are added in order, so the result is the same bits on one
     /// thread or many; large clouds are summed in parallel.
     fn refresh_estimate(&mut self) {
+        self.chunk_pass(&[0.0; 3], 0.0, 0);
+    }
+
+    /// Propagates every particle `steps` RK4 steps of `h` with `torque` (none for
+    /// `steps = 0`) and refreshes the weighted mean, in one pass per chunk while it is in
+    /// cache: chunks in parallel for large clouds, each compiled for AVX2 where the CPU has
+    /// it ([`tern_model::simd`]). Same bits on any thread count.
+    fn chunk_pass(&mut self, torque: &[f64; 3], h: f64, steps: usize) {
+        let dynamics = self.dynamics;
         let (c0, c2) = (self.estimate.euler_rad[0], self.estimate.euler_rad[2]);
-        let n = self.cfg.particles;
-        let ch = PARALLEL_CHUNK;
-        let (w, x) = (&self.w, &self.x);
-        let partial = |k: usize| {
-            let r = k * ch..((k + 1) * ch).min(n);
-            weighted_sums(
-                &w[r.clone()],
-                [
-                    &x[0][r.clone()],
-                    &x[1][r.clone()],
-                    &x[2][r.clone()],
-                    &x[3][r.clone()],
-                    &x[4][r.clone()],
-                    &x[5][r],
-                ],
+        let work = |x: [&mut [f64]; 6], w: &[f64]| -> [f64; 6] {
+            tern_model::simd::dispatch(ChunkStep {
+                d: &dynamics,
+                x,
+                w,
+                torque,
+                h,
+                steps,
                 c0,
                 c2,
-            )
+            })
         };
+        let [x0, x1, x2, x3, x4, x5] = &mut self.x;
+        let n = self.cfg.particles;
+        let ch = PARALLEL_CHUNK;
         if n >= PARALLEL_MIN_PARTICLES && self.cfg.threads != 1 {
             use rayon::prelude::*;
-            self.partials
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(k, p)| *p = partial(k));
+            let per_thread = self.partials.len().div_ceil(rayon::current_num_threads());
+            (
+                self.partials.par_iter_mut(),
+                x0.par_chunks_mut(ch),
+                x1.par_chunks_mut(ch),
+                x2.par_chunks_mut(ch),
+                x3.par_chunks_mut(ch),
+                x4.par_chunks_mut(ch),
+                x5.par_chunks_mut(ch),
+                self.w.par_chunks(ch),
+            )
+                .into_par_iter()
+                // One contiguous run of chunks per thread: fewer, larger tasks.
+                .with_min_len(per_thread)
+                .for_each(|(p, a, b, c, d, e, f, w)| *p = work([a, b, c, d, e, f], w));
         } else {
             for (k, p) in self.partials.iter_mut().enumerate() {
-                *p = partial(k);
+                let r = k * ch..((k + 1) * ch).min(n);
+                *p = work(
+                    [
+                        &mut x0[r.clone()],
+                        &mut x1[r.clone()],
+                        &mut x2[r.clone()],
+                        &mut x3[r.clone()],
+                        &mut x4[r.clone()],
+                        &mut x5[r.clone()],
+                    ],
+                    &self.w[r],
+                );
             }
         }
         self.finish_estimate(c0, c2);
@@ -482,60 +509,8 @@ impl Observer for ParticleFilter {
         }
         let steps = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
         let h = dt_s / steps as f64;
-        // One pass per chunk: propagate it, then its share of the weighted mean while it
-        // is in cache; chunks in parallel for large clouds. Same bits either way.
-        let dynamics = self.dynamics;
-        let (c0, c2) = (self.estimate.euler_rad[0], self.estimate.euler_rad[2]);
-        let work = |x: [&mut [f64]; 6], w: &[f64]| -> [f64; 6] {
-            tern_model::simd::dispatch(ChunkStep {
-                d: &dynamics,
-                x,
-                w,
-                torque: &torque,
-                h,
-                steps,
-                c0,
-                c2,
-            })
-        };
-        let [x0, x1, x2, x3, x4, x5] = &mut self.x;
-        let n = self.cfg.particles;
-        let ch = PARALLEL_CHUNK;
-        if n >= PARALLEL_MIN_PARTICLES && self.cfg.threads != 1 {
-            use rayon::prelude::*;
-            let per_thread = self.partials.len().div_ceil(rayon::current_num_threads());
-            (
-                self.partials.par_iter_mut(),
-                x0.par_chunks_mut(ch),
-                x1.par_chunks_mut(ch),
-                x2.par_chunks_mut(ch),
-                x3.par_chunks_mut(ch),
-                x4.par_chunks_mut(ch),
-                x5.par_chunks_mut(ch),
-                self.w.par_chunks(ch),
-            )
-                .into_par_iter()
-                // One contiguous run of chunks per thread: fewer, larger tasks.
-                .with_min_len(per_thread)
-                .for_each(|(p, a, b, c, d, e, f, w)| *p = work([a, b, c, d, e, f], w));
-        } else {
-            for (k, p) in self.partials.iter_mut().enumerate() {
-                let r = k * ch..((k + 1) * ch).min(n);
-                *p = work(
-                    [
-                        &mut x0[r.clone()],
-                        &mut x1[r.clone()],
-                        &mut x2[r.clone()],
-                        &mut x3[r.clone()],
-                        &mut x4[r.clone()],
-                        &mut x5[r.clone()],
-                    ],
-                    &self.w[r],
-                );
-            }
-        }
+        self.chunk_pass(&torque, h, steps);
         self.since_update_s += dt_s;
-        self.finish_estimate(c0, c2);
     }
 
     fn update(&mut self, m: &Measurement) {
@@ -769,32 +744,36 @@ mod tests {
         }
     }
 
+    /// A sample of roll `roll` (rad) at rest, taken at `t` µs.
+    fn roll_sample(t: u64, roll: f64) -> Measurement {
+        Measurement {
+            time_us: t,
+            euler_rad: [roll, 0.0, 0.0],
+            rates_rad_s: [0.0; 3],
+        }
+    }
+
+    /// Updates with each `(t, roll)` sample, then predicts 0.1 s at the hover split.
+    fn feed(pf: &mut ParticleFilter, samples: impl Iterator<Item = (u64, f64)>) {
+        let hover = VehicleParams::default().hover_thrust_n() / 4.0;
+        for (t, roll) in samples {
+            pf.update(&roll_sample(t, roll));
+            pf.predict([hover; 4], 0.1);
+        }
+    }
+
     #[test]
     fn a_diverged_filter_re_initialises_from_the_measurement() {
         let p = VehicleParams::default();
         let mut pf = ParticleFilter::new(p, PfConfig::default(), 4).unwrap();
-        let m = |t: u64, roll: f64| Measurement {
-            time_us: t,
-            euler_rad: [roll, 0.0, 0.0],
-            rates_rad_s: [0.0; 3],
-        };
-        for k in 0..20 {
-            pf.update(&m(k, 0.0));
-            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
-        }
+        feed(&mut pf, (0..20).map(|k| (k, 0.0)));
         assert_eq!(pf.health().reinits, 0);
         // The attitude "jumps" by 2 rad (a sensor swap, a bad model): after three gated
         // updates the roll axis restarts from the medoid of the last nine samples, which
         // still holds the old attitude; three more and the medoid is the new one.
-        for k in 20..23 {
-            pf.update(&m(k, 2.0));
-            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
-        }
+        feed(&mut pf, (20..23).map(|k| (k, 2.0)));
         assert_eq!(pf.health().reinits, 1);
-        for k in 23..26 {
-            pf.update(&m(k, 2.0));
-            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
-        }
+        feed(&mut pf, (23..26).map(|k| (k, 2.0)));
         assert_eq!(pf.health().reinits, 2);
         assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.2);
         // Pitch and yaw were never off: they were not restarted.
@@ -815,21 +794,10 @@ mod tests {
             ..Default::default()
         };
         let mut pf = ParticleFilter::new(p, cfg, 4).unwrap();
-        let m = |t: u64, roll: f64| Measurement {
-            time_us: t,
-            euler_rad: [roll, 0.0, 0.0],
-            rates_rad_s: [0.0; 3],
-        };
-        for k in 0..20 {
-            pf.update(&m(k, 0.0));
-            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
-        }
+        feed(&mut pf, (0..20).map(|k| (k, 0.0)));
         // Five wild samples in a row, then the truth again.
-        for (k, r) in [2.5, -2.0, 3.0, -2.8, 1.9].iter().enumerate() {
-            pf.update(&m(20 + k as u64, *r));
-            pf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
-        }
-        pf.update(&m(30, 0.0));
+        feed(&mut pf, (20..).zip([2.5, -2.0, 3.0, -2.8, 1.9]));
+        pf.update(&roll_sample(30, 0.0));
         assert_eq!(pf.health().reinits, 0);
         assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.05);
     }

@@ -136,14 +136,11 @@ impl Dynamics {
     /// [`Dynamics::rk4_step`] on the flat state array.
     #[inline]
     pub fn rk4_step_array(&self, x: &[f64; 6], torque_nm: &[f64; 3], dt_s: f64) -> [f64; 6] {
-        let axpy = |a: &[f64; 6], k: &[f64; 6], h: f64| -> [f64; 6] {
-            std::array::from_fn(|i| a[i] + h * k[i])
-        };
         let k1 = self.derivative(x, torque_nm);
         let k2 = self.derivative(&axpy(x, &k1, 0.5 * dt_s), torque_nm);
         let k3 = self.derivative(&axpy(x, &k2, 0.5 * dt_s), torque_nm);
         let k4 = self.derivative(&axpy(x, &k3, dt_s), torque_nm);
-        std::array::from_fn(|i| x[i] + dt_s / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]))
+        rk4_combine(x, [&k1, &k2, &k3, &k4], dt_s)
     }
 
     /// [`Dynamics::derivative`] with `sin`/`cos` of roll and pitch given.
@@ -180,9 +177,6 @@ impl Dynamics {
     /// [`Dynamics::rk4_step_array`] with [`sin_cos_poly`] at every stage.
     #[inline(always)]
     pub fn rk4_step_poly(&self, x: &[f64; 6], torque_nm: &[f64; 3], dt_s: f64) -> [f64; 6] {
-        let axpy = |a: &[f64; 6], k: &[f64; 6], h: f64| -> [f64; 6] {
-            std::array::from_fn(|i| a[i] + h * k[i])
-        };
         let f = |y: &[f64; 6]| {
             let (sp, cp) = sin_cos_poly(y[0]);
             let (st, ct) = sin_cos_poly(y[1]);
@@ -192,7 +186,7 @@ impl Dynamics {
         let k2 = f(&axpy(x, &k1, 0.5 * dt_s));
         let k3 = f(&axpy(x, &k2, 0.5 * dt_s));
         let k4 = f(&axpy(x, &k3, dt_s));
-        std::array::from_fn(|i| x[i] + dt_s / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]))
+        rk4_combine(x, [&k1, &k2, &k3, &k4], dt_s)
     }
 
     /// The cheapest step: `sin`/`cos` of roll and pitch by [`sin_cos_poly`] at the first
@@ -208,9 +202,6 @@ impl Dynamics {
         torque_nm: &[f64; 3],
         dt_s: f64,
     ) -> ([f64; 6], bool) {
-        let axpy = |a: &[f64; 6], k: &[f64; 6], h: f64| -> [f64; 6] {
-            std::array::from_fn(|i| a[i] + h * k[i])
-        };
         let (sp, cp) = sin_cos_poly(x[0]);
         let (st, ct) = sin_cos_poly(x[1]);
         let at = |k: &[f64; 6], h: f64| -> [f64; 4] {
@@ -230,8 +221,7 @@ impl Dynamics {
             .max((half * k2[1]).abs())
             .max((dt_s * k3[0]).abs())
             .max((dt_s * k3[1]).abs());
-        let y =
-            std::array::from_fn(|i| x[i] + dt_s / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]));
+        let y = rk4_combine(x, [&k1, &k2, &k3, &k4], dt_s);
         (y, worst <= ROTATE_MAX)
     }
 
@@ -274,6 +264,9 @@ impl Dynamics {
         steps: usize,
     ) {
         const B: usize = 64;
+        if steps == 0 {
+            return;
+        }
         let [x0, x1, x2, x3, x4, x5] = x;
         let n = x0
             .len()
@@ -324,6 +317,19 @@ impl Dynamics {
             start += len;
         }
     }
+}
+
+/// `a + h k`.
+#[inline(always)]
+fn axpy(a: &[f64; 6], k: &[f64; 6], h: f64) -> [f64; 6] {
+    std::array::from_fn(|i| a[i] + h * k[i])
+}
+
+/// The classical RK4 combination `x + h/6 (k1 + 2 k2 + 2 k3 + k4)`.
+#[inline(always)]
+fn rk4_combine(x: &[f64; 6], k: [&[f64; 6]; 4], dt_s: f64) -> [f64; 6] {
+    let [k1, k2, k3, k4] = k;
+    std::array::from_fn(|i| x[i] + dt_s / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]))
 }
 
 /// Largest stage increment `δ` the rotated step takes exactly.

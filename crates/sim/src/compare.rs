@@ -320,11 +320,21 @@ fn pooled(rms: [f64; 3]) -> f64 {
 
 /// One summary per cell, in the matrix's order.
 pub fn summarize(matrix: &Matrix, units: &[UnitResult]) -> Vec<CellSummary> {
-    matrix
-        .cells()
+    // A unit's number says its cell (`cell × seeds + seed offset`): one pass, not one
+    // scan per cell; units whose recorded cell disagrees with their number are left out.
+    let cells = matrix.cells();
+    let seeds = u64::from(matrix.seeds.max(1));
+    let mut by_cell: Vec<Vec<&UnitResult>> = vec![Vec::new(); cells.len()];
+    for u in units {
+        let k = (u.index / seeds) as usize;
+        if cells.get(k) == Some(&u.cell) {
+            by_cell[k].push(u);
+        }
+    }
+    cells
         .into_iter()
-        .map(|cell| {
-            let mine: Vec<&UnitResult> = units.iter().filter(|u| u.cell == cell).collect();
+        .zip(by_cell)
+        .map(|(cell, mine)| {
             let est: Vec<f64> = mine
                 .iter()
                 .map(|u| pooled(u.metrics.estimate.rms_rad))
@@ -499,6 +509,29 @@ mod tests {
         let mut other = shards.clone();
         other[2].matrix.seeds = 6;
         assert!(merge(&other).unwrap_err().contains("another sweep"));
+    }
+
+    #[test]
+    fn each_cell_is_summarised_from_its_own_flights() {
+        let m = matrix();
+        let mut shard = fake_shard(&m, 0, 1);
+        for u in &mut shard.units {
+            // Cell c, seed j: an estimate error of c + j/10 on every axis.
+            let (c, j) = (u.index / 5, u.index % 5);
+            u.metrics.estimate.rms_rad = [c as f64 + j as f64 / 10.0; 3];
+        }
+        // In any order.
+        shard.units.reverse();
+        let rows = summarize(&m, &shard.units);
+        assert_eq!(rows.len(), m.cells().len());
+        for (c, r) in rows.iter().enumerate() {
+            assert_eq!(r.cell, m.cells()[c]);
+            assert_eq!(r.seeds, 5);
+            assert!(
+                (r.estimate_rms_rad.mean - (c as f64 + 0.2)).abs() < 1e-12,
+                "{r:?}"
+            );
+        }
     }
 
     #[test]
