@@ -6,6 +6,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
+use tern_model::simd::Lanes;
 use tern_model::{
     require_non_negative, require_positive, torques_from_forces, wrap_pi, Dynamics, FieldError,
     Measurement, NoiseSpec, State, VehicleParams,
@@ -456,9 +457,6 @@ impl tern_model::simd::Kernel for ChunkStep<'_> {
 /// order is fixed, so is the result).
 #[inline(always)]
 fn weighted_sums(w: &[f64], x: [&[f64]; 6], c0: f64, c2: f64) -> [f64; 6] {
-    use std::f64::consts::TAU;
-    const L: usize = 4;
-    let wrap = |d: f64| d - TAU * tern_model::round_even(d * (1.0 / TAU));
     let [x0, x1, x2, x3, x4, x5] = x;
     let n = w
         .len()
@@ -468,30 +466,47 @@ fn weighted_sums(w: &[f64], x: [&[f64]; 6], c0: f64, c2: f64) -> [f64; 6] {
         .min(x3.len())
         .min(x4.len())
         .min(x5.len());
-    let mut acc = [[0.0; L]; 6];
-    let body = n - n % L;
-    for i in (0..body).step_by(L) {
-        for l in 0..L {
-            let j = i + l;
-            let wi = w[j];
-            acc[0][l] += wi * wrap(x0[j] - c0);
-            acc[1][l] += wi * x1[j];
-            acc[2][l] += wi * wrap(x2[j] - c2);
-            acc[3][l] += wi * x3[j];
-            acc[4][l] += wi * x4[j];
-            acc[5][l] += wi * x5[j];
-        }
+    let mut acc = [Lanes::<4>::splat(0.0); 6];
+    let vectors = n - n % 4;
+    for i in (0..vectors).step_by(4) {
+        // `black_box`: each iteration is already one vector per component; the compiler
+        // must not vectorize across iterations as well (shuffles).
+        acc = add_weighted(acc, w, x, std::hint::black_box(i), [c0, c2]);
     }
-    for j in body..n {
-        let wi = w[j];
-        acc[0][0] += wi * wrap(x0[j] - c0);
-        acc[1][0] += wi * x1[j];
-        acc[2][0] += wi * wrap(x2[j] - c2);
-        acc[3][0] += wi * x3[j];
-        acc[4][0] += wi * x4[j];
-        acc[5][0] += wi * x5[j];
+    let mut tail = [Lanes::<1>::splat(0.0); 6];
+    for i in vectors..n {
+        tail = add_weighted(tail, w, x, i, [c0, c2]);
     }
-    acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]))
+    std::array::from_fn(|k| {
+        let a = acc[k].0;
+        ((a[0] + a[1]) + (a[2] + a[3])) + tail[k].0[0]
+    })
+}
+
+/// `acc` plus `w_i x_i` of particles `i..i + L` (roll and yaw as offsets from `centre`,
+/// wrapped to ±π).
+#[inline(always)]
+fn add_weighted<const L: usize>(
+    acc: [Lanes<L>; 6],
+    w: &[f64],
+    x: [&[f64]; 6],
+    i: usize,
+    centre: [f64; 2],
+) -> [Lanes<L>; 6] {
+    use std::f64::consts::TAU;
+    let wrap = |d: Lanes<L>| {
+        (-Lanes::splat(TAU)).mul_add((d * Lanes::splat(1.0 / TAU)).round_even(), d)
+    };
+    let wv = Lanes::<L>::load(w, i);
+    let v = |k: usize| Lanes::<L>::load(x[k], i);
+    [
+        wv.mul_add(wrap(v(0) - Lanes::splat(centre[0])), acc[0]),
+        wv.mul_add(v(1), acc[1]),
+        wv.mul_add(wrap(v(2) - Lanes::splat(centre[1])), acc[2]),
+        wv.mul_add(v(3), acc[3]),
+        wv.mul_add(v(4), acc[4]),
+        wv.mul_add(v(5), acc[5]),
+    ]
 }
 
 impl Observer for ParticleFilter {

@@ -1,5 +1,6 @@
 //! The attitude state, eq. 8.20-8.25 and the RK4 integrator.
 
+use crate::lanes::{horner, Lanes};
 use crate::VehicleParams;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -161,9 +162,21 @@ impl Dynamics {
         ]
     }
 
-    /// [`Dynamics::rk4_step_array`] without a library call, agreeing with it to rounding
-    /// (tested to 1e-12): the rotated step ([`Dynamics::rk4_step_rotated`]) where it is
-    /// exact, else the polynomial one ([`Dynamics::rk4_step_poly`]).
+    /// The coefficients of the fast derivative for body torques `torque_nm`.
+    #[inline(always)]
+    fn rate_coef(&self, torque_nm: &[f64; 3]) -> RateCoef {
+        RateCoef {
+            gyro: std::array::from_fn(|k| self.gyro_coeff[k] * self.inv_inertia[k]),
+            torque: std::array::from_fn(|k| torque_nm[k] * self.inv_inertia[k]),
+            neg_drag: std::array::from_fn(|k| -self.kr * self.inv_inertia[k]),
+        }
+    }
+
+    /// [`Dynamics::rk4_step_array`] without a library call, agreeing with it to 1e-12
+    /// (tested; measured worst 2e-15 relative): the rotated step
+    /// ([`Dynamics::rk4_step_rotated`]) where it applies, else the polynomial one
+    /// ([`Dynamics::rk4_step_poly`]). The same bits as each particle of
+    /// [`Dynamics::propagate_soa`].
     #[inline(always)]
     pub fn rk4_step_fast(&self, x: &[f64; 6], torque_nm: &[f64; 3], dt_s: f64) -> [f64; 6] {
         let (y, exact) = self.rk4_step_rotated(x, torque_nm, dt_s);
@@ -174,27 +187,38 @@ impl Dynamics {
         }
     }
 
-    /// [`Dynamics::rk4_step_array`] with [`sin_cos_poly`] at every stage.
+    /// The RK4 step with [`sin_cos_poly`] at every stage (and the fast derivative, whose
+    /// rate equations are divided through by the inertia beforehand and fused).
     #[inline(always)]
     pub fn rk4_step_poly(&self, x: &[f64; 6], torque_nm: &[f64; 3], dt_s: f64) -> [f64; 6] {
-        let f = |y: &[f64; 6]| {
-            let (sp, cp) = sin_cos_poly(y[0]);
-            let (st, ct) = sin_cos_poly(y[1]);
-            self.derivative_sc(y, [sp, cp, st, ct], torque_nm)
+        let co = self.rate_coef(torque_nm);
+        let xs = x.map(|v| Lanes([v]));
+        let f = |y: &[Lanes<1>; 6]| {
+            let (sp, cp) = sin_cos_lanes(y[0]);
+            let (st, ct) = sin_cos_lanes(y[1]);
+            derivative_lanes(&co, &[y[3], y[4], y[5]], [sp, cp, st, ct])
         };
-        let k1 = f(x);
-        let k2 = f(&axpy(x, &k1, 0.5 * dt_s));
-        let k3 = f(&axpy(x, &k2, 0.5 * dt_s));
-        let k4 = f(&axpy(x, &k3, dt_s));
-        rk4_combine(x, [&k1, &k2, &k3, &k4], dt_s)
+        let stage = |k: &[Lanes<1>; 6], h: f64| -> [Lanes<1>; 6] {
+            std::array::from_fn(|i| k[i].mul_add(Lanes::splat(h), xs[i]))
+        };
+        let k1 = f(&xs);
+        let k2 = f(&stage(&k1, 0.5 * dt_s));
+        let k3 = f(&stage(&k2, 0.5 * dt_s));
+        let k4 = f(&stage(&k3, dt_s));
+        let two = Lanes::splat(2.0);
+        std::array::from_fn(|i| {
+            let acc = k3[i].mul_add(two, k2[i].mul_add(two, k1[i])) + k4[i];
+            acc.mul_add(Lanes::splat(dt_s / 6.0), xs[i]).0[0]
+        })
     }
 
     /// The cheapest step: `sin`/`cos` of roll and pitch by [`sin_cos_poly`] at the first
     /// stage only, and at the later ones by rotating those by the stage's increment `δ`
-    /// (Taylor series of `sin δ`, `cos δ`, exact to rounding for `|δ| ≤ 0.25`). Returns the
-    /// step and whether every increment was within that range (a step near gimbal lock or
-    /// at extreme rates is not, and must be redone with [`Dynamics::rk4_step_poly`]).
-    /// Branch-free, so a loop of it vectorizes.
+    /// (Taylor series of `sin δ`, `cos δ`, exact to rounding for `|δ| ≤ 1/16`: near
+    /// gimbal lock `1/cos θ` magnifies any error in them). Returns the step and whether
+    /// every increment was within that range (a step near gimbal lock or at extreme rates
+    /// is not, and must be redone with [`Dynamics::rk4_step_poly`]). Branch-free: the same code, four lanes
+    /// wide, is the vectorized propagation.
     #[inline(always)]
     pub fn rk4_step_rotated(
         &self,
@@ -202,32 +226,17 @@ impl Dynamics {
         torque_nm: &[f64; 3],
         dt_s: f64,
     ) -> ([f64; 6], bool) {
-        let (sp, cp) = sin_cos_poly(x[0]);
-        let (st, ct) = sin_cos_poly(x[1]);
-        let at = |k: &[f64; 6], h: f64| -> [f64; 4] {
-            let (a, b) = rotate(sp, cp, h * k[0]);
-            let (c, d) = rotate(st, ct, h * k[1]);
-            [a, b, c, d]
-        };
-        let half = 0.5 * dt_s;
-        let k1 = self.derivative_sc(x, [sp, cp, st, ct], torque_nm);
-        let k2 = self.derivative_sc(&axpy(x, &k1, half), at(&k1, half), torque_nm);
-        let k3 = self.derivative_sc(&axpy(x, &k2, half), at(&k2, half), torque_nm);
-        let k4 = self.derivative_sc(&axpy(x, &k3, dt_s), at(&k3, dt_s), torque_nm);
-        let worst = (half * k1[0])
-            .abs()
-            .max((half * k1[1]).abs())
-            .max((half * k2[0]).abs())
-            .max((half * k2[1]).abs())
-            .max((dt_s * k3[0]).abs())
-            .max((dt_s * k3[1]).abs());
-        let y = rk4_combine(x, [&k1, &k2, &k3, &k4], dt_s);
-        (y, worst <= ROTATE_MAX)
+        let co = self.rate_coef(torque_nm);
+        let xs = x.map(|v| Lanes([v]));
+        let half = stages_12(&co, &xs, dt_s);
+        let (y, worst) = stages_34(&co, &xs, &half, dt_s);
+        (y.map(|v| v.0[0]), worst.le(Lanes::splat(ROTATE_MAX))[0])
     }
 
     /// `steps` RK4 steps of `dt_s` for every particle of a cloud stored as six component
     /// slices (`x[k][i]` is component k of particle i), with the torque held, compiled for
-    /// AVX2 where the CPU has it ([`crate::simd`]).
+    /// AVX2 and FMA where the CPU has them ([`crate::simd`]). Each particle gets exactly
+    /// [`Dynamics::rk4_step_fast`].
     pub fn propagate_soa(&self, x: [&mut [f64]; 6], torque_nm: &[f64; 3], dt_s: f64, steps: usize) {
         struct Propagate<'a> {
             d: &'a Dynamics,
@@ -255,6 +264,13 @@ impl Dynamics {
 
     /// [`Dynamics::propagate_soa`] without the dispatch, always inlined: for callers that
     /// run it inside their own [`crate::simd::Kernel`] (with more work per chunk).
+    ///
+    /// The cloud goes in blocks of [`BLOCK`] particles, and each step over a block in two
+    /// passes (RK4 stages 1-2, then 3-4) four particles at a time, the first pass leaving
+    /// what the second needs in a scratch block that stays in L1: a whole step per loop
+    /// iteration holds more values than the CPU has vector registers, and the spills cost
+    /// more than the scratch. The few particles the rotated step cannot take keep their
+    /// state through the passes and are redone with [`Dynamics::rk4_step_poly`].
     #[inline(always)]
     pub fn propagate_soa_inline(
         &self,
@@ -263,7 +279,6 @@ impl Dynamics {
         dt_s: f64,
         steps: usize,
     ) {
-        const B: usize = 64;
         if steps == 0 {
             return;
         }
@@ -275,46 +290,69 @@ impl Dynamics {
             .min(x3.len())
             .min(x4.len())
             .min(x5.len());
-        // The block's inputs, kept for the few particles the rotated step cannot do
-        // exactly (allocated, and zeroed, once per call).
-        let mut keep = [[0.0; B]; 6];
-        let mut redo = [0u8; B];
-        let mut start = 0;
-        while start < n {
-            let len = B.min(n - start);
-            let r = start..start + len;
-            let (a, b, c) = (&mut x0[r.clone()], &mut x1[r.clone()], &mut x2[r.clone()]);
-            let (d, e, f) = (&mut x3[r.clone()], &mut x4[r.clone()], &mut x5[r]);
+        let co = self.rate_coef(torque_nm);
+        // Zeroed once per call, 8 KiB.
+        let mut scratch = Scratch::default();
+        let (c0, r0) = x0[..n].as_chunks_mut::<BLOCK>();
+        let (c1, r1) = x1[..n].as_chunks_mut::<BLOCK>();
+        let (c2, r2) = x2[..n].as_chunks_mut::<BLOCK>();
+        let (c3, r3) = x3[..n].as_chunks_mut::<BLOCK>();
+        let (c4, r4) = x4[..n].as_chunks_mut::<BLOCK>();
+        let (c5, r5) = x5[..n].as_chunks_mut::<BLOCK>();
+        for (((((a, b), c), d), e), f) in c0.iter_mut().zip(c1).zip(c2).zip(c3).zip(c4).zip(c5) {
+            let mut block = [a, b, c, d, e, f];
             for _ in 0..steps {
-                // The loop over the block vectorizes.
-                for i in 0..len {
-                    let s = [a[i], b[i], c[i], d[i], e[i], f[i]];
-                    for k in 0..6 {
-                        keep[k][i] = s[k];
-                    }
-                    let (y, exact) = self.rk4_step_rotated(&s, torque_nm, dt_s);
-                    redo[i] = u8::from(!exact);
-                    a[i] = y[0];
-                    b[i] = y[1];
-                    c[i] = y[2];
-                    d[i] = y[3];
-                    e[i] = y[4];
-                    f[i] = y[5];
-                }
-                if redo[..len].iter().any(|&r| r != 0) {
-                    for i in (0..len).filter(|&i| redo[i] != 0) {
-                        let s = std::array::from_fn(|k| keep[k][i]);
-                        let y = self.rk4_step_poly(&s, torque_nm, dt_s);
-                        a[i] = y[0];
-                        b[i] = y[1];
-                        c[i] = y[2];
-                        d[i] = y[3];
-                        e[i] = y[4];
-                        f[i] = y[5];
-                    }
+                self.step_block(&co, torque_nm, &mut block, &mut scratch, dt_s);
+            }
+        }
+        // The last, partial block goes through a copy padded with zeros (a state like any
+        // other, whose result is dropped).
+        let tail = [r0, r1, r2, r3, r4, r5];
+        let len = tail[0].len();
+        if len > 0 {
+            let mut pad = [[0.0; BLOCK]; 6];
+            for k in 0..6 {
+                pad[k][..len].copy_from_slice(&tail[k][..len]);
+            }
+            let [a, b, c, d, e, f] = &mut pad;
+            let mut block = [a, b, c, d, e, f];
+            for _ in 0..steps {
+                self.step_block(&co, torque_nm, &mut block, &mut scratch, dt_s);
+            }
+            for k in 0..6 {
+                tail[k][..len].copy_from_slice(&pad[k][..len]);
+            }
+        }
+    }
+
+    /// One RK4 step of a block: stages 1-2 of all of it, then 3-4, then the redo of any
+    /// particle the rotated step cannot take.
+    #[inline(always)]
+    fn step_block(
+        &self,
+        co: &RateCoef,
+        torque_nm: &[f64; 3],
+        b: &mut [&mut [f64; BLOCK]; 6],
+        s: &mut Scratch,
+        dt_s: f64,
+    ) {
+        // `black_box` on the index: the compiler must not vectorize across iterations
+        // (each already is four lanes wide; doing it again means shuffles and spills).
+        for j in 0..BLOCK / 4 {
+            first_pass::<4>(co, b, s, std::hint::black_box(4 * j), dt_s);
+        }
+        let mut redo = false;
+        for j in 0..BLOCK / 4 {
+            redo |= second_pass::<4>(co, b, s, std::hint::black_box(4 * j), dt_s);
+        }
+        if redo {
+            for i in (0..BLOCK).filter(|&i| !(s.worst[i] <= ROTATE_MAX)) {
+                let x = std::array::from_fn(|k| b[k][i]);
+                let y = self.rk4_step_poly(&x, torque_nm, dt_s);
+                for k in 0..6 {
+                    b[k][i] = y[k];
                 }
             }
-            start += len;
         }
     }
 }
@@ -332,28 +370,211 @@ fn rk4_combine(x: &[f64; 6], k: [&[f64; 6]; 4], dt_s: f64) -> [f64; 6] {
     std::array::from_fn(|i| x[i] + dt_s / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]))
 }
 
-/// Largest stage increment `δ` the rotated step takes exactly.
-const ROTATE_MAX: f64 = 0.25;
-
-/// `(sin(a + δ), cos(a + δ))` from `sin a`, `cos a` and a small `δ` (clamped to
-/// ±[`ROTATE_MAX`], beyond which the caller redoes the step).
+/// `[f(0), f(1), f(2)]`, built in place (`from_fn` of vectors goes through copies).
 #[inline(always)]
-fn rotate(sin_a: f64, cos_a: f64, delta: f64) -> (f64, f64) {
-    let d = delta.clamp(-ROTATE_MAX, ROTATE_MAX);
+fn each3<T>(f: impl Fn(usize) -> T) -> [T; 3] {
+    [f(0), f(1), f(2)]
+}
+
+/// `[f(0), …, f(5)]`, built in place.
+#[inline(always)]
+fn each6<T>(f: impl Fn(usize) -> T) -> [T; 6] {
+    [f(0), f(1), f(2), f(3), f(4), f(5)]
+}
+
+/// Particles per block of the vectorized propagation.
+const BLOCK: usize = 64;
+
+/// The rate equations 8.20-8.22 divided through by the inertia: `Ṗ = gyro₀ Q R + torque₀
+/// + neg_drag₀ P` and likewise for Q and R.
+#[derive(Debug, Clone, Copy)]
+struct RateCoef {
+    gyro: [f64; 3],
+    torque: [f64; 3],
+    neg_drag: [f64; 3],
+}
+
+/// `ẋ` for body rates `w` and `[sin φ, cos φ, sin θ, cos θ]` given.
+#[inline(always)]
+fn derivative_lanes<const L: usize>(
+    co: &RateCoef,
+    w: &[Lanes<L>; 3],
+    sc: [Lanes<L>; 4],
+) -> [Lanes<L>; 6] {
+    let [p, q, r] = *w;
+    let [sp, cp, st, ct] = sc;
+    let psi_dot = q.mul_add(sp, r * cp) * (Lanes::splat(1.0) / ct);
+    let rate = |k: usize, u: Lanes<L>, v: Lanes<L>, own: Lanes<L>| {
+        (Lanes::splat(co.gyro[k]) * u).mul_add(
+            v,
+            Lanes::splat(co.neg_drag[k]).mul_add(own, Lanes::splat(co.torque[k])),
+        )
+    };
+    [
+        psi_dot.mul_add(st, p),
+        q.mul_add(cp, -(r * sp)),
+        psi_dot,
+        rate(0, q, r, p),
+        rate(1, r, p, q),
+        rate(2, p, q, r),
+    ]
+}
+
+/// What RK4 stages 1 and 2 leave for stages 3 and 4.
+#[derive(Debug, Clone, Copy)]
+struct FirstHalf<const L: usize> {
+    /// `sin φ, cos φ, sin θ, cos θ` at the start of the step.
+    sc: [Lanes<L>; 4],
+    /// `k₁ + 2 k₂`.
+    acc: [Lanes<L>; 6],
+    /// Stage 3's angle increments `(h/2) k₂` of φ and θ.
+    delta: [Lanes<L>; 2],
+    /// Stage 3's body rates.
+    rates: [Lanes<L>; 3],
+    /// The largest `|δ|` so far.
+    worst: Lanes<L>,
+}
+
+/// RK4 stages 1 and 2 of the rotated step.
+#[inline(always)]
+fn stages_12<const L: usize>(co: &RateCoef, x: &[Lanes<L>; 6], h: f64) -> FirstHalf<L> {
+    let (sp, cp) = sin_cos_lanes(x[0]);
+    let (st, ct) = sin_cos_lanes(x[1]);
+    let half = Lanes::splat(0.5 * h);
+    let w = [x[3], x[4], x[5]];
+    let k1 = derivative_lanes(co, &w, [sp, cp, st, ct]);
+    let d1 = [half * k1[0], half * k1[1]];
+    let (a, b) = rotate(sp, cp, d1[0]);
+    let (c, d) = rotate(st, ct, d1[1]);
+    let w2 = each3(|i| k1[3 + i].mul_add(half, w[i]));
+    let k2 = derivative_lanes(co, &w2, [a, b, c, d]);
+    let d2 = [half * k2[0], half * k2[1]];
+    let two = Lanes::splat(2.0);
+    FirstHalf {
+        sc: [sp, cp, st, ct],
+        acc: each6(|i| k2[i].mul_add(two, k1[i])),
+        delta: d2,
+        rates: each3(|i| k2[3 + i].mul_add(half, w[i])),
+        worst: d1[0].abs().max(d1[1].abs()).max(d2[0].abs()).max(d2[1].abs()),
+    }
+}
+
+/// RK4 stages 3 and 4 and the combination: the step and the largest `|δ|` of the step.
+#[inline(always)]
+fn stages_34<const L: usize>(
+    co: &RateCoef,
+    x: &[Lanes<L>; 6],
+    f: &FirstHalf<L>,
+    h: f64,
+) -> ([Lanes<L>; 6], Lanes<L>) {
+    let [sp, cp, st, ct] = f.sc;
+    let (a, b) = rotate(sp, cp, f.delta[0]);
+    let (c, d) = rotate(st, ct, f.delta[1]);
+    let k3 = derivative_lanes(co, &f.rates, [a, b, c, d]);
+    let full = Lanes::splat(h);
+    let d3 = [full * k3[0], full * k3[1]];
+    let (a, b) = rotate(sp, cp, d3[0]);
+    let (c, d) = rotate(st, ct, d3[1]);
+    let w4 = each3(|i| k3[3 + i].mul_add(full, x[3 + i]));
+    let k4 = derivative_lanes(co, &w4, [a, b, c, d]);
+    let (two, h6) = (Lanes::splat(2.0), Lanes::splat(h / 6.0));
+    let y = each6(|i| (k3[i].mul_add(two, f.acc[i]) + k4[i]).mul_add(h6, x[i]));
+    (y, f.worst.max(d3[0].abs()).max(d3[1].abs()))
+}
+
+/// [`FirstHalf`] of a block, stored by field (`x[k][i]`).
+struct Scratch {
+    sc: [[f64; BLOCK]; 4],
+    acc: [[f64; BLOCK]; 6],
+    delta: [[f64; BLOCK]; 2],
+    rates: [[f64; BLOCK]; 3],
+    worst: [f64; BLOCK],
+}
+
+impl Default for Scratch {
+    fn default() -> Self {
+        Self {
+            sc: [[0.0; BLOCK]; 4],
+            acc: [[0.0; BLOCK]; 6],
+            delta: [[0.0; BLOCK]; 2],
+            rates: [[0.0; BLOCK]; 3],
+            worst: [0.0; BLOCK],
+        }
+    }
+}
+
+/// Stages 1-2 of particles `i..i + L` of block `b`, into `s`.
+#[inline(always)]
+fn first_pass<const L: usize>(
+    co: &RateCoef,
+    b: &[&mut [f64; BLOCK]; 6],
+    s: &mut Scratch,
+    i: usize,
+    h: f64,
+) {
+    let x = each6(|k| Lanes::<L>::load(&b[k][..], i));
+    let f = stages_12(co, &x, h);
+    for k in 0..4 {
+        f.sc[k].store(&mut s.sc[k], i);
+    }
+    for k in 0..6 {
+        f.acc[k].store(&mut s.acc[k], i);
+    }
+    for k in 0..2 {
+        f.delta[k].store(&mut s.delta[k], i);
+    }
+    for k in 0..3 {
+        f.rates[k].store(&mut s.rates[k], i);
+    }
+    f.worst.store(&mut s.worst, i);
+}
+
+/// Stages 3-4 of particles `i..i + L` of block `b` from `s`: writes the step where the
+/// rotated step applies (and leaves the state as it was elsewhere), the step's largest
+/// `|δ|` to `s.worst`, and returns whether any particle must be redone.
+#[inline(always)]
+fn second_pass<const L: usize>(
+    co: &RateCoef,
+    b: &mut [&mut [f64; BLOCK]; 6],
+    s: &mut Scratch,
+    i: usize,
+    h: f64,
+) -> bool {
+    let x = each6(|k| Lanes::<L>::load(&b[k][..], i));
+    let f = FirstHalf {
+        sc: [0, 1, 2, 3].map(|k| Lanes::load(&s.sc[k], i)),
+        acc: each6(|k| Lanes::load(&s.acc[k], i)),
+        delta: [0, 1].map(|k| Lanes::load(&s.delta[k], i)),
+        rates: each3(|k| Lanes::load(&s.rates[k], i)),
+        worst: Lanes::load(&s.worst, i),
+    };
+    let (y, worst) = stages_34(co, &x, &f, h);
+    let exact = worst.le(Lanes::splat(ROTATE_MAX));
+    for k in 0..6 {
+        Lanes::select(exact, y[k], x[k]).store(&mut b[k][..], i);
+    }
+    worst.store(&mut s.worst, i);
+    exact.iter().any(|&e| !e)
+}
+
+/// Largest stage increment `δ` the rotated step takes.
+const ROTATE_MAX: f64 = 1.0 / 16.0;
+
+/// `(sin(a + δ), cos(a + δ))` from `sin a`, `cos a` and a small `δ`: Taylor series to
+/// `δ⁷` and `δ⁸` (truncation below 5e-17 and 2e-19 for `|δ| ≤ 1/16`, so exact to
+/// rounding; larger `δ` give garbage that the caller discards).
+#[inline(always)]
+fn rotate<const L: usize>(sin_a: Lanes<L>, cos_a: Lanes<L>, d: Lanes<L>) -> (Lanes<L>, Lanes<L>) {
     let z = d * d;
-    // Taylor to δ¹¹ and δ¹²: truncation below 3e-18 for |δ| ≤ 0.25.
-    let sd = d
-        * (1.0
-            + z * (-1.0 / 6.0
-                + z * (1.0 / 120.0
-                    + z * (-1.0 / 5040.0 + z * (1.0 / 362_880.0 + z * (-1.0 / 39_916_800.0))))));
-    let cd = 1.0
-        + z * (-0.5
-            + z * (1.0 / 24.0
-                + z * (-1.0 / 720.0
-                    + z * (1.0 / 40_320.0
-                        + z * (-1.0 / 3_628_800.0 + z * (1.0 / 479_001_600.0))))));
-    (sin_a * cd + cos_a * sd, cos_a * cd - sin_a * sd)
+    let sd = (d * z).mul_add(horner(z, &[-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0]), d);
+    let cd = z.mul_add(
+        horner(z, &[-0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40_320.0]),
+        Lanes::splat(1.0),
+    );
+    (
+        sin_a.mul_add(cd, cos_a * sd),
+        cos_a.mul_add(cd, -(sin_a * sd)),
+    )
 }
 
 /// `x` rounded to the nearest integer (ties to even) by the 1.5 × 2⁵² trick: plain
@@ -362,55 +583,71 @@ fn rotate(sin_a: f64, cos_a: f64, delta: f64) -> (f64, f64) {
 /// unit of their own magnitude, finite.
 #[inline(always)]
 pub fn round_even(x: f64) -> f64 {
-    const M: f64 = 6_755_399_441_055_744.0;
-    (x + M) - M
+    (x + ROUND_SHIFT) - ROUND_SHIFT
 }
 
+/// 1.5 × 2⁵²: `x + ROUND_SHIFT` rounds `x` to an integer, held in the low mantissa bits.
+const ROUND_SHIFT: f64 = 6_755_399_441_055_744.0;
+
 /// `sin x` and `cos x` without a library call and without branches (so that loops over
-/// many angles vectorize): Cody-Waite reduction to `|r| ≤ π/4` with a two-part `π/2`, then
-/// the Taylor series of both to `r¹⁷`/`r¹⁸` (truncation below 5e-17) and the quadrant
-/// chosen by selects. Within 1e-15 of the library's for `|x| ≤ 10π` (tested), 1e-12 at
-/// 1e4; beyond `1e6`, or NaN (a diverged particle, never an attitude), it gives `(0, 1)`:
-/// finite, so one bad particle cannot poison the weights of the rest.
+/// many angles vectorize): Cody-Waite reduction to `|r| ≤ π/4` with a two-part `π/2`,
+/// then Taylor series to `r¹⁵`/`r¹⁶` (truncation below 5e-17 and 2e-18), the quadrant
+/// from the low bits of the rounded multiple of π/2. Within 1e-15 of the library's for
+/// `|x| ≤ 10π` (tested), 1e-12 at 1e4; beyond `1e6`, or NaN (a diverged particle, never
+/// an attitude), it gives `(0, 1)`: finite, so one bad particle cannot poison the weights
+/// of the rest.
 #[inline(always)]
 pub fn sin_cos_poly(x: f64) -> (f64, f64) {
-    const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
-    // π/2 split so that n × PIO2_HI is exact for |n| < 2^20.
+    let (s, c) = sin_cos_lanes(Lanes([x]));
+    (s.0[0], c.0[0])
+}
+
+/// [`sin_cos_poly`] per lane.
+#[inline(always)]
+fn sin_cos_lanes<const L: usize>(x: Lanes<L>) -> (Lanes<L>, Lanes<L>) {
+    // π/2 in two parts; the reduction is fused, so r is x − n π/2 to ~1e-21 |n|.
     const PIO2_HI: f64 = 1.570_796_326_734_125_6;
     const PIO2_LO: f64 = 6.077_100_506_506_192e-11;
-    let n = round_even(x * TWO_OVER_PI);
-    let r = (x - n * PIO2_HI) - n * PIO2_LO;
+    const SIN: [f64; 7] = [
+        -1.0 / 6.0,
+        1.0 / 120.0,
+        -1.0 / 5040.0,
+        1.0 / 362_880.0,
+        -1.0 / 39_916_800.0,
+        1.0 / 6_227_020_800.0,
+        -1.0 / 1_307_674_368_000.0,
+    ];
+    const COS: [f64; 8] = [
+        -0.5,
+        1.0 / 24.0,
+        -1.0 / 720.0,
+        1.0 / 40_320.0,
+        -1.0 / 3_628_800.0,
+        1.0 / 479_001_600.0,
+        -1.0 / 87_178_291_200.0,
+        1.0 / 20_922_789_888_000.0,
+    ];
+    // t = n + 1.5 × 2⁵² with n = round(x 2/π): its mantissa holds 2⁵¹ + n.
+    let t = x.mul_add(
+        Lanes::splat(std::f64::consts::FRAC_2_PI),
+        Lanes::splat(ROUND_SHIFT),
+    );
+    let n = t - Lanes::splat(ROUND_SHIFT);
+    let r = (-n).mul_add(Lanes::splat(PIO2_LO), (-n).mul_add(Lanes::splat(PIO2_HI), x));
     let z = r * r;
-    let s = r
-        * (1.0
-            + z * (-1.0 / 6.0
-                + z * (1.0 / 120.0
-                    + z * (-1.0 / 5040.0
-                        + z * (1.0 / 362_880.0
-                            + z * (-1.0 / 39_916_800.0
-                                + z * (1.0 / 6_227_020_800.0
-                                    + z * (-1.0 / 1_307_674_368_000.0))))))));
-    let c = 1.0
-        + z * (-0.5
-            + z * (1.0 / 24.0
-                + z * (-1.0 / 720.0
-                    + z * (1.0 / 40_320.0
-                        + z * (-1.0 / 3_628_800.0
-                            + z * (1.0 / 479_001_600.0
-                                + z * (-1.0 / 87_178_291_200.0
-                                    + z * (1.0 / 20_922_789_888_000.0))))))));
-    // Quadrant q = n mod 4, in floating point (vectorizes without integer conversions).
-    // floor(n / 4) for integer n: n / 4 − 0.375 is never a tie.
-    let q = n - 4.0 * round_even(n * 0.25 - 0.375);
-    let odd = q == 1.0 || q == 3.0;
-    let (s1, c1) = if odd { (c, s) } else { (s, c) };
-    let sin = if q >= 2.0 { -s1 } else { s1 };
-    let cos = if q == 1.0 || q == 2.0 { -c1 } else { c1 };
-    if x.abs() <= 1e6 {
-        (sin, cos)
-    } else {
-        (0.0, 1.0)
-    }
+    let s = (r * z).mul_add(horner(z, &SIN), r);
+    let c = z.mul_add(horner(z, &COS), Lanes::splat(1.0));
+    // Quadrant n mod 4 = the low two bits of t: odd quadrants swap sin and cos, sin is
+    // negative in quadrants 2 and 3, cos in 1 and 2.
+    let q = t.to_bits();
+    let odd = q.map(|b| b & 1 != 0);
+    let sin = Lanes::select(odd, c, s).flip_sign(q.map(|b| (b >> 1) & 1));
+    let cos = Lanes::select(odd, s, c).flip_sign(q.map(|b| (b.wrapping_add(1) >> 1) & 1));
+    let ok = x.abs().le(Lanes::splat(1e6));
+    (
+        Lanes::select(ok, sin, Lanes::splat(0.0)),
+        Lanes::select(ok, cos, Lanes::splat(1.0)),
+    )
 }
 
 #[cfg(test)]

@@ -32,6 +32,7 @@
 //! ```
 
 mod attitude;
+mod lanes;
 mod dynamics;
 mod motor;
 mod noise;
