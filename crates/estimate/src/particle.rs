@@ -494,9 +494,8 @@ fn add_weighted<const L: usize>(
     centre: [f64; 2],
 ) -> [Lanes<L>; 6] {
     use std::f64::consts::TAU;
-    let wrap = |d: Lanes<L>| {
-        (-Lanes::splat(TAU)).mul_add((d * Lanes::splat(1.0 / TAU)).round_even(), d)
-    };
+    let wrap =
+        |d: Lanes<L>| (-Lanes::splat(TAU)).mul_add((d * Lanes::splat(1.0 / TAU)).round_even(), d);
     let wv = Lanes::<L>::load(w, i);
     let v = |k: usize| Lanes::<L>::load(x[k], i);
     [

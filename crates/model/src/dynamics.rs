@@ -172,8 +172,10 @@ impl Dynamics {
         }
     }
 
-    /// [`Dynamics::rk4_step_array`] without a library call, agreeing with it to 1e-12
-    /// (tested; measured worst 2e-15 relative): the rotated step
+    /// [`Dynamics::rk4_step_array`] without a library call, agreeing with it to rounding:
+    /// within 1e-13 of `1 + |x|`, divided by the smallest `cos θ` the step reaches (tested
+    /// by property; measured worst 2.4e-16 of `1 + |x|` over 2·10⁶ random steps of up to
+    /// 5 ms with `|θ| ≤ 1` rad and rates up to 10 rad/s). The rotated step
     /// ([`Dynamics::rk4_step_rotated`]) where it applies, else the polynomial one
     /// ([`Dynamics::rk4_step_poly`]). The same bits as each particle of
     /// [`Dynamics::propagate_soa`].
@@ -302,11 +304,11 @@ impl Dynamics {
         for (((((a, b), c), d), e), f) in c0.iter_mut().zip(c1).zip(c2).zip(c3).zip(c4).zip(c5) {
             let mut block = [a, b, c, d, e, f];
             for _ in 0..steps {
-                self.step_block(&co, torque_nm, &mut block, &mut scratch, dt_s);
+                self.step_block(&co, torque_nm, &mut block, &mut scratch, BLOCK, dt_s);
             }
         }
         // The last, partial block goes through a copy padded with zeros (a state like any
-        // other, whose result is dropped).
+        // other, whose result is dropped) to a whole number of vectors.
         let tail = [r0, r1, r2, r3, r4, r5];
         let len = tail[0].len();
         if len > 0 {
@@ -317,7 +319,7 @@ impl Dynamics {
             let [a, b, c, d, e, f] = &mut pad;
             let mut block = [a, b, c, d, e, f];
             for _ in 0..steps {
-                self.step_block(&co, torque_nm, &mut block, &mut scratch, dt_s);
+                self.step_block(&co, torque_nm, &mut block, &mut scratch, len, dt_s);
             }
             for k in 0..6 {
                 tail[k][..len].copy_from_slice(&pad[k][..len]);
@@ -325,8 +327,8 @@ impl Dynamics {
         }
     }
 
-    /// One RK4 step of a block: stages 1-2 of all of it, then 3-4, then the redo of any
-    /// particle the rotated step cannot take.
+    /// One RK4 step of the first `len` particles of a block (rounded up to whole vectors):
+    /// stages 1-2, then 3-4, then the redo of any particle the rotated step cannot take.
     #[inline(always)]
     fn step_block(
         &self,
@@ -334,19 +336,23 @@ impl Dynamics {
         torque_nm: &[f64; 3],
         b: &mut [&mut [f64; BLOCK]; 6],
         s: &mut Scratch,
+        len: usize,
         dt_s: f64,
     ) {
+        let vectors = len.div_ceil(4).min(BLOCK / 4);
         // `black_box` on the index: the compiler must not vectorize across iterations
         // (each already is four lanes wide; doing it again means shuffles and spills).
-        for j in 0..BLOCK / 4 {
+        for j in 0..vectors {
             first_pass::<4>(co, b, s, std::hint::black_box(4 * j), dt_s);
         }
         let mut redo = false;
-        for j in 0..BLOCK / 4 {
+        for j in 0..vectors {
             redo |= second_pass::<4>(co, b, s, std::hint::black_box(4 * j), dt_s);
         }
         if redo {
-            for i in (0..BLOCK).filter(|&i| !(s.worst[i] <= ROTATE_MAX)) {
+            // `is_none_or`: a NaN increment is redone too.
+            let inexact = |w: f64| w.partial_cmp(&ROTATE_MAX).is_none_or(|o| o.is_gt());
+            for i in (0..4 * vectors).filter(|&i| inexact(s.worst[i])) {
                 let x = std::array::from_fn(|k| b[k][i]);
                 let y = self.rk4_step_poly(&x, torque_nm, dt_s);
                 for k in 0..6 {
@@ -455,7 +461,11 @@ fn stages_12<const L: usize>(co: &RateCoef, x: &[Lanes<L>; 6], h: f64) -> FirstH
         acc: each6(|i| k2[i].mul_add(two, k1[i])),
         delta: d2,
         rates: each3(|i| k2[3 + i].mul_add(half, w[i])),
-        worst: d1[0].abs().max(d1[1].abs()).max(d2[0].abs()).max(d2[1].abs()),
+        worst: d1[0]
+            .abs()
+            .max(d1[1].abs())
+            .max(d2[0].abs())
+            .max(d2[1].abs()),
     }
 }
 
@@ -633,7 +643,10 @@ fn sin_cos_lanes<const L: usize>(x: Lanes<L>) -> (Lanes<L>, Lanes<L>) {
         Lanes::splat(ROUND_SHIFT),
     );
     let n = t - Lanes::splat(ROUND_SHIFT);
-    let r = (-n).mul_add(Lanes::splat(PIO2_LO), (-n).mul_add(Lanes::splat(PIO2_HI), x));
+    let r = (-n).mul_add(
+        Lanes::splat(PIO2_LO),
+        (-n).mul_add(Lanes::splat(PIO2_HI), x),
+    );
     let z = r * r;
     let s = (r * z).mul_add(horner(z, &SIN), r);
     let c = z.mul_add(horner(z, &COS), Lanes::splat(1.0));
@@ -656,19 +669,29 @@ mod tests {
     use proptest::prelude::*;
 
     proptest! {
+        /// Agreement to rounding, as well conditioned as the step is: near gimbal lock
+        /// `1/cos θ` magnifies any rounding difference (both are correct to rounding), so
+        /// the bound is 1e-13 relative divided by the smallest `cos θ` the step can reach
+        /// (at `|θ| + h (|Q| + |R|)`). A step that could reach within 0.02 rad of ±90°
+        /// pitch (out of the model's domain) is shortened.
         #[test]
         fn the_fast_rk4_step_is_the_reference_step_to_rounding(
             a in proptest::array::uniform3(-3.1f64..3.1),
+            pitch in -1.5f64..1.5,
             w in proptest::array::uniform3(-20.0f64..20.0),
             t in proptest::array::uniform3(-0.5f64..0.5),
             h in 1e-4f64..0.02,
         ) {
             let d = Dynamics::new(&VehicleParams::default());
-            let x = [a[0], a[1].clamp(-1.5, 1.5), a[2], w[0], w[1], w[2]];
+            let x = [a[0], pitch, a[2], w[0], w[1], w[2]];
+            // Shorten the step that could reach within 0.02 rad of ±90° pitch.
+            let h = h.min((PI / 2.0 - 0.02 - pitch.abs()) / (w[1].abs() + w[2].abs()));
             let r = d.rk4_step_array(&x, &t, h);
             let f = d.rk4_step_fast(&x, &t, h);
+            let c = (pitch.abs() + h * (w[1].abs() + w[2].abs())).cos();
             for i in 0..6 {
-                prop_assert!((r[i] - f[i]).abs() <= 1e-12 * (1.0 + r[i].abs()), "{i}: {} vs {}", r[i], f[i]);
+                let tol = 1e-13 * (1.0 + r[i].abs()) / c;
+                prop_assert!((r[i] - f[i]).abs() <= tol, "{i}: {} vs {} (tol {tol})", r[i], f[i]);
             }
         }
     }

@@ -159,12 +159,18 @@ mod tests {
         assert_eq!(a.max(b).0[..3], [2.0, 0.5, 0.25]);
         assert!(a.max(b).0[3].is_nan());
         assert_eq!(a.le(b), [true, true, false, false]);
-        assert_eq!(Lanes::select([true, false, true, false], a, b).0[..3], [1.5, 0.5, 0.25]);
+        assert_eq!(
+            Lanes::select([true, false, true, false], a, b).0[..3],
+            [1.5, 0.5, 0.25]
+        );
         assert_eq!(a.flip_sign([1, 0, 1, 0]).0, [-1.5, -2.0, -0.25, 3.0]);
         // One rounding: (1 + 2⁻⁵²)² − 1 keeps the 2⁻¹⁰⁴ term a separate multiply loses.
         let e = f64::EPSILON;
         let x = Lanes([1.0 + e]);
         assert_eq!(x.mul_add(x, Lanes([-1.0])).0[0], 2.0 * e + e * e);
-        assert_eq!(horner(Lanes([2.0]), &[1.0, 3.0, 5.0]).0[0], 1.0 + 2.0 * (3.0 + 2.0 * 5.0));
+        assert_eq!(
+            horner(Lanes([2.0]), &[1.0, 3.0, 5.0]).0[0],
+            1.0 + 2.0 * (3.0 + 2.0 * 5.0)
+        );
     }
 }

@@ -32,8 +32,8 @@
 //! ```
 
 mod attitude;
-mod lanes;
 mod dynamics;
+mod lanes;
 mod motor;
 mod noise;
 mod params;

@@ -244,7 +244,7 @@ impl Scenario {
         }
         if self.control_hz == 0
             || self.control_hz > self.physics_hz
-            || self.physics_hz % self.control_hz != 0
+            || !self.physics_hz.is_multiple_of(self.control_hz)
         {
             return Err(FieldError::new(
                 "control_hz",
@@ -263,7 +263,7 @@ impl Scenario {
                 ),
             ));
         }
-        if self.sensor_hz > self.control_hz || self.control_hz % self.sensor_hz != 0 {
+        if self.sensor_hz > self.control_hz || !self.control_hz.is_multiple_of(self.sensor_hz) {
             return Err(FieldError::new(
                 "sensor_hz",
                 format!(

@@ -2,6 +2,7 @@
 
 use crate::orchestrate::signing_now;
 use crate::plant::Mode;
+use crate::spin::{self, SpinSocket};
 use crate::truth::TruthMsg;
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -49,6 +50,9 @@ pub struct AutopilotOptions {
     /// Telemetry log: every CRC-valid frame sent or received on both links, stamped
     /// with the wall clock (`.tlog`, as MAVProxy writes them).
     pub tlog: Option<PathBuf>,
+    /// Lockstep: poll the plant link this long for the next tick before sleeping
+    /// ([`crate::spin`]; zero never polls; real time never does).
+    pub spin: Duration,
 }
 
 /// Signing settings of the GCS link.
@@ -126,7 +130,7 @@ struct Shell {
     vehicle: Vehicle,
     gcs: GcsEndpoint,
     peers: PeerTable,
-    gcs_sock: UdpSocket,
+    gcs_sock: SpinSocket,
     gcs_seq: u8,
     start: Instant,
     record_sock: Option<(UdpSocket, SocketAddr)>,
@@ -179,7 +183,7 @@ impl Shell {
                     l.datagram(&d);
                 }
                 for to in self.peers.targets().collect::<Vec<_>>() {
-                    let _ = self.gcs_sock.send_to(&d, to).await;
+                    let _ = self.gcs_sock.tokio().send_to(&d, to).await;
                 }
                 d.clear();
             }
@@ -225,7 +229,7 @@ impl Shell {
                 codec::encode_unsupported_ack(VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, &ack);
             self.gcs_seq = self.gcs_seq.wrapping_add(1);
             self.log(&d);
-            let _ = self.gcs_sock.send_to(&d, from).await;
+            let _ = self.gcs_sock.tokio().send_to(&d, from).await;
         }
         self.send_gcs(replies).await;
     }
@@ -315,11 +319,14 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         }
         None => None,
     };
-    let plant_sock = UdpSocket::bind(opts.plant_bind)
-        .await
+    let plant_link = SpinSocket::bind(opts.plant_bind)
         .map_err(|e| format!("bind plant link {}: {e}", opts.plant_bind))?;
-    let gcs_sock = UdpSocket::bind(opts.gcs_bind)
-        .await
+    let plant_sock = plant_link.tokio();
+    let spin = match opts.mode {
+        Mode::Lockstep => opts.spin,
+        Mode::Realtime => Duration::ZERO,
+    };
+    let gcs_link = SpinSocket::bind(opts.gcs_bind)
         .map_err(|e| format!("bind GCS link {}: {e}", opts.gcs_bind))?;
     let record_sock = match opts.record {
         Some(to) => Some((
@@ -333,7 +340,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     println!(
         "tern-autopilot ready plant={} gcs={}",
         plant_sock.local_addr().map_err(|e| e.to_string())?,
-        gcs_sock.local_addr().map_err(|e| e.to_string())?
+        gcs_link.tokio().local_addr().map_err(|e| e.to_string())?
     );
     let autopilot_type = if opts.px4_compat {
         mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4
@@ -344,7 +351,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         vehicle,
         gcs: GcsEndpoint::new(autopilot_type),
         peers: PeerTable::new(opts.gcs_peers.clone(), MAX_PEERS, PEER_EXPIRY_US),
-        gcs_sock,
+        gcs_sock: gcs_link,
         gcs_seq: 0,
         start: Instant::now(),
         record_sock,
@@ -379,6 +386,9 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
     loop {
+        // Lockstep: poll both links a while before sleeping (the next tick, or the
+        // harness's setpoint at a horizon, is usually microseconds away).
+        spin::wait_any(&[&plant_link, &shell.gcs_sock], spin);
         tokio::select! {
             // Priorities: samples, then the control step, then telemetry, then ground
             // stations, so a flood on the GCS port can delay neither control nor
@@ -463,7 +473,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                 }
             }
             _ = telemetry.tick() => shell.poll_telemetry().await,
-            r = shell.gcs_sock.recv_from(&mut gcs_buf) => {
+            r = shell.gcs_sock.tokio().recv_from(&mut gcs_buf) => {
                 let Ok((n, from)) = r else { continue };
                 shell.on_gcs_datagram(&gcs_buf[..n], from).await;
             }

@@ -16,6 +16,7 @@
 //!   MAVLink vehicle.
 //! - [`mod@bench`]: the SITL speed measurements (lockstep real-time factor, real-time
 //!   latency) behind `cargo bench` and `tern bench`.
+//! - [`spin`]: a socket polled briefly before it sleeps, for lockstep's quick answers.
 //! - [`flightlog`]: a flight as a `.tlog` (measurement, truth as SIM_STATE, estimate,
 //!   reference) and back to samples for `tern report`; the daemon's own `--tlog` of both
 //!   links.
@@ -30,6 +31,7 @@ pub mod bench;
 pub mod flightlog;
 pub mod orchestrate;
 pub mod plant;
+pub mod spin;
 pub mod step;
 pub mod truth;
 

@@ -6,11 +6,11 @@
 //! SET_ATTITUDE_TARGET and confirms it took effect (a REQUEST_MESSAGE for ATTITUDE_TARGET
 //! in the same datagram is answered only after the setpoint was handled), so the
 //! reference changes at exactly the simulation time the scenario says: the flight is
-//! the in-process flight, bit for bit. Horizons are 0.1 s of simulation apart, which also
+//! the in-process flight, bit for bit. Horizons are 0.25 s of simulation apart, which also
 //! keeps the setpoint stream well inside the vehicle's setpoint timeout.
 
 use crate::args::ScenarioArgs;
-use crate::truth::TruthMsg;
+use crate::truth::{Row, TruthMsg, MAX_DATAGRAM};
 use mavlink::dialects::common::{MavCmd, MavResult, COMMAND_LONG_DATA};
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -31,10 +31,7 @@ pub const GCS_SYSID: u8 = 255;
 /// Our component id (MAV_COMP_ID_MISSIONPLANNER).
 pub const GCS_COMPID: u8 = 190;
 /// Simulation time between two horizons, µs.
-pub const CHUNK_US: u64 = 100_000;
-
-/// One truth row: time µs, state, measurement, applied forces, controls.
-type TruthRow = (u64, [f64; 6], Option<[f64; 6]>, [f64; 4], [f32; 4]);
+pub const CHUNK_US: u64 = 250_000;
 
 /// What one SITL flight produced.
 #[derive(Debug, Clone)]
@@ -299,17 +296,21 @@ pub async fn fly(
         "--mode".into(),
         "lockstep".into(),
     ]);
-    let started = Instant::now();
     tracing::debug!("autopilot up and armed");
+    let spawned = Instant::now();
     let (_plant, ready) = spawn_ready(&daemons.plant, &plant_args, "tern-plant").await?;
     let plant_truth = ready_field(&ready, "truth").ok_or("plant ready line has no truth=")?;
-    tracing::debug!(after_s = started.elapsed().as_secs_f64(), "plant up");
+    // The flight's wall time runs from here: the plant is up and waits for its first
+    // horizon (its start-up is a fixed cost, not part of the real-time factor).
+    let started = Instant::now();
+    tracing::debug!(after_s = spawned.elapsed().as_secs_f64(), "plant up");
 
     let dt_us = scn.control_period_us();
     let steps = scn.control_steps();
     let end_us = steps * dt_us;
+    // Each horizon at the first control step at or after its nominal time.
     let mut boundaries: Vec<u64> = (0..)
-        .map(|k| k * CHUNK_US)
+        .map(|k| (k * CHUNK_US).div_ceil(dt_us) * dt_us)
         .take_while(|t| *t < end_us)
         .collect();
     for r in &scn.reference {
@@ -323,9 +324,9 @@ pub async fn fly(
     boundaries.dedup();
     boundaries.push(end_us);
 
-    let mut rows: Vec<TruthRow> = Vec::with_capacity(steps as usize);
+    let mut rows: Vec<Row> = Vec::with_capacity(steps as usize);
     let mut estimates: HashMap<u64, [f64; 6]> = HashMap::new();
-    let mut tbuf = vec![0u8; 8192];
+    let mut tbuf = vec![0u8; MAX_DATAGRAM];
     let mut rbuf = vec![0u8; 8192];
     let mut retries = 0;
     let mut done = false;
@@ -337,9 +338,8 @@ pub async fn fly(
             r = truth_sock.recv_from(&mut tbuf) => {
                 let Ok((n, _)) = r else { continue };
                 match TruthMsg::from_bytes(&tbuf[..n]) {
-                    Some(TruthMsg::Row { t_us, truth, meas, applied_n, controls }) => {
-                        rows.push((t_us, truth, meas, applied_n, controls));
-                    }
+                    Some(TruthMsg::Row(r)) => rows.push(r),
+                    Some(TruthMsg::Rows { rows: batch }) => rows.extend(batch),
                     Some(TruthMsg::Paused { t_us }) => {
                         if next < boundaries.len() - 1 && t_us == boundaries[next] {
                             let t0 = boundaries[next];
@@ -397,10 +397,17 @@ pub async fn fly(
             rows.len()
         ));
     }
-    rows.sort_by_key(|r| r.0);
+    rows.sort_by_key(|r| r.t_us);
     let fmax = scn.autopilot_config().model.motor.max_force_n;
     let mut record = RunRecord::default();
-    for (t_us, truth, meas, applied_n, controls) in rows {
+    for Row {
+        t_us,
+        truth,
+        meas,
+        applied_n,
+        controls,
+    } in rows
+    {
         let truth = State::from_array(truth);
         let measurement = meas.map(|m| Measurement {
             time_us: t_us,

@@ -1,6 +1,7 @@
 //! The `tern-plant` daemon.
 
-use crate::truth::TruthMsg;
+use crate::spin::SpinSocket;
+use crate::truth::{Row, TruthMsg, ROWS_PER_BATCH};
 use std::net::SocketAddr;
 use std::time::Duration;
 use tern_link::codec::{self, Frame};
@@ -43,6 +44,9 @@ pub struct PlantOptions {
     pub max_retries: u32,
     /// Run past the scenario's duration until killed (real time; for containers).
     pub forever: bool,
+    /// Lockstep: poll for the answer this long before sleeping ([`crate::spin`]; zero
+    /// never polls).
+    pub spin: Duration,
 }
 
 /// How a run ended.
@@ -55,8 +59,8 @@ pub struct PlantReport {
 }
 
 /// The truth row of one control step.
-fn row(t_us: u64, truth: &Truth, meas: Option<&Measurement>, controls: [f32; 4]) -> TruthMsg {
-    TruthMsg::Row {
+fn row(t_us: u64, truth: &Truth, meas: Option<&Measurement>, controls: [f32; 4]) -> Row {
+    Row {
         t_us,
         truth: truth.state.to_array(),
         meas: meas.map(|m| {
@@ -80,47 +84,57 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, String> {
         derive_seed(opts.seed, tern_sim::PLANT_STREAM),
     )
     .map_err(|e| e.to_string())?;
-    let sock = UdpSocket::bind(opts.bind)
-        .await
-        .map_err(|e| format!("bind {}: {e}", opts.bind))?;
+    let sock = SpinSocket::bind(opts.bind).map_err(|e| format!("bind {}: {e}", opts.bind))?;
     let truth_sock = match opts.truth {
         Some(_) => Some(
-            UdpSocket::bind("127.0.0.1:0")
-                .await
+            SpinSocket::bind(([127, 0, 0, 1], 0).into())
                 .map_err(|e| format!("truth socket: {e}"))?,
         ),
         None => None,
     };
     println!(
         "tern-plant ready link={} truth={}",
-        sock.local_addr().map_err(|e| e.to_string())?,
+        sock.tokio().local_addr().map_err(|e| e.to_string())?,
         truth_sock
             .as_ref()
-            .and_then(|s| s.local_addr().ok())
+            .and_then(|s| s.tokio().local_addr().ok())
             .map(|a| a.to_string())
             .unwrap_or_else(|| "-".into())
     );
     let truth = TruthOut {
         sock: truth_sock,
         to: opts.truth,
+        spin: opts.spin,
     };
     match opts.mode {
         Mode::Lockstep => lockstep(&opts, &mut plant, &sock, &truth).await,
-        Mode::Realtime => realtime(&opts, &mut plant, &sock, &truth).await,
+        Mode::Realtime => realtime(&opts, &mut plant, sock.tokio(), &truth).await,
     }
 }
 
 /// The truth channel's sending end (awaited sends: a datagram is never dropped for a
 /// socket whose readiness is not known yet).
 struct TruthOut {
-    sock: Option<UdpSocket>,
+    sock: Option<SpinSocket>,
     to: Option<SocketAddr>,
+    /// How long to poll for a horizon before sleeping.
+    spin: Duration,
 }
 
 impl TruthOut {
     async fn send(&self, msg: &TruthMsg) {
         if let (Some(s), Some(to)) = (&self.sock, self.to) {
-            let _ = s.send_to(&msg.to_bytes(), to).await;
+            let _ = s.tokio().send_to(&msg.to_bytes(), to).await;
+        }
+    }
+
+    /// Sends the rows kept so far as one datagram, if any.
+    async fn flush(&self, rows: &mut Vec<Row>) {
+        if !rows.is_empty() {
+            self.send(&TruthMsg::Rows {
+                rows: std::mem::take(rows),
+            })
+            .await;
         }
     }
 }
@@ -128,7 +142,7 @@ impl TruthOut {
 async fn lockstep(
     opts: &PlantOptions,
     plant: &mut Plant,
-    sock: &UdpSocket,
+    sock: &SpinSocket,
     truth_out: &TruthOut,
 ) -> Result<PlantReport, String> {
     let scn = &opts.scenario;
@@ -139,9 +153,11 @@ async fn lockstep(
     let mut retries = 0u64;
     let mut seq = 0u8;
     let mut buf = vec![0u8; 2048];
+    let mut rows = Vec::with_capacity(ROWS_PER_BATCH);
     for k in 0..steps {
         let t_us = k * dt_us;
         while t_us >= horizon_us {
+            truth_out.flush(&mut rows).await;
             horizon_us = wait_for_horizon(truth_out, t_us).await?;
         }
         let truth = plant.truth();
@@ -161,12 +177,14 @@ async fn lockstep(
         seq = seq.wrapping_add(1);
         let mut tries = 0u32;
         let controls = 'answer: loop {
-            sock.send_to(&datagram, opts.autopilot)
+            sock.tokio()
+                .send_to(&datagram, opts.autopilot)
                 .await
                 .map_err(|e| format!("send to autopilot: {e}"))?;
             let deadline = tokio::time::Instant::now() + opts.answer_timeout;
             loop {
-                match tokio::time::timeout_at(deadline, sock.recv_from(&mut buf)).await {
+                let answer = sock.recv_from(&mut buf, opts.spin);
+                match tokio::time::timeout_at(deadline, answer).await {
                     Err(_) => break,
                     Ok(Err(_)) => continue,
                     Ok(Ok((n, _))) => {
@@ -188,12 +206,14 @@ async fn lockstep(
                 ));
             }
         };
-        truth_out
-            .send(&row(t_us, &truth, meas.as_ref(), controls))
-            .await;
+        rows.push(row(t_us, &truth, meas.as_ref(), controls));
+        if rows.len() == ROWS_PER_BATCH {
+            truth_out.flush(&mut rows).await;
+        }
         plant.set_controls(controls);
         plant.advance(dt_us);
     }
+    truth_out.flush(&mut rows).await;
     truth_out.send(&TruthMsg::Done { steps, retries }).await;
     Ok(PlantReport { steps, retries })
 }
@@ -208,7 +228,7 @@ async fn wait_for_horizon(truth: &TruthOut, t_us: u64) -> Result<u64, String> {
     for _ in 0..60 {
         truth.send(&TruthMsg::Paused { t_us }).await;
         if let Ok(Ok((n, _))) =
-            tokio::time::timeout(Duration::from_secs(1), s.recv_from(&mut buf)).await
+            tokio::time::timeout(Duration::from_secs(1), s.recv_from(&mut buf, truth.spin)).await
         {
             if let Some(TruthMsg::RunUntil { t_us: h }) = TruthMsg::from_bytes(&buf[..n]) {
                 if h > t_us {
@@ -248,7 +268,7 @@ async fn realtime(
             _ = tick.tick() => {
                 let t_us = k * dt_us;
                 let truth = plant.truth();
-                let meas = (k % per_sample == 0).then(|| plant.sample());
+                let meas = k.is_multiple_of(per_sample).then(|| plant.sample());
                 if let Some(m) = &meas {
                     let mut d = Vec::with_capacity(64);
                     // Stamped with the simulation time of the state it measures (which the
@@ -257,7 +277,7 @@ async fn realtime(
                     seq = seq.wrapping_add(1);
                     let _ = sock.send_to(&d, opts.autopilot).await;
                 }
-                truth_out.send(&row(t_us, &truth, meas.as_ref(), controls)).await;
+                truth_out.send(&TruthMsg::Row(row(t_us, &truth, meas.as_ref(), controls))).await;
                 plant.set_controls(controls);
                 plant.advance(dt_us);
                 k += 1;

@@ -1,8 +1,10 @@
 //! The truth channel: JSON datagrams between the plant (or the autopilot's record
 //! stream) and whoever scores the flight. Never on the autopilot's input path.
 //!
-//! Plant → scorer: one [`TruthMsg::Row`] per control step, [`TruthMsg::Paused`] when a
-//! gated plant reaches its horizon, [`TruthMsg::Done`] at the end. Scorer → plant:
+//! Plant → scorer: one [`TruthMsg::Row`] per control step (in real time; in lockstep
+//! [`TruthMsg::Rows`], several steps a datagram, so the scorer wakes less often),
+//! [`TruthMsg::Paused`] when a gated plant reaches its horizon, [`TruthMsg::Done`] at the
+//! end. Scorer → plant:
 //! [`TruthMsg::RunUntil`]. Autopilot → scorer: [`TruthMsg::Estimate`] after each
 //! measurement update. f64 values survive JSON exactly (shortest round-trip form).
 
@@ -13,17 +15,11 @@ use serde::{Deserialize, Serialize};
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum TruthMsg {
     /// The state at one control step, before the step's command is applied.
-    Row {
-        /// Simulation time, µs.
-        t_us: u64,
-        /// True `[φ, θ, ψ, P, Q, R]`.
-        truth: [f64; 6],
-        /// The measurement sent at this step, if one was due.
-        meas: Option<[f64; 6]>,
-        /// Motor forces produced at this step, N.
-        applied_n: [f64; 4],
-        /// The controls the autopilot answered with for this step.
-        controls: [f32; 4],
+    Row(Row),
+    /// Several rows in order (lockstep sends them in batches of [`ROWS_PER_BATCH`]).
+    Rows {
+        /// The rows.
+        rows: Vec<Row>,
     },
     /// A gated plant stopped before the step at `t_us`.
     Paused {
@@ -51,6 +47,27 @@ pub enum TruthMsg {
     },
 }
 
+/// Rows per [`TruthMsg::Rows`] datagram (about 7 kB of JSON).
+pub const ROWS_PER_BATCH: usize = 16;
+
+/// Largest truth datagram, bytes.
+pub const MAX_DATAGRAM: usize = 65_507;
+
+/// The truth of one control step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    /// Simulation time, µs.
+    pub t_us: u64,
+    /// True `[φ, θ, ψ, P, Q, R]`.
+    pub truth: [f64; 6],
+    /// The measurement sent at this step, if one was due.
+    pub meas: Option<[f64; 6]>,
+    /// Motor forces produced at this step, N.
+    pub applied_n: [f64; 4],
+    /// The controls the autopilot answered with for this step.
+    pub controls: [f32; 4],
+}
+
 impl TruthMsg {
     /// As bytes for a datagram.
     pub fn to_bytes(&self) -> Vec<u8> {
@@ -60,5 +77,38 @@ impl TruthMsg {
     /// From a datagram; `None` for anything else (never panics).
     pub fn from_bytes(b: &[u8]) -> Option<Self> {
         serde_json::from_slice(b).ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(t_us: u64) -> Row {
+        Row {
+            t_us,
+            truth: [0.1, -0.2, 0.3, 1e-17, 2.5, -3.0],
+            meas: t_us.is_multiple_of(2).then_some([0.1; 6]),
+            applied_n: [1.0, 2.0, 3.0, 4.0],
+            controls: [0.25, 0.5, 0.75, 1.0],
+        }
+    }
+
+    #[test]
+    fn a_row_is_flat_json_and_batches_round_trip_exactly() {
+        let one = TruthMsg::Row(row(4000));
+        let v: serde_json::Value = serde_json::from_slice(&one.to_bytes()).unwrap();
+        // What scripts read: the kind and the fields side by side.
+        assert_eq!(v["kind"], "row");
+        assert_eq!(v["t_us"], 4000);
+        assert_eq!(v["truth"][3], 1e-17);
+        assert_eq!(TruthMsg::from_bytes(&one.to_bytes()), Some(one));
+        let batch = TruthMsg::Rows {
+            rows: (0..ROWS_PER_BATCH as u64).map(|k| row(k * 4000)).collect(),
+        };
+        let bytes = batch.to_bytes();
+        assert!(bytes.len() < MAX_DATAGRAM / 4, "{} bytes", bytes.len());
+        assert_eq!(TruthMsg::from_bytes(&bytes), Some(batch));
+        assert_eq!(TruthMsg::from_bytes(b"{\"kind\":\"rows\"}"), None);
     }
 }

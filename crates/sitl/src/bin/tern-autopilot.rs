@@ -79,6 +79,10 @@ struct Args {
     /// with a HEARTBEAT within 2 s, else 1 (for container health checks and scripts).
     #[arg(long, value_parser = endpoint)]
     health: Option<Endpoint>,
+    /// Lockstep: poll the plant link for the next tick this many µs before sleeping (0:
+    /// never poll; saves CPU where many runs share a machine, at some speed).
+    #[arg(long, default_value_t = 500)]
+    spin_us: u64,
 }
 
 #[tokio::main(flavor = "current_thread")]
@@ -146,6 +150,7 @@ async fn main() -> ExitCode {
         arm_on_start: a.arm_on_start,
         params_file: a.params.clone(),
         tlog: a.tlog.clone(),
+        spin: Duration::from_micros(a.spin_us),
         signing: match signing_key(&a) {
             Ok(k) => k.map(|key| tern_sitl::autopilot::SigningOptions {
                 key,

@@ -34,6 +34,10 @@ struct Args {
     /// Real time: keep flying after the scenario's duration, until stopped.
     #[arg(long)]
     forever: bool,
+    /// Lockstep: poll for each answer this many µs before sleeping (0: never poll; saves
+    /// CPU where many runs share a machine, at some speed).
+    #[arg(long, default_value_t = 500)]
+    spin_us: u64,
 }
 
 #[tokio::main(flavor = "current_thread")]
@@ -58,6 +62,7 @@ async fn main() -> ExitCode {
         answer_timeout: Duration::from_millis(a.answer_timeout_ms.max(1)),
         max_retries: 50,
         forever: a.forever,
+        spin: Duration::from_micros(a.spin_us),
     };
     tokio::select! {
         r = run(opts) => match r {
