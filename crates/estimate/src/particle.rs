@@ -130,6 +130,8 @@ pub struct ParticleFilter {
     initialized: bool,
     /// Time propagated since the last update, s (sets the process noise).
     since_update_s: f64,
+    /// The last update called for resampling, not done yet ([`ParticleFilter::settle`]).
+    resample_due: bool,
     estimate: State,
     health: ObserverHealth,
     /// Consecutive ESS collapses.
@@ -164,6 +166,7 @@ impl ParticleFilter {
             w: vec![1.0 / n as f64; n],
             initialized: false,
             since_update_s: 0.0,
+            resample_due: false,
             estimate: State::default(),
             health: ObserverHealth {
                 ess_fraction: 1.0,
@@ -241,6 +244,7 @@ impl ParticleFilter {
         self.w.fill(1.0 / n);
         self.initialized = true;
         self.since_update_s = 0.0;
+        self.resample_due = false;
         let mut start = m.as_state();
         for k in 0..3 {
             start.euler_rad[k] = self.recent_median(k);
@@ -352,6 +356,19 @@ impl ParticleFilter {
         }
     }
 
+    /// The resampling (and Liu-West move) the last update called for, if not done yet.
+    /// An update only marks it due, so the path from a measurement to the estimate (and on
+    /// to the actuator output) carries the weighting alone; the next predict or update
+    /// settles it first. The estimate in between is the weighted mean before resampling,
+    /// which resampling would only add Monte-Carlo noise to.
+    fn settle(&mut self) {
+        if std::mem::take(&mut self.resample_due) {
+            self.resample();
+            self.kernel_move();
+            self.refresh_estimate();
+        }
+    }
+
     /// Systematic resampling: one uniform offset, N evenly spaced pointers.
     fn resample(&mut self) {
         let n = self.cfg.particles;
@@ -393,11 +410,12 @@ impl ParticleFilter {
                 d
             }
         };
-        let mut cov = Matrix6::<f64>::zeros();
-        for i in 0..n {
-            let d = Vector6::from_fn(|k, _| dev(&self.x, k, i));
-            cov += d * d.transpose();
-        }
+        let [x0, x1, x2, x3, x4, x5] = &self.x;
+        let sums = tern_model::simd::dispatch(CloudCov {
+            x: [x0, x1, x2, x3, x4, x5],
+            centre: c,
+        });
+        let mut cov = Matrix6::<f64>::from_fn(|r, k| sums[r.min(k)][r.max(k)]);
         cov /= n as f64;
         for k in 0..6 {
             cov[(k, k)] += 1e-14;
@@ -414,6 +432,65 @@ impl ParticleFilter {
                 let v = c[k] + a * dev(&self.x, k, i) + h * jitter[k];
                 self.x[k][i] = if k == 0 || k == 2 { wrap_pi(v) } else { v };
             }
+        }
+    }
+}
+
+/// `Σ d dᵀ` over a cloud, `d` its deviation from `centre` (roll and yaw wrapped to ±π
+/// without branches): the upper triangle, four particles at a time (compiled for AVX2 where
+/// the CPU has it).
+struct CloudCov<'a> {
+    x: [&'a [f64]; 6],
+    centre: [f64; 6],
+}
+
+impl tern_model::simd::Kernel for CloudCov<'_> {
+    type Output = [[f64; 6]; 6];
+    #[inline(always)]
+    fn run(self) -> [[f64; 6]; 6] {
+        let n = self.x.iter().map(|s| s.len()).min().unwrap_or(0);
+        let mut acc = [[Lanes::<4>::splat(0.0); 6]; 6];
+        let vectors = n - n % 4;
+        for i in (0..vectors).step_by(4) {
+            // `black_box`: one vector per component already; no vectorizing across.
+            add_outer(&mut acc, self.x, self.centre, std::hint::black_box(i));
+        }
+        let mut tail = [[Lanes::<1>::splat(0.0); 6]; 6];
+        for i in vectors..n {
+            add_outer(&mut tail, self.x, self.centre, i);
+        }
+        std::array::from_fn(|r| {
+            std::array::from_fn(|k| {
+                let a = acc[r][k].0;
+                ((a[0] + a[1]) + (a[2] + a[3])) + tail[r][k].0[0]
+            })
+        })
+    }
+}
+
+/// Adds `d dᵀ` (upper triangle) of particles `i..i + L` to `acc`.
+#[inline(always)]
+fn add_outer<const L: usize>(
+    acc: &mut [[Lanes<L>; 6]; 6],
+    x: [&[f64]; 6],
+    centre: [f64; 6],
+    i: usize,
+) {
+    use std::f64::consts::TAU;
+    let wrap = |d: Lanes<L>| {
+        (-Lanes::splat(TAU)).mul_add((d * Lanes::splat(1.0 / TAU)).round_even(), d)
+    };
+    let d: [Lanes<L>; 6] = std::array::from_fn(|k| {
+        let v = Lanes::<L>::load(x[k], i) - Lanes::splat(centre[k]);
+        if k == 0 || k == 2 {
+            wrap(v)
+        } else {
+            v
+        }
+    });
+    for r in 0..6 {
+        for k in r..6 {
+            acc[r][k] = d[r].mul_add(d[k], acc[r][k]);
         }
     }
 }
@@ -521,6 +598,7 @@ impl Observer for ParticleFilter {
         if !torque.iter().all(|t| t.is_finite()) {
             return;
         }
+        self.settle();
         let steps = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
         let h = dt_s / steps as f64;
         self.chunk_pass(&torque, h, steps);
@@ -537,6 +615,7 @@ impl Observer for ParticleFilter {
             self.initialize(m);
             return;
         }
+        self.settle();
         self.health.innovation_rad =
             std::array::from_fn(|k| wrap_pi(m.euler_rad[k] - self.estimate.euler_rad[k]));
         // Divergence: one axis's innovations far outside what the noise explains, several
@@ -605,11 +684,7 @@ impl Observer for ParticleFilter {
             }
         }
         self.refresh_estimate();
-        if ess < self.cfg.resample_threshold * n as f64 {
-            self.resample();
-            self.kernel_move();
-            self.refresh_estimate();
-        }
+        self.resample_due = ess < self.cfg.resample_threshold * n as f64;
     }
 
     fn estimate(&self) -> Option<State> {
@@ -623,6 +698,7 @@ impl Observer for ParticleFilter {
     fn reset(&mut self) {
         self.initialized = false;
         self.since_update_s = 0.0;
+        self.resample_due = false;
     }
 }
 
