@@ -214,8 +214,13 @@ pub fn main(a: BenchArgs) -> ExitCode {
         let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
         let r: Result<(), String> = rt.block_on(async {
             for n in [1000usize, 100] {
-                lockstep.push(tern_sitl::bench::lockstep(&daemons, &a.scenario, n, 2).await?);
+                let f = tern_sitl::bench::lockstep(&daemons, &a.scenario, n, None, 2).await?;
+                lockstep.push(f);
             }
+            // The same flight without a filter: what the exchange, the plant and the rest
+            // of the vehicle cost a step.
+            let raw = Some(tern_autopilot::EstimatorKind::Raw);
+            lockstep.push(tern_sitl::bench::lockstep(&daemons, &a.scenario, 100, raw, 2).await?);
             realtime_latency = Some(tern_sitl::bench::realtime_latency(&daemons, 1000).await?);
             Ok(())
         });
@@ -290,12 +295,23 @@ fn text(r: &Report) -> String {
         "tern sim (N = {}): {:.1}x real time for one flight (one core); {:.1}x over {} seeds on all cores",
         r.sim_particles, r.sim_realtime_factor, r.sim_seeds_realtime_factor, r.sim_seeds
     );
+    let raw = r.lockstep.iter().find(|l| l.estimator == "raw");
     for l in &r.lockstep {
-        let _ = writeln!(
+        let what = match l.estimator {
+            "pf" => format!("N = {}", l.particles),
+            e => format!("{e} estimator, no filter"),
+        };
+        let _ = write!(
             o,
-            "lockstep SITL over UDP (N = {}): {:.1}x real time (best {:.3} s wall for {} s)",
-            l.particles, l.realtime_factor, l.wall_s, l.sim_s
+            "lockstep SITL over UDP ({what}): {:.1}x real time (best {:.3} s wall for {} s: {:.1} µs a step",
+            l.realtime_factor, l.wall_s, l.sim_s, l.step_us
         );
+        let _ = match raw {
+            Some(w) if l.estimator != "raw" => {
+                writeln!(o, ", of which the filter {:.1} µs)", l.step_us - w.step_us)
+            }
+            _ => writeln!(o, ": exchange, plant and vehicle)"),
+        };
     }
     if let Some(l) = &r.realtime_latency {
         let _ = writeln!(

@@ -477,9 +477,8 @@ fn add_outer<const L: usize>(
     i: usize,
 ) {
     use std::f64::consts::TAU;
-    let wrap = |d: Lanes<L>| {
-        (-Lanes::splat(TAU)).mul_add((d * Lanes::splat(1.0 / TAU)).round_even(), d)
-    };
+    let wrap =
+        |d: Lanes<L>| (-Lanes::splat(TAU)).mul_add((d * Lanes::splat(1.0 / TAU)).round_even(), d);
     let d: [Lanes<L>; 6] = std::array::from_fn(|k| {
         let v = Lanes::<L>::load(x[k], i) - Lanes::splat(centre[k]);
         if k == 0 || k == 2 {

@@ -27,10 +27,10 @@ fn main() {
         .unwrap();
     rt.block_on(async {
         for n in [1000usize, 100] {
-            let f = lockstep(&daemons, &scenario, n, 3).await.unwrap();
+            let f = lockstep(&daemons, &scenario, n, None, 3).await.unwrap();
             println!(
-                "lockstep SITL paper-1, N = {n}: {:.1}x real time (best of 3: {:.3} s wall for {} s)",
-                f.realtime_factor, f.wall_s, f.sim_s
+                "lockstep SITL paper-1, N = {n}: {:.1}x real time (best of 3: {:.3} s wall for {} s, {:.1} µs a step)",
+                f.realtime_factor, f.wall_s, f.sim_s, f.step_us
             );
         }
         let l = realtime_latency(&daemons, 1000).await.unwrap();

@@ -3,7 +3,7 @@
 use crate::orchestrate::signing_now;
 use crate::plant::Mode;
 use crate::spin::{self, SpinSocket};
-use crate::truth::TruthMsg;
+use crate::truth::{TruthMsg, ROWS_PER_BATCH};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::net::SocketAddr;
@@ -134,6 +134,10 @@ struct Shell {
     gcs_seq: u8,
     start: Instant,
     record_sock: Option<(UdpSocket, SocketAddr)>,
+    /// Lockstep: estimates not sent to the recorder yet ([`Shell::flush_record`]).
+    record_pending: Vec<(u64, [f64; 6])>,
+    /// Batch the estimates to the recorder (lockstep) or send each (real time).
+    record_batched: bool,
     arm_on_start: bool,
     params_file: Option<PathBuf>,
     params_saved: u64,
@@ -283,13 +287,32 @@ impl Shell {
         let out = self.vehicle.step(now_us, m);
         self.gcs.observe(&out);
         if let (Some((s, to)), Some(_), Some(e)) = (&self.record_sock, m, out.estimate) {
-            let msg = TruthMsg::Estimate {
-                t_us: now_us,
-                estimate: e.to_array(),
-            };
-            let _ = s.send_to(&msg.to_bytes(), *to).await;
+            if self.record_batched {
+                self.record_pending.push((now_us, e.to_array()));
+                if self.record_pending.len() >= ROWS_PER_BATCH {
+                    self.flush_record().await;
+                }
+            } else {
+                let msg = TruthMsg::Estimate {
+                    t_us: now_us,
+                    estimate: e.to_array(),
+                };
+                let _ = s.send_to(&msg.to_bytes(), *to).await;
+            }
         }
         out
+    }
+
+    /// Sends the estimates kept for the recorder, if any.
+    async fn flush_record(&mut self) {
+        if let Some((s, to)) = &self.record_sock {
+            if !self.record_pending.is_empty() {
+                let msg = TruthMsg::Estimates {
+                    estimates: std::mem::take(&mut self.record_pending),
+                };
+                let _ = s.send_to(&msg.to_bytes(), *to).await;
+            }
+        }
     }
 }
 
@@ -355,6 +378,8 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         gcs_seq: 0,
         start: Instant::now(),
         record_sock,
+        record_pending: Vec::new(),
+        record_batched: opts.mode == Mode::Lockstep,
         arm_on_start: opts.arm_on_start,
         params_file: opts.params_file.clone(),
         params_saved,
@@ -388,7 +413,11 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     loop {
         // Lockstep: poll both links a while before sleeping (the next tick, or the
         // harness's setpoint at a horizon, is usually microseconds away).
-        spin::wait_any(&[&plant_link, &shell.gcs_sock], spin);
+        if !spin::wait_any(&[&plant_link, &shell.gcs_sock], spin) {
+            // The plant link went quiet (a pause, or the end): the recorder gets what we
+            // have.
+            shell.flush_record().await;
+        }
         tokio::select! {
             // Priorities: samples, then the control step, then telemetry, then ground
             // stations, so a flood on the GCS port can delay neither control nor

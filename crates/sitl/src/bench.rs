@@ -14,6 +14,7 @@ use std::net::SocketAddr;
 use std::path::Path;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
+use tern_autopilot::EstimatorKind;
 use tern_link::codec::{self, Frame};
 use tern_link::{convert, MavMessage};
 use tern_model::Measurement;
@@ -23,7 +24,9 @@ use tokio::net::UdpSocket;
 /// A lockstep speed figure.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LockstepFigure {
-    /// Particle count.
+    /// The observer flown (`pf`, or `raw` for the exchange without a filter).
+    pub estimator: &'static str,
+    /// Particle count (of the PF).
     pub particles: usize,
     /// Simulated seconds per wall second (best flight).
     pub realtime_factor: f64,
@@ -31,20 +34,24 @@ pub struct LockstepFigure {
     pub wall_s: f64,
     /// Simulated time of a flight, s.
     pub sim_s: f64,
+    /// Wall time per control step of the best flight, µs.
+    pub step_us: f64,
 }
 
-/// Flies `scenario` with `particles` particles `tries` times through the daemons.
+/// Flies `scenario` with `particles` particles (or, with `estimator`, another observer)
+/// `tries` times through the daemons.
 pub async fn lockstep(
     daemons: &Daemons,
     scenario: &Path,
     particles: usize,
+    estimator: Option<EstimatorKind>,
     tries: u32,
 ) -> Result<LockstepFigure, String> {
     let a = ScenarioArgs {
         scenario: scenario.to_path_buf(),
         seed: None,
         sensor_hz: None,
-        estimator: None,
+        estimator,
         controller: None,
         particles: Some(particles),
         matched: false,
@@ -56,10 +63,12 @@ pub async fn lockstep(
         best = best.min(f.wall_s);
     }
     Ok(LockstepFigure {
+        estimator: scn.autopilot.estimator.as_str(),
         particles,
         realtime_factor: scn.duration_s / best,
         wall_s: best,
         sim_s: scn.duration_s,
+        step_us: best * 1e6 / scn.control_steps() as f64,
     })
 }
 

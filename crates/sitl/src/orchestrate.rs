@@ -6,8 +6,8 @@
 //! SET_ATTITUDE_TARGET and confirms it took effect (a REQUEST_MESSAGE for ATTITUDE_TARGET
 //! in the same datagram is answered only after the setpoint was handled), so the
 //! reference changes at exactly the simulation time the scenario says: the flight is
-//! the in-process flight, bit for bit. Horizons are 0.25 s of simulation apart, which also
-//! keeps the setpoint stream well inside the vehicle's setpoint timeout.
+//! the in-process flight, bit for bit. Horizons are 0.5 s of simulation apart, which also
+//! keeps the setpoint stream inside the vehicle's setpoint timeout (1 s by default).
 
 use crate::args::ScenarioArgs;
 use crate::truth::{Row, TruthMsg, MAX_DATAGRAM};
@@ -31,7 +31,7 @@ pub const GCS_SYSID: u8 = 255;
 /// Our component id (MAV_COMP_ID_MISSIONPLANNER).
 pub const GCS_COMPID: u8 = 190;
 /// Simulation time between two horizons, µs.
-pub const CHUNK_US: u64 = 250_000;
+pub const CHUNK_US: u64 = 500_000;
 
 /// What one SITL flight produced.
 #[derive(Debug, Clone)]
@@ -240,6 +240,17 @@ fn override_flags(args: &ScenarioArgs, with_sensor: bool) -> Vec<String> {
     v
 }
 
+/// Keeps the estimates of a record datagram (one or a batch).
+fn take_estimates(bytes: &[u8], into: &mut HashMap<u64, [f64; 6]>) {
+    match TruthMsg::from_bytes(bytes) {
+        Some(TruthMsg::Estimate { t_us, estimate }) => {
+            into.insert(t_us, estimate);
+        }
+        Some(TruthMsg::Estimates { estimates }) => into.extend(estimates),
+        _ => {}
+    }
+}
+
 /// Flies `scn` (loaded from `args`) once with `seed` through the two daemons in lockstep.
 pub async fn fly(
     daemons: &Daemons,
@@ -327,7 +338,7 @@ pub async fn fly(
     let mut rows: Vec<Row> = Vec::with_capacity(steps as usize);
     let mut estimates: HashMap<u64, [f64; 6]> = HashMap::new();
     let mut tbuf = vec![0u8; MAX_DATAGRAM];
-    let mut rbuf = vec![0u8; 8192];
+    let mut rbuf = vec![0u8; MAX_DATAGRAM];
     let mut retries = 0;
     let mut done = false;
     let mut next = 0usize; // boundaries[next] is the pause we wait for
@@ -370,9 +381,7 @@ pub async fn fly(
             }
             r = record_sock.recv_from(&mut rbuf) => {
                 let Ok((n, _)) = r else { continue };
-                if let Some(TruthMsg::Estimate { t_us, estimate }) = TruthMsg::from_bytes(&rbuf[..n]) {
-                    estimates.insert(t_us, estimate);
-                }
+                take_estimates(&rbuf[..n], &mut estimates);
             }
             _ = tokio::time::sleep(stall) => return Err("SITL stalled: no truth for 30 s".into()),
         }
@@ -386,9 +395,7 @@ pub async fn fly(
         else {
             break;
         };
-        if let Some(TruthMsg::Estimate { t_us, estimate }) = TruthMsg::from_bytes(&rbuf[..n]) {
-            estimates.insert(t_us, estimate);
-        }
+        take_estimates(&rbuf[..n], &mut estimates);
     }
     let wall_s = started.elapsed().as_secs_f64();
     if rows.len() as u64 != steps {

@@ -4,9 +4,9 @@
 //! Plant → scorer: one [`TruthMsg::Row`] per control step (in real time; in lockstep
 //! [`TruthMsg::Rows`], several steps a datagram, so the scorer wakes less often),
 //! [`TruthMsg::Paused`] when a gated plant reaches its horizon, [`TruthMsg::Done`] at the
-//! end. Scorer → plant:
-//! [`TruthMsg::RunUntil`]. Autopilot → scorer: [`TruthMsg::Estimate`] after each
-//! measurement update. f64 values survive JSON exactly (shortest round-trip form).
+//! end. Scorer → plant: [`TruthMsg::RunUntil`]. Autopilot → scorer: [`TruthMsg::Estimate`]
+//! after each measurement update (in lockstep [`TruthMsg::Estimates`], in batches). f64
+//! values survive JSON exactly (shortest round-trip form).
 
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +44,12 @@ pub enum TruthMsg {
         t_us: u64,
         /// `[φ, θ, ψ, P, Q, R]`.
         estimate: [f64; 6],
+    },
+    /// Autopilot → scorer: several estimates in order (lockstep batches them, and sends
+    /// what it has whenever the plant link goes quiet).
+    Estimates {
+        /// `(t_us, [φ, θ, ψ, P, Q, R])` per measurement.
+        estimates: Vec<(u64, [f64; 6])>,
     },
 }
 
@@ -109,6 +115,13 @@ mod tests {
         let bytes = batch.to_bytes();
         assert!(bytes.len() < MAX_DATAGRAM / 4, "{} bytes", bytes.len());
         assert_eq!(TruthMsg::from_bytes(&bytes), Some(batch));
+        let est = TruthMsg::Estimates {
+            estimates: vec![
+                (20_000, [0.1, 0.2, 0.3, 0.4, 0.5, 1e-300]),
+                (40_000, [0.0; 6]),
+            ],
+        };
+        assert_eq!(TruthMsg::from_bytes(&est.to_bytes()), Some(est));
         assert_eq!(TruthMsg::from_bytes(b"{\"kind\":\"rows\"}"), None);
     }
 }
