@@ -8,8 +8,10 @@
 //!   `[φ, θ, ψ, P, Q, R]` are propagated through the autopilot's own copy of the model
 //!   with the known motor forces (RK4), weighted by a likelihood on the measured angles
 //!   *and* the measured body rates, and resampled (systematic) when the effective sample
-//!   size drops below a threshold. After each resampling a Liu-West kernel move (shrink
-//!   toward the mean, then jitter with the cloud's own covariance) restores diversity
+//!   size drops below a threshold, at the start of the next step (so the path from a
+//!   measurement to the estimate carries the weighting alone; the estimate in between is
+//!   the weighted mean before resampling). After each resampling a Liu-West kernel move
+//!   (shrink toward the mean, then jitter with the cloud's own covariance) restores diversity
 //!   without inflating the posterior's covariance: that is what lets the filter keep
 //!   learning when the process noise is small, where a bootstrap filter degenerates and
 //!   stalls. Roll and yaw are averaged on the circle.

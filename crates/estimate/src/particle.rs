@@ -468,6 +468,13 @@ impl tern_model::simd::Kernel for CloudCov<'_> {
     }
 }
 
+/// Angles wrapped to ±π without branches.
+#[inline(always)]
+fn wrap_lanes<const L: usize>(d: Lanes<L>) -> Lanes<L> {
+    use std::f64::consts::TAU;
+    (-Lanes::splat(TAU)).mul_add((d * Lanes::splat(1.0 / TAU)).round_even(), d)
+}
+
 /// Adds `d dᵀ` (upper triangle) of particles `i..i + L` to `acc`.
 #[inline(always)]
 fn add_outer<const L: usize>(
@@ -476,13 +483,10 @@ fn add_outer<const L: usize>(
     centre: [f64; 6],
     i: usize,
 ) {
-    use std::f64::consts::TAU;
-    let wrap =
-        |d: Lanes<L>| (-Lanes::splat(TAU)).mul_add((d * Lanes::splat(1.0 / TAU)).round_even(), d);
     let d: [Lanes<L>; 6] = std::array::from_fn(|k| {
         let v = Lanes::<L>::load(x[k], i) - Lanes::splat(centre[k]);
         if k == 0 || k == 2 {
-            wrap(v)
+            wrap_lanes(v)
         } else {
             v
         }
@@ -569,9 +573,7 @@ fn add_weighted<const L: usize>(
     i: usize,
     centre: [f64; 2],
 ) -> [Lanes<L>; 6] {
-    use std::f64::consts::TAU;
-    let wrap =
-        |d: Lanes<L>| (-Lanes::splat(TAU)).mul_add((d * Lanes::splat(1.0 / TAU)).round_even(), d);
+    let wrap = wrap_lanes::<L>;
     let wv = Lanes::<L>::load(w, i);
     let v = |k: usize| Lanes::<L>::load(x[k], i);
     [
@@ -766,6 +768,71 @@ mod tests {
             r_est < r_meas / 4.0,
             "estimate {r_est} vs measurement {r_meas}"
         );
+    }
+
+    #[test]
+    fn an_update_only_weighs_and_the_next_step_resamples() {
+        let mut pf = ParticleFilter::new(VehicleParams::default(), PfConfig::default(), 3).unwrap();
+        let m = |t_us: u64, roll: f64| Measurement {
+            time_us: t_us,
+            euler_rad: [roll, 0.0, 0.0],
+            rates_rad_s: [0.0; 3],
+        };
+        pf.update(&m(0, 0.0));
+        pf.predict([1.226; 4], 0.02);
+        // A sample 2 σ off: most of the weight moves, the ESS drops below N/2.
+        pf.update(&m(20_000, 0.35));
+        let h = pf.health();
+        assert!(h.ess_fraction < 0.5, "{}", h.ess_fraction);
+        assert_eq!(h.resamples, 0, "the update must not resample");
+        // Its estimate is the weighted mean of the cloud as it is.
+        let e = pf.estimate().unwrap();
+        let mean: f64 = pf.x[0].iter().zip(&pf.w).map(|(x, w)| x * w).sum();
+        assert!(
+            (e.euler_rad[0] - mean).abs() < 1e-12,
+            "{} vs {mean}",
+            e.euler_rad[0]
+        );
+        // The next step resamples first: equal weights again, one resampling counted.
+        pf.predict([1.226; 4], 0.004);
+        assert_eq!(pf.health().resamples, 1);
+        assert!(pf.w.iter().all(|&w| w == 1.0 / pf.len() as f64));
+    }
+
+    #[test]
+    fn the_vectorized_cloud_covariance_is_the_sum_of_outer_products() {
+        // A cloud straddling ±π in roll and yaw, N not a multiple of four.
+        let n = 1003;
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let centre = [3.1, 0.2, -3.1, 0.5, -0.5, 0.0];
+        let x: [Vec<f64>; 6] = std::array::from_fn(|k| {
+            (0..n)
+                .map(|_| wrap_pi(centre[k] + 0.1 * rng.random::<f64>() - 0.05))
+                .collect()
+        });
+        let [a, b, c, d, e, f] = &x;
+        let got = tern_model::simd::dispatch(CloudCov {
+            x: [a, b, c, d, e, f],
+            centre,
+        });
+        for r in 0..6 {
+            for k in r..6 {
+                let dev = |j: usize, i: usize| {
+                    let v = x[j][i] - centre[j];
+                    if j == 0 || j == 2 {
+                        wrap_pi(v)
+                    } else {
+                        v
+                    }
+                };
+                let want: f64 = (0..n).map(|i| dev(r, i) * dev(k, i)).sum();
+                assert!(
+                    (got[r][k] - want).abs() <= 1e-12 * want.abs().max(1e-3),
+                    "{r}{k}: {} vs {want}",
+                    got[r][k]
+                );
+            }
+        }
     }
 
     #[test]

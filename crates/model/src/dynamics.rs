@@ -219,8 +219,8 @@ impl Dynamics {
     /// (Taylor series of `sin δ`, `cos δ`, exact to rounding for `|δ| ≤ 1/16`: near
     /// gimbal lock `1/cos θ` magnifies any error in them). Returns the step and whether
     /// every increment was within that range (a step near gimbal lock or at extreme rates
-    /// is not, and must be redone with [`Dynamics::rk4_step_poly`]). Branch-free: the same code, four lanes
-    /// wide, is the vectorized propagation.
+    /// is not, and must be redone with [`Dynamics::rk4_step_poly`]). Branch-free: the same
+    /// code, four lanes wide, is the vectorized propagation.
     #[inline(always)]
     pub fn rk4_step_rotated(
         &self,
@@ -267,7 +267,7 @@ impl Dynamics {
     /// [`Dynamics::propagate_soa`] without the dispatch, always inlined: for callers that
     /// run it inside their own [`crate::simd::Kernel`] (with more work per chunk).
     ///
-    /// The cloud goes in blocks of [`BLOCK`] particles, and each step over a block in two
+    /// The cloud goes in blocks of 64 particles, and each step over a block in two
     /// passes (RK4 stages 1-2, then 3-4) four particles at a time, the first pass leaving
     /// what the second needs in a scratch block that stays in L1: a whole step per loop
     /// iteration holds more values than the CPU has vector registers, and the spills cost

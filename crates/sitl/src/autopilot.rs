@@ -50,8 +50,8 @@ pub struct AutopilotOptions {
     /// Telemetry log: every CRC-valid frame sent or received on both links, stamped
     /// with the wall clock (`.tlog`, as MAVProxy writes them).
     pub tlog: Option<PathBuf>,
-    /// Lockstep: poll the plant link this long for the next tick before sleeping
-    /// ([`crate::spin`]; zero never polls; real time never does).
+    /// Lockstep: poll the plant and GCS links this long for the next datagram before
+    /// sleeping ([`crate::spin`]; zero never polls; real time never does).
     pub spin: Duration,
 }
 

@@ -79,8 +79,8 @@ struct Args {
     /// with a HEARTBEAT within 2 s, else 1 (for container health checks and scripts).
     #[arg(long, value_parser = endpoint)]
     health: Option<Endpoint>,
-    /// Lockstep: poll the plant link for the next tick this many µs before sleeping (0:
-    /// never poll; saves CPU where many runs share a machine, at some speed).
+    /// Lockstep: poll the plant and GCS links this many µs before sleeping (0: never poll;
+    /// saves CPU where many runs share a machine, at some speed).
     #[arg(long, default_value_t = 500)]
     spin_us: u64,
 }
