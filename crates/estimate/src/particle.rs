@@ -468,6 +468,64 @@ impl tern_model::simd::Kernel for CloudCov<'_> {
     }
 }
 
+/// Adds the Gaussian log-likelihood of a measurement `m` (`[φ, θ, ψ, P, Q, R]`) to every
+/// particle's log weight, `inv_2v` being `1/(2σ²)` of the angles and of the rates; returns
+/// the largest log weight (NaN ones ignored). Four particles at a time.
+struct GaussianWeights<'a> {
+    x: [&'a [f64]; 6],
+    log_w: &'a mut [f64],
+    m: [f64; 6],
+    inv_2v: [f64; 2],
+}
+
+impl tern_model::simd::Kernel for GaussianWeights<'_> {
+    type Output = f64;
+    #[inline(always)]
+    fn run(self) -> f64 {
+        let n = self
+            .x
+            .iter()
+            .map(|s| s.len())
+            .fold(self.log_w.len(), usize::min);
+        let vectors = n - n % 4;
+        let mut best = Lanes::<4>::splat(f64::NEG_INFINITY);
+        for i in (0..vectors).step_by(4) {
+            // `black_box`: one vector per component already; no vectorizing across.
+            let l = add_gaussian::<4>(&self, std::hint::black_box(i));
+            l.store(self.log_w, i);
+            best = l.max(best);
+        }
+        let mut max = best
+            .0
+            .into_iter()
+            .fold(f64::NEG_INFINITY, |a, b| if b > a { b } else { a });
+        for i in vectors..n {
+            let l = add_gaussian::<1>(&self, i);
+            l.store(self.log_w, i);
+            if l.0[0] > max {
+                max = l.0[0];
+            }
+        }
+        max
+    }
+}
+
+/// The new log weights of particles `i..i + L`.
+#[inline(always)]
+fn add_gaussian<const L: usize>(g: &GaussianWeights<'_>, i: usize) -> Lanes<L> {
+    let mut l = Lanes::<L>::load(g.log_w, i);
+    for k in 0..6 {
+        let d = Lanes::splat(g.m[k]) - Lanes::load(g.x[k], i);
+        let (e, s) = if k < 3 {
+            (wrap_lanes(d), g.inv_2v[0])
+        } else {
+            (d, g.inv_2v[1])
+        };
+        l = (e * Lanes::splat(-s)).mul_add(e, l);
+    }
+    l
+}
+
 /// Angles wrapped to ±π without branches.
 #[inline(always)]
 fn wrap_lanes<const L: usize>(d: Lanes<L>) -> Lanes<L> {
@@ -641,19 +699,33 @@ impl Observer for ParticleFilter {
         let lik = self.cfg.angle_likelihood;
         let inv_2vr = 0.5 / self.cfg.rate_variance_rad2_s2;
         let n = self.cfg.particles;
-        let mut max_lw = f64::NEG_INFINITY;
-        for i in 0..n {
-            let mut l = self.log_w[i];
-            for k in 0..3 {
-                l += lik.log_likelihood(wrap_pi(m.euler_rad[k] - self.x[k][i]));
-                let er = m.rates_rad_s[k] - self.x[3 + k][i];
-                l -= er * er * inv_2vr;
+        let max_lw = if let NoiseSpec::Gaussian { variance } = lik {
+            // The usual case, vectorized: every term a square.
+            let [x0, x1, x2, x3, x4, x5] = &self.x;
+            let [a, b, c] = m.euler_rad;
+            let [p, q, r] = m.rates_rad_s;
+            tern_model::simd::dispatch(GaussianWeights {
+                x: [x0, x1, x2, x3, x4, x5],
+                log_w: &mut self.log_w,
+                m: [a, b, c, p, q, r],
+                inv_2v: [0.5 / variance, inv_2vr],
+            })
+        } else {
+            let mut max_lw = f64::NEG_INFINITY;
+            for i in 0..n {
+                let mut l = self.log_w[i];
+                for k in 0..3 {
+                    l += lik.log_likelihood(wrap_pi(m.euler_rad[k] - self.x[k][i]));
+                    let er = m.rates_rad_s[k] - self.x[3 + k][i];
+                    l -= er * er * inv_2vr;
+                }
+                self.log_w[i] = l;
+                if l > max_lw {
+                    max_lw = l;
+                }
             }
-            self.log_w[i] = l;
-            if l > max_lw {
-                max_lw = l;
-            }
-        }
+            max_lw
+        };
         if !max_lw.is_finite() {
             // Every particle is impossible under this measurement: start again from it.
             self.health.reinits += 1;

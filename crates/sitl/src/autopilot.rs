@@ -451,14 +451,16 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                                 continue;
                             }
                             // Real time: answer the sample at once and restart the control
-                            // period from here.
+                            // period half a period from here: a sensor whose period is a
+                            // multiple of the control period then never finds a control
+                            // step just begun ahead of its sample.
                             let now = shell.now_us();
                             let out = shell.step(now, Some(&m)).await;
                             let stamp = plant_stamp(&shell, now, &mut last_stamp);
                             let d = actuator_datagram(&mut plant_seq, stamp, &out, false);
                             shell.log(&d);
                             let _ = plant_sock.send_to(&d, from).await;
-                            control.reset();
+                            control.reset_at(tokio::time::Instant::now() + opts.control_period / 2);
                         }
                         MavMessage::SYSTEM_TIME(t) if opts.mode == Mode::Lockstep => {
                             plant_peer = Some(from);
