@@ -30,6 +30,17 @@ def send_setpoint(gcs, q, target=SYS, mask=0b0000_0111):
     gcs.mav.set_attitude_target_send(0, target, COMP, mask, q, 0, 0, 0, 0.5)
 
 
+def read_param(gcs, name, timeout=3, tries=3):
+    """PARAM_VALUE of `name`, re-requested on silence as the parameter protocol has a ground
+    station do (QGroundControl and MAVProxy retry too): `tries` requests over `timeout` s."""
+    for _ in range(tries):
+        gcs.mav.param_request_read_send(SYS, COMP, name.encode(), -1)
+        m = recv(gcs, "PARAM_VALUE", timeout / tries, lambda m: m.param_id == name)
+        if m is not None:
+            return m
+    return None
+
+
 def wait_ack(gcs, command, timeout=3):
     return recv(gcs, "COMMAND_ACK", timeout, lambda m: m.command == command)
 
@@ -46,9 +57,17 @@ def arm(gcs):
     return False
 
 
+def drain(gcs):
+    """Drops what the ground station has received and not read yet (so that what is read
+    next is fresh)."""
+    while gcs.recv_match(blocking=False) is not None:
+        pass
+
+
 def fly_to(gcs, roll_deg, within_deg, timeout):
-    """Streams a roll setpoint at 20 Hz until ATTITUDE is within `within_deg`."""
+    """Streams a roll setpoint at 20 Hz until a fresh ATTITUDE is within `within_deg`."""
     q = quat(math.radians(roll_deg), 0, 0)
+    drain(gcs)
     deadline = time.monotonic() + timeout
     next_sp = 0.0
     while time.monotonic() < deadline:

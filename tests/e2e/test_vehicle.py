@@ -8,7 +8,7 @@ import time
 from pymavlink.dialects.v20 import common as mav
 
 from mavhelpers import (  # noqa: E402
-    COMP, SYS, arm, download_params, fly_to, quat, recv, send_setpoint, wait_ack,
+    COMP, SYS, arm, download_params, fly_to, quat, read_param, recv, send_setpoint, wait_ack,
 )
 
 
@@ -83,8 +83,7 @@ def test_garbage_nan_and_wrong_targets_leave_it_flying_and_answering(vehicle):
     m = fly_to(gcs, 20.0, 2.0, 3.0)
     assert m is not None, "the vehicle left its setpoint"
     assert vehicle["autopilot"].alive()
-    gcs.mav.param_request_read_send(SYS, COMP, b"LQR_Q_ANG", -1)
-    assert recv(gcs, "PARAM_VALUE", 3, lambda m: m.param_id == "LQR_Q_ANG") is not None
+    assert read_param(gcs, "LQR_Q_ANG") is not None
     hb = recv(gcs, "HEARTBEAT", 3)
     assert hb is not None and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
     # Every command is answered; an unknown number with UNSUPPORTED.
