@@ -459,12 +459,7 @@ impl tern_model::simd::Kernel for CloudCov<'_> {
         for i in vectors..n {
             add_outer(&mut tail, self.x, self.centre, i);
         }
-        std::array::from_fn(|r| {
-            std::array::from_fn(|k| {
-                let a = acc[r][k].0;
-                ((a[0] + a[1]) + (a[2] + a[3])) + tail[r][k].0[0]
-            })
-        })
+        std::array::from_fn(|r| std::array::from_fn(|k| lane_total(acc[r][k], tail[r][k])))
     }
 }
 
@@ -595,15 +590,7 @@ impl tern_model::simd::Kernel for ChunkStep<'_> {
 /// order is fixed, so is the result).
 #[inline(always)]
 fn weighted_sums(w: &[f64], x: [&[f64]; 6], c0: f64, c2: f64) -> [f64; 6] {
-    let [x0, x1, x2, x3, x4, x5] = x;
-    let n = w
-        .len()
-        .min(x0.len())
-        .min(x1.len())
-        .min(x2.len())
-        .min(x3.len())
-        .min(x4.len())
-        .min(x5.len());
+    let n = x.iter().map(|s| s.len()).fold(w.len(), usize::min);
     let mut acc = [Lanes::<4>::splat(0.0); 6];
     let vectors = n - n % 4;
     for i in (0..vectors).step_by(4) {
@@ -615,10 +602,14 @@ fn weighted_sums(w: &[f64], x: [&[f64]; 6], c0: f64, c2: f64) -> [f64; 6] {
     for i in vectors..n {
         tail = add_weighted(tail, w, x, i, [c0, c2]);
     }
-    std::array::from_fn(|k| {
-        let a = acc[k].0;
-        ((a[0] + a[1]) + (a[2] + a[3])) + tail[k].0[0]
-    })
+    std::array::from_fn(|k| lane_total(acc[k], tail[k]))
+}
+
+/// A four-lane partial sum and its tail as one number, added in a fixed order.
+#[inline(always)]
+fn lane_total(acc: Lanes<4>, tail: Lanes<1>) -> f64 {
+    let a = acc.0;
+    ((a[0] + a[1]) + (a[2] + a[3])) + tail.0[0]
 }
 
 /// `acc` plus `w_i x_i` of particles `i..i + L` (roll and yaw as offsets from `centre`,
@@ -869,6 +860,54 @@ mod tests {
         pf.predict([1.226; 4], 0.004);
         assert_eq!(pf.health().resamples, 1);
         assert!(pf.w.iter().all(|&w| w == 1.0 / pf.len() as f64));
+    }
+
+    #[test]
+    fn the_vectorized_gaussian_weights_are_the_likelihoods() {
+        // Against NoiseSpec::log_likelihood particle by particle, roll near ±π, N not a
+        // multiple of four, one NaN particle (its weight NaN, never the maximum).
+        let n = 1003;
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut x: [Vec<f64>; 6] = std::array::from_fn(|k| {
+            (0..n)
+                .map(|_| if k == 0 { 3.1 } else { 0.1 } + 0.2 * rng.random::<f64>() - 0.1)
+                .collect()
+        });
+        x[1][7] = f64::NAN;
+        let start: Vec<f64> = (0..n).map(|i| -(i as f64) * 1e-3).collect();
+        let mut log_w = start.clone();
+        let m = [-3.1, 0.05, 0.1, 0.02, -0.01, 0.0];
+        let (va, vr) = (0.03, 1e-4);
+        let [a, b, c, d, e, f] = &x;
+        let max = tern_model::simd::dispatch(GaussianWeights {
+            x: [a, b, c, d, e, f],
+            log_w: &mut log_w,
+            m,
+            inv_2v: [0.5 / va, 0.5 / vr],
+        });
+        let lik = NoiseSpec::gaussian(va);
+        let mut want_max = f64::NEG_INFINITY;
+        for i in 0..n {
+            let mut want = start[i];
+            for k in 0..3 {
+                want += lik.log_likelihood(wrap_pi(m[k] - x[k][i]));
+                want -= (m[3 + k] - x[3 + k][i]).powi(2) * 0.5 / vr;
+            }
+            if i == 7 {
+                assert!(log_w[i].is_nan());
+                continue;
+            }
+            want_max = want_max.max(want);
+            assert!(
+                (log_w[i] - want).abs() <= 1e-12 * want.abs().max(1.0),
+                "{i}: {} vs {want}",
+                log_w[i]
+            );
+        }
+        assert!(
+            (max - want_max).abs() <= 1e-12 * want_max.abs().max(1.0),
+            "{max} vs {want_max}"
+        );
     }
 
     #[test]

@@ -174,8 +174,8 @@ impl Dynamics {
 
     /// [`Dynamics::rk4_step_array`] without a library call, agreeing with it to rounding:
     /// within 1e-13 of `1 + |x|`, divided by the smallest `cos θ` the step reaches (tested
-    /// by property; measured worst 2.4e-16 of `1 + |x|` over 2·10⁶ random steps of up to
-    /// 5 ms with `|θ| ≤ 1` rad and rates up to 10 rad/s). The rotated step
+    /// by property), and within 1e-15 over 2·10⁵ random steps of up to 5 ms with `|θ| ≤ 1`
+    /// rad and rates up to 10 rad/s (tested; the test prints the worst). The rotated step
     /// ([`Dynamics::rk4_step_rotated`]) where it applies, else the polynomial one
     /// ([`Dynamics::rk4_step_poly`]). The same bits as each particle of
     /// [`Dynamics::propagate_soa`].
@@ -284,14 +284,8 @@ impl Dynamics {
         if steps == 0 {
             return;
         }
+        let n = x.iter().map(|s| s.len()).min().unwrap_or(0);
         let [x0, x1, x2, x3, x4, x5] = x;
-        let n = x0
-            .len()
-            .min(x1.len())
-            .min(x2.len())
-            .min(x3.len())
-            .min(x4.len())
-            .min(x5.len());
         let co = self.rate_coef(torque_nm);
         // Zeroed once per call, 8 KiB.
         let mut scratch = Scratch::default();
@@ -694,6 +688,37 @@ mod tests {
                 prop_assert!((r[i] - f[i]).abs() <= tol, "{i}: {} vs {} (tol {tol})", r[i], f[i]);
             }
         }
+    }
+
+    #[test]
+    fn away_from_gimbal_lock_the_fast_step_is_the_reference_to_an_ulp_or_two() {
+        let d = Dynamics::new(&VehicleParams::default());
+        let mut s: u64 = 12345;
+        let mut u = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut worst = 0.0f64;
+        for _ in 0..200_000 {
+            let mut x = [0.0; 6];
+            for (k, v) in x.iter_mut().enumerate() {
+                *v = match k {
+                    0 | 2 => 6.2 * u() - 3.1,
+                    1 => 2.0 * u() - 1.0,
+                    _ => 20.0 * u() - 10.0,
+                };
+            }
+            let t = [u() - 0.5, u() - 0.5, 0.1 * u() - 0.05];
+            let h = 0.005 * u() + 1e-4;
+            let (r, f) = (d.rk4_step_array(&x, &t, h), d.rk4_step_fast(&x, &t, h));
+            for i in 0..6 {
+                worst = worst.max((r[i] - f[i]).abs() / (1.0 + r[i].abs()));
+            }
+        }
+        println!("worst |fast − reference| / (1 + |reference|): {worst:.2e}");
+        assert!(worst <= 1e-15, "{worst}");
     }
 
     #[test]

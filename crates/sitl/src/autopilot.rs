@@ -412,10 +412,9 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     tokio::pin!(shutdown);
     loop {
         // Lockstep: poll both links a while before sleeping (the next tick, or the
-        // harness's setpoint at a horizon, is usually microseconds away).
-        if !spin::wait_any(&[&plant_link, &shell.gcs_sock], spin) {
-            // The plant link went quiet (a pause, or the end): the recorder gets what we
-            // have.
+        // harness's setpoint at a horizon, is usually microseconds away). With nothing
+        // within the poll (a pause, the end; or polling off) the recorder gets what we have.
+        if opts.mode == Mode::Lockstep && !spin::wait_any(&[&plant_link, &shell.gcs_sock], spin) {
             shell.flush_record().await;
         }
         tokio::select! {
