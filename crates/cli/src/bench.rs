@@ -19,7 +19,8 @@ pub struct BenchArgs {
     /// Python for the peer (default: `.venv/bin/python` if present, else `python3`).
     #[arg(long)]
     python: Option<PathBuf>,
-    /// Seconds per particle-filter measurement.
+    /// Seconds per particle-filter measurement (each configuration's, in rounds taken in
+    /// turn with the other's).
     #[arg(long, default_value_t = 1.0)]
     seconds: f64,
     /// Skip the SITL figures (lockstep through the daemons, real-time latency).
@@ -38,6 +39,13 @@ struct PfFigure {
     particles: usize,
     single_thread_updates_per_s: f64,
     all_threads_updates_per_s: f64,
+    /// Median over rounds of the all-thread rate over the single-thread rate measured
+    /// just before it.
+    all_threads_speedup: f64,
+    /// Median over rounds of the summed rate of `threads` independent single-thread
+    /// filters run at once, over the single-thread rate: what the machine itself allows
+    /// (below `threads` where cores share their execution units or the host is busy).
+    independent_speedup: f64,
     threads: usize,
     numpy_updates_per_s: Option<f64>,
 }
@@ -56,29 +64,100 @@ struct Report {
     numpy: Option<String>,
 }
 
-/// Particle-updates per second of the PF's propagation (one 4 ms RK4 step per call).
-fn pf_rate(n: usize, threads: usize, seconds: f64) -> f64 {
-    let cfg = PfConfig {
-        particles: n,
-        threads,
-        ..Default::default()
-    };
-    let Ok(mut pf) = ParticleFilter::new(VehicleParams::default(), cfg, 1) else {
-        return f64::NAN;
-    };
-    pf.update(&Measurement {
-        time_us: 0,
-        euler_rad: [0.1, -0.2, 0.3],
-        rates_rad_s: [0.0; 3],
-    });
-    let forces = [1.3, 1.2, 1.25, 1.2];
-    pf.predict(forces, 0.004); // warm-up (and the thread pool's start)
-    let (mut calls, t0) = (0u64, Instant::now());
-    while t0.elapsed().as_secs_f64() < seconds || calls < 3 {
-        pf.predict(std::hint::black_box(forces), 0.004);
-        calls += 1;
+/// A PF whose propagation is timed (one 4 ms RK4 step per call).
+struct PfTimer {
+    pf: ParticleFilter,
+    n: usize,
+}
+
+const PF_FORCES_N: [f64; 4] = [1.3, 1.2, 1.25, 1.2];
+
+impl PfTimer {
+    fn new(n: usize, threads: usize) -> Option<Self> {
+        let cfg = PfConfig {
+            particles: n,
+            threads,
+            ..Default::default()
+        };
+        let mut pf = ParticleFilter::new(VehicleParams::default(), cfg, 1).ok()?;
+        pf.update(&Measurement {
+            time_us: 0,
+            euler_rad: [0.1, -0.2, 0.3],
+            rates_rad_s: [0.0; 3],
+        });
+        pf.predict(PF_FORCES_N, 0.004); // warm-up (and the thread pool's start)
+        Some(Self { pf, n })
     }
-    (n as u64 * calls) as f64 / t0.elapsed().as_secs_f64()
+
+    /// Particle-updates per second over `seconds` (three calls at least).
+    fn rate(&mut self, seconds: f64) -> f64 {
+        let (mut calls, t0) = (0u64, Instant::now());
+        while t0.elapsed().as_secs_f64() < seconds || calls < 3 {
+            self.pf.predict(std::hint::black_box(PF_FORCES_N), 0.004);
+            calls += 1;
+        }
+        (self.n as u64 * calls) as f64 / t0.elapsed().as_secs_f64()
+    }
+}
+
+/// Rounds of the single- and all-thread measurements, taken in turn so that both see the
+/// same machine (a shared machine's speed drifts by tens of per cent within seconds).
+const PF_ROUNDS: usize = 5;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// One row of the PF table: single- and all-thread rates, each the median of
+/// [`PF_ROUNDS`] rounds taken in turn, the speed-up as the median of each round's ratio,
+/// and the machine's own ceiling for it: as many single-thread filters as threads, each
+/// on its own thread at once (their summed rate over the single-thread rate).
+fn pf_figure(n: usize, threads: usize, seconds: f64) -> PfFigure {
+    let timers = || -> Option<(PfTimer, PfTimer, Vec<PfTimer>)> {
+        let independent: Option<Vec<PfTimer>> = (0..threads).map(|_| PfTimer::new(n, 1)).collect();
+        Some((PfTimer::new(n, 1)?, PfTimer::new(n, 0)?, independent?))
+    };
+    let Some((mut one, mut all, mut independent)) = timers() else {
+        return PfFigure {
+            particles: n,
+            single_thread_updates_per_s: f64::NAN,
+            all_threads_updates_per_s: f64::NAN,
+            all_threads_speedup: f64::NAN,
+            independent_speedup: f64::NAN,
+            threads,
+            numpy_updates_per_s: None,
+        };
+    };
+    let slice = seconds / PF_ROUNDS as f64;
+    let rounds: Vec<[f64; 3]> = (0..PF_ROUNDS)
+        .map(|_| {
+            let single = one.rate(slice);
+            let together = all.rate(slice);
+            let at_once: f64 = std::thread::scope(|s| {
+                let running: Vec<_> = independent
+                    .iter_mut()
+                    .map(|t| s.spawn(move || t.rate(slice)))
+                    .collect();
+                running.into_iter().filter_map(|r| r.join().ok()).sum()
+            });
+            [single, together, at_once]
+        })
+        .collect();
+    let med = |f: &dyn Fn(&[f64; 3]) -> f64| median(rounds.iter().map(f).collect());
+    PfFigure {
+        particles: n,
+        single_thread_updates_per_s: med(&|r| r[0]),
+        all_threads_updates_per_s: med(&|r| r[1]),
+        all_threads_speedup: med(&|r| r[1] / r[0]),
+        independent_speedup: med(&|r| r[2] / r[0]),
+        threads,
+        numpy_updates_per_s: None,
+    }
 }
 
 /// Particle-updates per second of the RK4 propagation of an SoA cloud of 10000 on one
@@ -151,13 +230,7 @@ pub fn main(a: BenchArgs) -> ExitCode {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut pf: Vec<PfFigure> = sizes
         .iter()
-        .map(|&n| PfFigure {
-            particles: n,
-            single_thread_updates_per_s: pf_rate(n, 1, a.seconds),
-            all_threads_updates_per_s: pf_rate(n, 0, a.seconds),
-            threads,
-            numpy_updates_per_s: None,
-        })
+        .map(|&n| pf_figure(n, threads, a.seconds))
         .collect();
     let mut numpy = None;
     if a.peer {
@@ -258,18 +331,19 @@ fn text(r: &Report) -> String {
     );
     let _ = writeln!(
         o,
-        "  {:>8} {:>12} {:>14} {:>8} {:>12} {:>10}",
-        "N", "1 thread", "all threads", "(x)", "NumPy", "Tern/NumPy"
+        "  {:>8} {:>12} {:>14} {:>8} {:>13} {:>12} {:>10}",
+        "N", "1 thread", "all threads", "(x)", "ceiling (x)", "NumPy", "Tern/NumPy"
     );
     for f in &r.pf {
         let np = f.numpy_updates_per_s;
         let _ = writeln!(
             o,
-            "  {:>8} {:>12.3e} {:>14.3e} {:>8.2} {:>12} {:>10}",
+            "  {:>8} {:>12.3e} {:>14.3e} {:>8.2} {:>13.2} {:>12} {:>10}",
             f.particles,
             f.single_thread_updates_per_s,
             f.all_threads_updates_per_s,
-            f.all_threads_updates_per_s / f.single_thread_updates_per_s,
+            f.all_threads_speedup,
+            f.independent_speedup,
             np.map_or("-".into(), |v| format!("{v:.3e}")),
             np.map_or("-".into(), |v| format!(
                 "{:.1}",
@@ -277,6 +351,11 @@ fn text(r: &Report) -> String {
             )),
         );
     }
+    let _ = writeln!(
+        o,
+        "  ((x): all threads over one, the median of {PF_ROUNDS} rounds taken in turn; ceiling: as many \
+         independent one-thread filters at once, over one alone)"
+    );
     let _ = writeln!(
         o,
         "  ({} threads; NumPy {})",
@@ -316,8 +395,10 @@ fn text(r: &Report) -> String {
     if let Some(l) = &r.realtime_latency {
         let _ = writeln!(
             o,
-            "real-time ATTITUDE -> actuator on loopback ({} samples): p50 {:.0} µs, p99 {:.0} µs",
-            l.samples, l.p50_us, l.p99_us
+            "real-time ATTITUDE -> actuator on loopback ({} samples): p50 {:.0} µs, p99 {:.0} µs \
+             (a datagram echoed by an idle thread, in turn with them: \
+             p50 {:.0} µs, p99 {:.0} µs)",
+            l.samples, l.p50_us, l.p99_us, l.echo_p50_us, l.echo_p99_us
         );
     }
     o

@@ -25,7 +25,14 @@
 //! All start from the first measurement, never from a scenario's true initial state.
 //!
 //! Boundaries: no I/O, no clock. The filter's randomness comes from a ChaCha8 generator
-//! seeded by the caller, so a run is reproducible bit for bit.
+//! seeded by the caller, so a run is reproducible bit for bit, on any number of threads:
+//! large clouds (from 1536 particles) are propagated in 1024-particle chunks taken by
+//! whichever thread is free, the caller's and a crew of helper threads that spin a
+//! while between steps so a filter stepped back to back finds them awake (rayon's pool
+//! instead when the caller is one of its workers), and the chunks' partial sums are added
+//! in chunk order. The crew lends the helpers a borrowed closure, the workspace's second
+//! `unsafe` block, which is sound because the lending call returns (or unwinds) only once
+//! every helper has left the closure.
 //!
 //! ```
 //! use tern_estimate::{Observer, ParticleFilter, PfConfig};
@@ -37,6 +44,7 @@
 //! assert!(pf.estimate().unwrap().is_finite());
 //! ```
 
+mod crew;
 mod ekf;
 mod particle;
 mod passthrough;

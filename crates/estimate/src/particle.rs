@@ -41,9 +41,10 @@ pub struct PfConfig {
     /// Divergence gate: an update whose largest angle innovation exceeds this many
     /// standard deviations of the angle likelihood counts as a miss (0 disables).
     pub gate_sigma: f64,
-    /// Threads for the propagation of large clouds (from 4096
-    /// particles): 1 keeps it on the caller's thread, 0 uses every core (rayon's pool).
-    /// The result is the same bit for bit either way.
+    /// Threads for the propagation of large clouds (from 1536 particles), the caller's
+    /// included: 1 keeps it on the caller's thread, 0 uses every core (a crew of spinning
+    /// helper threads, or rayon's pool when the caller is one of its workers). The result
+    /// is the same bit for bit either way.
     pub threads: usize,
     /// Consecutive misses of one axis that make the filter re-initialise that axis, or
     /// consecutive ESS collapses below two particles that make it re-initialise entirely,
@@ -132,6 +133,11 @@ pub struct ParticleFilter {
     since_update_s: f64,
     /// The last update called for resampling, not done yet ([`ParticleFilter::settle`]).
     resample_due: bool,
+    /// Standard normal draws for the next update's process noise, per component (drawn
+    /// ahead, off the measurement's path; only components with a process variance).
+    unit_noise: [Vec<f64>; 6],
+    /// `unit_noise` holds draws not used yet.
+    noise_ready: bool,
     estimate: State,
     health: ObserverHealth,
     /// Consecutive ESS collapses.
@@ -167,6 +173,8 @@ impl ParticleFilter {
             initialized: false,
             since_update_s: 0.0,
             resample_due: false,
+            unit_noise: std::array::from_fn(|_| vec![0.0; n]),
+            noise_ready: false,
             estimate: State::default(),
             health: ObserverHealth {
                 ess_fraction: 1.0,
@@ -281,41 +289,33 @@ impl ParticleFilter {
             })
         };
         let [x0, x1, x2, x3, x4, x5] = &mut self.x;
-        let n = self.cfg.particles;
         let ch = PARALLEL_CHUNK;
-        if n >= PARALLEL_MIN_PARTICLES && self.cfg.threads != 1 {
-            use rayon::prelude::*;
-            let per_thread = self.partials.len().div_ceil(rayon::current_num_threads());
-            (
-                self.partials.par_iter_mut(),
-                x0.par_chunks_mut(ch),
-                x1.par_chunks_mut(ch),
-                x2.par_chunks_mut(ch),
-                x3.par_chunks_mut(ch),
-                x4.par_chunks_mut(ch),
-                x5.par_chunks_mut(ch),
-                self.w.par_chunks(ch),
-            )
-                .into_par_iter()
-                // One contiguous run of chunks per thread: fewer, larger tasks.
-                .with_min_len(per_thread)
-                .for_each(|(p, a, b, c, d, e, f, w)| *p = work([a, b, c, d, e, f], w));
+        let chunks = std::sync::Mutex::new(
+            self.partials
+                .iter_mut()
+                .zip(x0.chunks_mut(ch))
+                .zip(x1.chunks_mut(ch))
+                .zip(x2.chunks_mut(ch))
+                .zip(x3.chunks_mut(ch))
+                .zip(x4.chunks_mut(ch))
+                .zip(x5.chunks_mut(ch))
+                .zip(self.w.chunks(ch)),
+        );
+        // Whoever runs this takes the next chunk until none is left (the lock is held
+        // only to take one).
+        let drain = || loop {
+            let next = chunks.lock().ok().and_then(|mut q| q.next());
+            let Some((((((((p, a), b), c), d), e), f), w)) = next else {
+                break;
+            };
+            *p = work([a, b, c, d, e, f], w);
+        };
+        let helpers = if self.cfg.particles >= PARALLEL_MIN_PARTICLES {
+            self.cfg.threads.wrapping_sub(1)
         } else {
-            for (k, p) in self.partials.iter_mut().enumerate() {
-                let r = k * ch..((k + 1) * ch).min(n);
-                *p = work(
-                    [
-                        &mut x0[r.clone()],
-                        &mut x1[r.clone()],
-                        &mut x2[r.clone()],
-                        &mut x3[r.clone()],
-                        &mut x4[r.clone()],
-                        &mut x5[r.clone()],
-                    ],
-                    &self.w[r],
-                );
-            }
-        }
+            0
+        };
+        crate::crew::share_out(helpers, &drain);
         self.finish_estimate(c0, c2);
     }
 
@@ -336,6 +336,27 @@ impl ParticleFilter {
         }
     }
 
+    /// Draws the next update's standard normals, unless drawn already.
+    fn draw_process_noise(&mut self) {
+        if std::mem::replace(&mut self.noise_ready, true) {
+            return;
+        }
+        for k in 0..6 {
+            let variance = if k < 3 {
+                self.cfg.process_angle_rad2_s
+            } else {
+                self.cfg.process_rate_rad2_s3
+            };
+            if variance > 0.0 {
+                for z in &mut self.unit_noise[k] {
+                    *z = StandardNormal.sample(&mut self.rng);
+                }
+            }
+        }
+    }
+
+    /// The process noise of the time propagated since the last update, from the draws
+    /// made ahead.
     fn add_process_noise(&mut self) {
         let t = self.since_update_s;
         self.since_update_s = 0.0;
@@ -344,29 +365,31 @@ impl ParticleFilter {
         if sa == 0.0 && sr == 0.0 {
             return;
         }
+        self.draw_process_noise();
+        self.noise_ready = false;
         for k in 0..6 {
             let s = if k < 3 { sa } else { sr };
-            if s == 0.0 {
-                continue;
-            }
-            for i in 0..self.cfg.particles {
-                let z: f64 = StandardNormal.sample(&mut self.rng);
-                self.x[k][i] += s * z;
+            if s != 0.0 {
+                for (x, z) in self.x[k].iter_mut().zip(&self.unit_noise[k]) {
+                    *x += s * *z;
+                }
             }
         }
     }
 
-    /// The resampling (and Liu-West move) the last update called for, if not done yet.
-    /// An update only marks it due, so the path from a measurement to the estimate (and on
-    /// to the actuator output) carries the weighting alone; the next predict or update
-    /// settles it first. The estimate in between is the weighted mean before resampling,
-    /// which resampling would only add Monte-Carlo noise to.
+    /// The resampling (and Liu-West move) the last update called for, if not done yet,
+    /// then the next update's process-noise draws. An update only marks resampling due,
+    /// so the path from a measurement to the estimate (and on to the actuator output)
+    /// carries the weighting alone; the next predict or update settles it first. The
+    /// estimate in between is the weighted mean before resampling, which resampling would
+    /// only add Monte-Carlo noise to.
     fn settle(&mut self) {
         if std::mem::take(&mut self.resample_due) {
             self.resample();
             self.kernel_move();
             self.refresh_estimate();
         }
+        self.draw_process_noise();
     }
 
     /// Systematic resampling: one uniform offset, N evenly spaced pointers.
@@ -551,9 +574,11 @@ fn add_outer<const L: usize>(
     }
 }
 
-/// Particle counts from which propagation is split over threads (measured on the 2-core
-/// development machine: below it the fork-join costs more than it saves).
-pub const PARALLEL_MIN_PARTICLES: usize = 4096;
+/// Particle counts from which propagation is split over threads. Measured on the 2-core
+/// development machine with the crew (`tern-estimate`'s helpers, awake between steps):
+/// two threads take `N / 1024` as long as one for N from 1024 to 2048 (the larger chunk
+/// sets the time), 1.45x at 1500, 1.9x at 2048; from here the split gains at least 1.4x.
+pub const PARALLEL_MIN_PARTICLES: usize = 1536;
 /// Particles per parallel task.
 const PARALLEL_CHUNK: usize = 1024;
 
@@ -1092,7 +1117,15 @@ mod tests {
             }
             out
         };
-        assert_eq!(fly(1), fly(0));
+        let alone = fly(1);
+        // On the crew (from this thread), and on rayon's pool (as a Monte-Carlo seed).
+        assert_eq!(alone, fly(0));
+        assert_eq!(alone, fly(2));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        assert_eq!(alone, pool.install(|| fly(0)));
     }
 
     #[test]

@@ -27,7 +27,8 @@ pub fn dispatch<K: Kernel>(k: K) -> K::Output {
     {
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
-            // The workspace denies unsafe code; this is its one exception.
+            // The workspace denies unsafe code; this is one of its two exceptions (the
+            // other lends a borrowed closure to tern-estimate's helper threads).
             #[allow(unsafe_code)]
             // SAFETY: calling a function compiled for AVX2 and FMA needs a CPU with both,
             // which was checked just above.

@@ -81,11 +81,54 @@ pub struct LatencyFigure {
     pub p50_us: f64,
     /// 99th percentile, µs.
     pub p99_us: f64,
+    /// For comparison, under the same pacing and in turn with the samples (half a period
+    /// after each): median round trip of a datagram echoed by a thread blocked on a
+    /// plain socket, µs (what waking an idle thread twice costs on this machine).
+    pub echo_p50_us: f64,
+    /// 99th percentile of the echo, µs.
+    pub echo_p99_us: f64,
+}
+
+/// A thread echoing every datagram on a blocking socket (until the process ends): the
+/// least a round trip to an idle process costs here (two wake-ups and four copies).
+fn echo_thread() -> Result<SocketAddr, String> {
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
+    let addr = sock.local_addr().map_err(|e| e.to_string())?;
+    std::thread::Builder::new()
+        .name("tern-bench-echo".into())
+        .spawn(move || {
+            let mut buf = [0u8; 512];
+            while let Ok((n, from)) = sock.recv_from(&mut buf) {
+                if sock.send_to(&buf[..n], from).is_err() {
+                    break;
+                }
+            }
+        })
+        .map_err(|e| e.to_string())?;
+    Ok(addr)
+}
+
+/// The 50th and 99th percentiles of `times` (sorted in place).
+fn percentiles(times: &mut [f64]) -> (f64, f64) {
+    times.sort_by(f64::total_cmp);
+    let pct = |p: f64| times[((times.len() as f64 - 1.0) * p).round() as usize];
+    eprintln!(
+        "DBG p10 {:.0} p50 {:.0} p90 {:.0} p95 {:.0} p98 {:.0} p99 {:.0} max {:.0}",
+        pct(0.1),
+        pct(0.5),
+        pct(0.9),
+        pct(0.95),
+        pct(0.98),
+        pct(0.99),
+        pct(1.0)
+    );
+    (pct(0.5), pct(0.99))
 }
 
 /// Sends `samples` ATTITUDE samples at 50 Hz of wall time to a real-time autopilot (the
 /// PF at its default N = 1000), armed after the first 50, and times each answer; the
-/// first 200 are warm-up.
+/// first 200 are warm-up. Half a period after each sample, a datagram of the same size goes
+/// to an echo thread ([`LatencyFigure::echo_p50_us`]).
 pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<LatencyFigure, String> {
     let mut child = tokio::process::Command::new(&daemons.autopilot)
         .args([
@@ -117,8 +160,12 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
         .await
         .map_err(|e| e.to_string())?;
     let mut gcs = GcsClient::new(gcs_sock, gcs_addr).await;
+    let echo_addr = echo_thread()?;
+    let echo = UdpSocket::bind("127.0.0.1:0")
+        .await
+        .map_err(|e| e.to_string())?;
     let mut buf = vec![0u8; 2048];
-    let mut times = Vec::new();
+    let (mut times, mut echoed_us) = (Vec::new(), Vec::new());
     let start = Instant::now();
     for k in 0..samples.max(250) {
         if k == 50 {
@@ -164,19 +211,34 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
                 }
             }
         }
+        // Half a period later, the comparison: the same datagram, echoed.
+        let half = start + Duration::from_micros(t_us - 10_000);
+        tokio::time::sleep_until(tokio::time::Instant::from_std(half)).await;
+        let sent = Instant::now();
+        echo.send_to(&d, echo_addr)
+            .await
+            .map_err(|e| e.to_string())?;
+        let echoed = tokio::time::timeout(Duration::from_millis(100), echo.recv_from(&mut buf));
+        if let Ok(Ok(_)) = echoed.await {
+            if k >= 200 {
+                echoed_us.push(sent.elapsed().as_secs_f64() * 1e6);
+            }
+        }
         // Pace the samples at 50 Hz of wall time.
         let next = start + Duration::from_micros(t_us);
         tokio::time::sleep_until(tokio::time::Instant::from_std(next)).await;
     }
     let _ = child.kill().await;
-    if times.is_empty() {
+    if times.is_empty() || echoed_us.is_empty() {
         return Err("no answers".into());
     }
-    times.sort_by(f64::total_cmp);
-    let pct = |p: f64| times[((times.len() as f64 - 1.0) * p).round() as usize];
+    let (p50_us, p99_us) = percentiles(&mut times);
+    let (echo_p50_us, echo_p99_us) = percentiles(&mut echoed_us);
     Ok(LatencyFigure {
         samples: times.len(),
-        p50_us: pct(0.5),
-        p99_us: pct(0.99),
+        p50_us,
+        p99_us,
+        echo_p50_us,
+        echo_p99_us,
     })
 }
