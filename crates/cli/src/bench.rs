@@ -224,6 +224,10 @@ fn numpy_peer(
     Ok((version, rates))
 }
 
+/// Flights per lockstep figure (the best counts: a flight is a fraction of a second, and a
+/// shared machine's slow moments only ever add).
+const LOCKSTEP_TRIES: u32 = 3;
+
 /// Runs `tern bench`.
 pub fn main(a: BenchArgs) -> ExitCode {
     let sizes = [100usize, 1000, 10_000, 100_000];
@@ -287,13 +291,16 @@ pub fn main(a: BenchArgs) -> ExitCode {
         let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
         let r: Result<(), String> = rt.block_on(async {
             for n in [1000usize, 100] {
-                let f = tern_sitl::bench::lockstep(&daemons, &a.scenario, n, None, 2).await?;
+                let f = tern_sitl::bench::lockstep(&daemons, &a.scenario, n, None, LOCKSTEP_TRIES)
+                    .await?;
                 lockstep.push(f);
             }
             // The same flight without a filter: what the exchange, the plant and the rest
             // of the vehicle cost a step.
             let raw = Some(tern_autopilot::EstimatorKind::Raw);
-            lockstep.push(tern_sitl::bench::lockstep(&daemons, &a.scenario, 100, raw, 2).await?);
+            lockstep.push(
+                tern_sitl::bench::lockstep(&daemons, &a.scenario, 100, raw, LOCKSTEP_TRIES).await?,
+            );
             realtime_latency = Some(tern_sitl::bench::realtime_latency(&daemons, 1000).await?);
             Ok(())
         });

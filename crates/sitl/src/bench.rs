@@ -112,16 +112,6 @@ fn echo_thread() -> Result<SocketAddr, String> {
 fn percentiles(times: &mut [f64]) -> (f64, f64) {
     times.sort_by(f64::total_cmp);
     let pct = |p: f64| times[((times.len() as f64 - 1.0) * p).round() as usize];
-    eprintln!(
-        "DBG p10 {:.0} p50 {:.0} p90 {:.0} p95 {:.0} p98 {:.0} p99 {:.0} max {:.0}",
-        pct(0.1),
-        pct(0.5),
-        pct(0.9),
-        pct(0.95),
-        pct(0.98),
-        pct(0.99),
-        pct(1.0)
-    );
     (pct(0.5), pct(0.99))
 }
 
