@@ -5,7 +5,9 @@
 //! Why not rayon alone: a job handed to rayon from outside its pool wakes a worker (and the
 //! worker wakes another, and the caller is woken at the end), and rayon's workers sleep
 //! within microseconds of running out of work. On a virtual machine waking a sleeping
-//! vCPU costs tens of microseconds, a third of a 10000-particle step. Here the caller
+//! vCPU costs tens of microseconds (on the development machine a datagram's round trip
+//! through an idle thread, two wake-ups, takes 67-91 µs at the median: `tern bench`),
+//! against about 90 µs for a 10000-particle step on two threads. Here the caller
 //! works from the start, the helpers join whenever they come, and they come at once when
 //! the previous job ended less than [`SPIN`] ago.
 //!
@@ -132,8 +134,15 @@ impl Drop for Close {
         self.0.open.store(0, SeqCst);
         // A helper that came in before the close is still inside (or checking): wait.
         // No helper enters after it (it re-reads `open` once counted in).
+        let mut polls = 0u32;
         while self.0.inside.load(SeqCst) != 0 {
-            std::hint::spin_loop();
+            // A helper descheduled mid-chunk needs a core: give this one up now and then.
+            polls = polls.wrapping_add(1);
+            if polls.is_multiple_of(1024) {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
         }
     }
 }

@@ -575,9 +575,10 @@ fn add_outer<const L: usize>(
 }
 
 /// Particle counts from which propagation is split over threads. Measured on the 2-core
-/// development machine with the crew (`tern-estimate`'s helpers, awake between steps):
-/// two threads take `N / 1024` as long as one for N from 1024 to 2048 (the larger chunk
-/// sets the time), 1.45x at 1500, 1.9x at 2048; from here the split gains at least 1.4x.
+/// development machine with the crew (helper threads awake between steps, `crew`): for N
+/// from 1024 to 2048 two threads are about `N / 1024` times as fast as one (the larger of
+/// the two chunks sets the time): 1.45x at 1500, 1.9x at 2048; from here on the split
+/// gains 1.4x or more.
 pub const PARALLEL_MIN_PARTICLES: usize = 1536;
 /// Particles per parallel task.
 const PARALLEL_CHUNK: usize = 1024;

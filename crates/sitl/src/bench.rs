@@ -89,8 +89,8 @@ pub struct LatencyFigure {
     pub echo_p99_us: f64,
 }
 
-/// A thread echoing every datagram on a blocking socket (until the process ends): the
-/// least a round trip to an idle process costs here (two wake-ups and four copies).
+/// A thread echoing every datagram on a blocking socket, until an empty one: a round trip
+/// through an idle thread is two wake-ups and the kernel's loopback, nothing of ours.
 fn echo_thread() -> Result<SocketAddr, String> {
     let sock = std::net::UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
     let addr = sock.local_addr().map_err(|e| e.to_string())?;
@@ -98,7 +98,7 @@ fn echo_thread() -> Result<SocketAddr, String> {
         .name("tern-bench-echo".into())
         .spawn(move || {
             let mut buf = [0u8; 512];
-            while let Ok((n, from)) = sock.recv_from(&mut buf) {
+            while let Ok((n @ 1.., from)) = sock.recv_from(&mut buf) {
                 if sock.send_to(&buf[..n], from).is_err() {
                     break;
                 }
@@ -219,6 +219,7 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
         tokio::time::sleep_until(tokio::time::Instant::from_std(next)).await;
     }
     let _ = child.kill().await;
+    let _ = echo.send_to(&[], echo_addr).await; // the echo thread's end
     if times.is_empty() || echoed_us.is_empty() {
         return Err("no answers".into());
     }
