@@ -182,8 +182,7 @@ fn helper(s: &'static Shared) {
             // not leave that frame (returning or unwinding: `Close`), so the reference
             // and what it borrows live, until `inside` is back to zero after closing the
             // job; this helper is counted in `inside` and has seen the job open after
-            // counting itself. The `'static` is only
-            // the name of "valid until this helper leaves".
+            // counting itself. The `'static` only names "valid until this helper leaves".
             #[allow(unsafe_code)]
             let job: Job<'static> = unsafe { *slot };
             if std::panic::catch_unwind(std::panic::AssertUnwindSafe(job)).is_err() {
