@@ -104,15 +104,6 @@ impl PfTimer {
 /// same machine (a shared machine's speed drifts by tens of per cent within seconds).
 const PF_ROUNDS: usize = 5;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
-}
-
 /// One row of the PF table: single- and all-thread rates, each the median of
 /// [`PF_ROUNDS`] rounds taken in turn, the speed-up as the median of each round's ratio,
 /// and the machine's own ceiling for it: as many single-thread filters as threads, each
@@ -148,7 +139,9 @@ fn pf_figure(n: usize, threads: usize, seconds: f64) -> PfFigure {
             [single, together, at_once]
         })
         .collect();
-    let med = |f: &dyn Fn(&[f64; 3]) -> f64| median(rounds.iter().map(f).collect());
+    let med = |f: &dyn Fn(&[f64; 3]) -> f64| {
+        tern_sitl::bench::quantile(&mut rounds.iter().map(f).collect::<Vec<_>>(), 0.5)
+    };
     PfFigure {
         particles: n,
         single_thread_updates_per_s: med(&|r| r[0]),

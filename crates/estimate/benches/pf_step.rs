@@ -9,7 +9,8 @@ use tern_model::{Dynamics, Measurement, VehicleParams};
 
 fn pf_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("pf_step");
-    for n in [100usize, 1000, 10_000, 100_000] {
+    // 1536 and 2048: either side of the split over threads (PARALLEL_MIN_PARTICLES).
+    for n in [100usize, 1000, 1536, 2048, 10_000, 100_000] {
         for (label, threads) in [("1 thread", 1usize), ("all threads", 0)] {
             let cfg = PfConfig {
                 particles: n,

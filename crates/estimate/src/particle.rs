@@ -310,10 +310,10 @@ impl ParticleFilter {
             };
             *p = work([a, b, c, d, e, f], w);
         };
-        let helpers = if self.cfg.particles >= PARALLEL_MIN_PARTICLES {
-            self.cfg.threads.wrapping_sub(1)
-        } else {
-            0
+        let helpers = match self.cfg.threads {
+            _ if self.cfg.particles < PARALLEL_MIN_PARTICLES => 0,
+            0 => usize::MAX, // every core
+            t => t - 1,
         };
         crate::crew::share_out(helpers, &drain);
         self.finish_estimate(c0, c2);
@@ -574,11 +574,11 @@ fn add_outer<const L: usize>(
     }
 }
 
-/// Particle counts from which propagation is split over threads. Measured on the 2-core
-/// development machine with the crew (helper threads awake between steps, `crew`): for N
-/// from 1024 to 2048 two threads are about `N / 1024` times as fast as one (the larger of
-/// the two chunks sets the time): 1.45x at 1500, 1.9x at 2048; from here on the split
-/// gains 1.4x or more.
+/// Particle counts from which propagation is split over threads. With the crew (helper
+/// threads awake between steps, `crew`), two 1024-particle chunks already gain: on the
+/// 2-core development machine `cargo bench -p tern-estimate --bench pf_step -- "predict,
+/// .*/(1536|2048)$"` gave 1.46x at 1536 and 1.45x at 2048 (the host's noise moves such
+/// figures by a quarter between runs). Below this the second chunk is too small to pay.
 pub const PARALLEL_MIN_PARTICLES: usize = 1536;
 /// Particles per parallel task.
 const PARALLEL_CHUNK: usize = 1024;

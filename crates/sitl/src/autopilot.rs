@@ -307,8 +307,10 @@ impl Shell {
     async fn flush_record(&mut self) {
         if let Some((s, to)) = &self.record_sock {
             if !self.record_pending.is_empty() {
+                // A fresh batch keeps its capacity: no regrowth within the next batch.
+                let batch = Vec::with_capacity(ROWS_PER_BATCH);
                 let msg = TruthMsg::Estimates {
-                    estimates: std::mem::take(&mut self.record_pending),
+                    estimates: std::mem::replace(&mut self.record_pending, batch),
                 };
                 let _ = s.send_to(&msg.to_bytes(), *to).await;
             }
@@ -345,10 +347,6 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     let plant_link = SpinSocket::bind(opts.plant_bind)
         .map_err(|e| format!("bind plant link {}: {e}", opts.plant_bind))?;
     let plant_sock = plant_link.tokio();
-    let spin = match opts.mode {
-        Mode::Lockstep => opts.spin,
-        Mode::Realtime => Duration::ZERO,
-    };
     let gcs_link = SpinSocket::bind(opts.gcs_bind)
         .map_err(|e| format!("bind GCS link {}: {e}", opts.gcs_bind))?;
     let record_sock = match opts.record {
@@ -414,7 +412,9 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         // Lockstep: poll both links a while before sleeping (the next tick, or the
         // harness's setpoint at a horizon, is usually microseconds away). With nothing
         // within the poll (a pause, the end; or polling off) the recorder gets what we have.
-        if opts.mode == Mode::Lockstep && !spin::wait_any(&[&plant_link, &shell.gcs_sock], spin) {
+        if opts.mode == Mode::Lockstep
+            && !spin::wait_any(&[&plant_link, &shell.gcs_sock], opts.spin)
+        {
             shell.flush_record().await;
         }
         tokio::select! {

@@ -108,11 +108,18 @@ fn echo_thread() -> Result<SocketAddr, String> {
     Ok(addr)
 }
 
-/// The 50th and 99th percentiles of `times` (sorted in place).
+/// The `p` quantile of `v` by nearest rank (sorting `v`); NaN for none.
+pub fn quantile(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n => v[((n as f64 - 1.0) * p).round() as usize],
+    }
+}
+
+/// The 50th and 99th percentiles of `times`.
 fn percentiles(times: &mut [f64]) -> (f64, f64) {
-    times.sort_by(f64::total_cmp);
-    let pct = |p: f64| times[((times.len() as f64 - 1.0) * p).round() as usize];
-    (pct(0.5), pct(0.99))
+    (quantile(times, 0.5), quantile(times, 0.99))
 }
 
 /// Sends `samples` ATTITUDE samples at 50 Hz of wall time to a real-time autopilot (the
@@ -232,4 +239,19 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
         echo_p50_us,
         echo_p99_us,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::quantile;
+
+    #[test]
+    fn quantiles_by_nearest_rank() {
+        let mut v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
+        assert_eq!(quantile(&mut v, 0.5), 51.0); // rank round(99 × 0.5) = 50, from 0
+        assert_eq!(quantile(&mut v, 0.99), 99.0);
+        assert_eq!(quantile(&mut v, 0.0), 1.0);
+        assert_eq!(quantile(&mut [3.0, 1.0, 2.0], 0.5), 2.0);
+        assert!(quantile(&mut [], 0.5).is_nan());
+    }
 }

@@ -131,8 +131,10 @@ impl TruthOut {
     /// Sends the rows kept so far as one datagram, if any.
     async fn flush(&self, rows: &mut Vec<Row>) {
         if !rows.is_empty() {
+            // A fresh batch keeps its capacity: no regrowth within the next batch.
+            let batch = Vec::with_capacity(ROWS_PER_BATCH);
             self.send(&TruthMsg::Rows {
-                rows: std::mem::take(rows),
+                rows: std::mem::replace(rows, batch),
             })
             .await;
         }
@@ -154,6 +156,8 @@ async fn lockstep(
     let mut seq = 0u8;
     let mut buf = vec![0u8; 2048];
     let mut rows = Vec::with_capacity(ROWS_PER_BATCH);
+    // The step's datagram (a sample and the tick), reused.
+    let mut datagram = Vec::with_capacity(96);
     for k in 0..steps {
         let t_us = k * dt_us;
         while t_us >= horizon_us {
@@ -161,8 +165,8 @@ async fn lockstep(
             horizon_us = wait_for_horizon(truth_out, t_us).await?;
         }
         let truth = plant.truth();
-        let meas = (k % per_sample == 0).then(|| plant.sample());
-        let mut datagram = Vec::with_capacity(96);
+        let meas = k.is_multiple_of(per_sample).then(|| plant.sample());
+        datagram.clear();
         if let Some(m) = &meas {
             codec::encode_into(
                 &mut datagram,

@@ -65,36 +65,35 @@ impl SpinSocket {
 
     /// Polls for a datagram for up to `spin`; `None` if none came.
     fn poll_for(&self, buf: &mut [u8], spin: Duration) -> Option<io::Result<(usize, SocketAddr)>> {
-        if spin.is_zero() {
-            return None;
-        }
-        let start = Instant::now();
-        loop {
-            match self.poll.recv_from(buf) {
-                Err(e) if e.kind() == io::ErrorKind::WouldBlock => {}
-                r => return Some(r),
-            }
-            if start.elapsed() >= spin {
-                return None;
-            }
-            std::thread::yield_now();
-        }
+        poll_until(spin, || match self.poll.recv_from(buf) {
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => None,
+            r => Some(r),
+        })
     }
 }
 
 /// Polls `socks` for up to `spin` until one has a datagram waiting (left in place for the
 /// next receive); returns whether one had.
 pub fn wait_any(socks: &[&SpinSocket], spin: Duration) -> bool {
+    poll_until(spin, || {
+        socks.iter().any(|s| s.has_datagram()).then_some(())
+    })
+    .is_some()
+}
+
+/// `poll` until it gives something or `spin` has passed (not at all for zero), yielding
+/// the CPU between polls.
+fn poll_until<T>(spin: Duration, mut poll: impl FnMut() -> Option<T>) -> Option<T> {
     if spin.is_zero() {
-        return false;
+        return None;
     }
     let start = Instant::now();
     loop {
-        if socks.iter().any(|s| s.has_datagram()) {
-            return true;
+        if let Some(v) = poll() {
+            return Some(v);
         }
         if start.elapsed() >= spin {
-            return false;
+            return None;
         }
         std::thread::yield_now();
     }

@@ -36,7 +36,7 @@ struct Args {
     forever: bool,
     /// Lockstep: poll for each answer this many µs before sleeping (0: never poll; saves
     /// CPU where many runs share a machine, at some speed).
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = tern_sitl::spin::DEFAULT_SPIN.as_micros() as u64)]
     spin_us: u64,
 }
 
