@@ -141,6 +141,12 @@ def test_a_flood_changes_nothing(tmp_path):
         assert misses.value - misses0.value <= 0.01 * ticks
         rej = recv(gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "RX_REJECT")
         assert rej is not None and rej.value > sent.value / 3
+        # The autopilot's own handling of a sample (receipt to answer, its last 512), as a
+        # ground station sees it reported: the two values of one report, in order.
+        w50 = recv(gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "WORK_P50")
+        w99 = recv(gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "WORK_P99")
+        assert w50 is not None and w99 is not None and 0 < w50.value <= w99.value
+        print(f"sample receipt to answer, flood over: p50 {w50.value:.0f} µs, p99 {w99.value:.0f} µs")
     finally:
         stop.set()
         if t is not None:

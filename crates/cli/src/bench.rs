@@ -395,10 +395,32 @@ fn text(r: &Report) -> String {
     if let Some(l) = &r.realtime_latency {
         let _ = writeln!(
             o,
-            "real-time ATTITUDE -> actuator on loopback ({} samples): p50 {:.0} µs, p99 {:.0} µs \
-             (a datagram echoed by an idle thread, in turn with them: \
-             p50 {:.0} µs, p99 {:.0} µs)",
-            l.samples, l.p50_us, l.p99_us, l.echo_p50_us, l.echo_p99_us
+            "real-time ATTITUDE -> actuator on loopback ({} samples{}): to the answer's arrival at the \
+             plant's socket (kernel stamp) p50 {:.0} µs, p99 {:.0} µs; in the plant's thread p50 {:.0} µs, \
+             p99 {:.0} µs",
+            l.samples,
+            match l.unanswered {
+                0 => String::new(),
+                n => format!(", {n} more unanswered within 100 ms"),
+            },
+            l.arrival_p50_us,
+            l.arrival_p99_us,
+            l.p50_us,
+            l.p99_us
+        );
+        if let (Some(w50), Some(w99)) = (l.work_p50_us, l.work_p99_us) {
+            let _ = writeln!(
+                o,
+                "  of which the autopilot's own work, receipt to send (WORK_P50/99, its last {} samples): \
+                 p50 {w50:.0} µs, p99 {w99:.0} µs",
+                tern_sitl::autopilot::WORK_WINDOW
+            );
+        }
+        let _ = writeln!(
+            o,
+            "  a datagram echoed by an idle thread, in turn with them: to its arrival p50 {:.0} µs, \
+             p99 {:.0} µs; in the thread p50 {:.0} µs, p99 {:.0} µs",
+            l.echo_arrival_p50_us, l.echo_arrival_p99_us, l.echo_p50_us, l.echo_p99_us
         );
     }
     o

@@ -3,8 +3,9 @@
 //! 1. Lockstep: paper-1 (20 s, 250 Hz control, 10 Hz sensor) flown through the two real
 //!    daemons over loopback UDP; simulated seconds per wall second, at N = 1000 and 100.
 //! 2. Real time: ATTITUDE → HIL_ACTUATOR_CONTROLS round trip on loopback against the real
-//!    `tern-autopilot` (PF, N = 1000), p50 and p99 over 1000 samples. Outputs are stamped in
-//!    the plant's clock, so the answer to a sample is the first one stamped at or after it.
+//!    `tern-autopilot` (PF, N = 1000), p50 and p99 over 800 samples after a warm-up, to the
+//!    answer's arrival at the plant's socket and to the plant's thread. Outputs are stamped in the
+//!    plant's clock, so the answer to a sample is the first one stamped at or after it.
 
 use std::path::PathBuf;
 use tern_sitl::bench::{lockstep, realtime_latency};
@@ -35,8 +36,8 @@ fn main() {
         }
         let l = realtime_latency(&daemons, 1000).await.unwrap();
         println!(
-            "real-time ATTITUDE -> actuator round trip on loopback (PF N = 1000, {} samples): p50 {:.0} µs, p99 {:.0} µs",
-            l.samples, l.p50_us, l.p99_us
+            "real-time ATTITUDE -> actuator on loopback (PF N = 1000, {} samples): to the plant's socket p50 {:.0} µs, p99 {:.0} µs; to its thread p50 {:.0} µs, p99 {:.0} µs",
+            l.samples, l.arrival_p50_us, l.arrival_p99_us, l.p50_us, l.p99_us
         );
     });
 }

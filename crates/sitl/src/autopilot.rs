@@ -126,6 +126,45 @@ pub const MAX_PEERS: usize = 16;
 /// A learned ground station is forgotten after this long without a valid message.
 pub const PEER_EXPIRY_US: u64 = 10_000_000;
 
+/// Real-time samples over which the daemon's own handling time is reported.
+pub const WORK_WINDOW: usize = 512;
+
+/// Samples between two reports of the handling time.
+const WORK_REPORT_EVERY: usize = 25;
+
+/// The daemon's own time from a real-time sample's receipt (the receive returned) to its
+/// answer's send (returned), over the last [`WORK_WINDOW`] samples: what the autopilot
+/// adds to a sample's latency besides the kernel's and the host's wake-ups. Reported as
+/// NAMED_VALUE_FLOAT `WORK_P50` and `WORK_P99` (µs) with the observer stream.
+#[derive(Debug, Default)]
+pub struct WorkTimes {
+    us: Vec<f64>,
+    next: usize,
+    since_report: usize,
+    sorted: Vec<f64>,
+}
+
+impl WorkTimes {
+    /// Records one sample's handling time; every [`WORK_REPORT_EVERY`] samples, returns
+    /// the window's median and 99th percentile (nearest rank).
+    pub fn push(&mut self, us: f64) -> Option<(f64, f64)> {
+        if self.us.len() < WORK_WINDOW {
+            self.us.push(us);
+        } else {
+            self.us[self.next] = us;
+        }
+        self.next = (self.next + 1) % WORK_WINDOW;
+        self.since_report += 1;
+        if self.since_report < WORK_REPORT_EVERY {
+            return None;
+        }
+        self.since_report = 0;
+        self.sorted.clone_from(&self.us); // no allocation once the window is full
+        let p50 = crate::bench::quantile(&mut self.sorted, 0.5);
+        Some((p50, crate::bench::quantile(&mut self.sorted, 0.99)))
+    }
+}
+
 struct Shell {
     vehicle: Vehicle,
     gcs: GcsEndpoint,
@@ -406,6 +445,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
     let mut last_stamp = 0u64;
     let mut deadline_misses = 0u64;
     shell.gcs.set_value("DL_MISS", 0.0);
+    let mut work = WorkTimes::default();
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
     loop {
@@ -424,6 +464,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
             biased;
             _ = &mut shutdown => break,
             r = plant_sock.recv_from(&mut plant_buf) => {
+                let received = Instant::now();
                 let Ok((n, from)) = r else { continue };
                 shell.log(&plant_buf[..n]);
                 let decoded = codec::decode(&plant_buf[..n]);
@@ -459,6 +500,10 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
                             let d = actuator_datagram(&mut plant_seq, stamp, &out, false);
                             shell.log(&d);
                             let _ = plant_sock.send_to(&d, from).await;
+                            if let Some((p50, p99)) = work.push(received.elapsed().as_secs_f64() * 1e6) {
+                                shell.gcs.set_value("WORK_P50", p50);
+                                shell.gcs.set_value("WORK_P99", p99);
+                            }
                             control.reset_at(tokio::time::Instant::now() + opts.control_period / 2);
                         }
                         MavMessage::SYSTEM_TIME(t) if opts.mode == Mode::Lockstep => {
@@ -568,5 +613,41 @@ pub async fn shutdown_signal() {
     #[cfg(not(unix))]
     {
         let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn handling_times_are_reported_over_the_last_window() {
+        // Against a model: the last WORK_WINDOW values kept in order, ranked by sorting.
+        let mut w = WorkTimes::default();
+        let mut model: std::collections::VecDeque<f64> = Default::default();
+        let mut x = 12345u64;
+        let mut reports = 0;
+        for k in 1..=3 * WORK_WINDOW + 7 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let us = (x >> 40) as f64; // up to 2^24 µs, in no order
+            model.push_back(us);
+            if model.len() > WORK_WINDOW {
+                model.pop_front();
+            }
+            match w.push(us) {
+                Some((p50, p99)) => {
+                    reports += 1;
+                    assert_eq!(k % WORK_REPORT_EVERY, 0, "a report only every few samples");
+                    let mut v: Vec<f64> = model.iter().copied().collect();
+                    v.sort_by(f64::total_cmp);
+                    let rank = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+                    assert_eq!((p50, p99), (rank(0.5), rank(0.99)), "after {k} samples");
+                }
+                None => assert_ne!(k % WORK_REPORT_EVERY, 0),
+            }
+        }
+        assert_eq!(reports, (3 * WORK_WINDOW + 7) / WORK_REPORT_EVERY);
     }
 }
