@@ -31,13 +31,14 @@ def send_setpoint(gcs, q, target=SYS, mask=0b0000_0111):
 
 
 def read_param(gcs, name, timeout=3, tries=3):
-    """PARAM_VALUE of `name`, re-requested on silence as the parameter protocol has a ground
-    station do (QGroundControl and MAVProxy retry too): `tries` requests over `timeout` s."""
+    """The value of parameter `name` (PARAM_VALUE), re-requested on silence as the parameter
+    protocol has a ground station do (QGroundControl and MAVProxy retry too): `tries` requests
+    over `timeout` s; None if none was answered."""
     for _ in range(tries):
         gcs.mav.param_request_read_send(SYS, COMP, name.encode(), -1)
         m = recv(gcs, "PARAM_VALUE", timeout / tries, lambda m: m.param_id == name)
         if m is not None:
-            return m
+            return m.param_value
     return None
 
 
@@ -103,9 +104,3 @@ def wait_heartbeat(gcs, timeout=15, cond=lambda m: True):
         if hb is not None:
             return hb
     return None
-
-
-def read_param(gcs, name, timeout=3):
-    gcs.mav.param_request_read_send(SYS, COMP, name.encode(), -1)
-    m = recv(gcs, "PARAM_VALUE", timeout, lambda m: m.param_id == name)
-    return None if m is None else m.param_value

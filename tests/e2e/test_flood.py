@@ -52,6 +52,10 @@ RATE = 30_000  # datagrams per second, paced in 10 ms bursts
 
 
 def flooder(data, target, stop, sent):
+    # The attacker would be another machine; here it shares two cores with the vehicle, so
+    # it yields the CPU to everything else: what is measured is the vehicle's handling of
+    # the datagrams, not the scheduler's share of a core between attacker and victim.
+    os.nice(19)
     socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(64)]
     i = 0
     t0 = time.monotonic()
