@@ -5,9 +5,9 @@
 //! Why not rayon alone: a job handed to rayon from outside its pool wakes a worker (and the
 //! worker wakes another, and the caller is woken at the end), and rayon's workers sleep
 //! within microseconds of running out of work. On a virtual machine waking a sleeping
-//! vCPU costs tens of microseconds (on the development machine a datagram's round trip
-//! through an idle thread, two wake-ups, takes 67-101 µs at the median: `tern bench`),
-//! against about 90 µs for a 10000-particle step on two threads. Here the caller
+//! vCPU costs tens of microseconds (`tern bench` prints a datagram's round trip through
+//! an idle thread; on the development machines its median was 60-100 µs), about as much
+//! as a 10000-particle step on two threads. Here the caller
 //! works from the start, the helpers join whenever they come, and they come at once when
 //! the previous job ended less than [`SPIN`] ago.
 //!

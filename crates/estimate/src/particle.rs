@@ -290,32 +290,35 @@ impl ParticleFilter {
         };
         let [x0, x1, x2, x3, x4, x5] = &mut self.x;
         let ch = PARALLEL_CHUNK;
-        let chunks = std::sync::Mutex::new(
-            self.partials
-                .iter_mut()
-                .zip(x0.chunks_mut(ch))
-                .zip(x1.chunks_mut(ch))
-                .zip(x2.chunks_mut(ch))
-                .zip(x3.chunks_mut(ch))
-                .zip(x4.chunks_mut(ch))
-                .zip(x5.chunks_mut(ch))
-                .zip(self.w.chunks(ch)),
-        );
-        // Whoever runs this takes the next chunk until none is left (the lock is held
-        // only to take one).
-        let drain = || loop {
-            let next = chunks.lock().ok().and_then(|mut q| q.next());
-            let Some((((((((p, a), b), c), d), e), f), w)) = next else {
-                break;
-            };
-            *p = work([a, b, c, d, e, f], w);
-        };
+        let mut chunks = self
+            .partials
+            .iter_mut()
+            .zip(x0.chunks_mut(ch))
+            .zip(x1.chunks_mut(ch))
+            .zip(x2.chunks_mut(ch))
+            .zip(x3.chunks_mut(ch))
+            .zip(x4.chunks_mut(ch))
+            .zip(x5.chunks_mut(ch))
+            .zip(self.w.chunks(ch))
+            .map(|(((((((p, a), b), c), d), e), f), w)| (p, [a, b, c, d, e, f], w));
         let helpers = match self.cfg.threads {
             _ if self.cfg.particles < PARALLEL_MIN_PARTICLES => 0,
             0 => usize::MAX, // every core
             t => t - 1,
         };
-        crate::crew::share_out(helpers, &drain);
+        if helpers == 0 {
+            chunks.for_each(|(p, x, w)| *p = work(x, w));
+        } else {
+            // Whoever runs this takes the next chunk until none is left (the lock is held
+            // only to take one).
+            let queue = std::sync::Mutex::new(&mut chunks);
+            let drain = || {
+                while let Some((p, x, w)) = queue.lock().ok().and_then(|mut q| q.next()) {
+                    *p = work(x, w);
+                }
+            };
+            crate::crew::share_out(helpers, &drain);
+        }
         self.finish_estimate(c0, c2);
     }
 
@@ -575,10 +578,11 @@ fn add_outer<const L: usize>(
 }
 
 /// Particle counts from which propagation is split over threads. With the crew (helper
-/// threads awake between steps, `crew`), two 1024-particle chunks already gain: on the
-/// 2-core development machine `cargo bench -p tern-estimate --bench pf_step -- "predict,
-/// .*/(1536|2048)$"` gave 1.46x at 1536 and 1.45x at 2048 (the host's noise moves such
-/// figures by a quarter between runs). Below this the second chunk is too small to pay.
+/// threads awake between steps, `crew`), two 1024-particle chunks already gain: on a
+/// 2-core development machine (a Zen 4 guest) `cargo bench -p tern-estimate --bench
+/// pf_step -- "predict, .*/(1536|2048)$"` gave 1.46x at 1536 and 1.45x at 2048 (the
+/// host's noise moves such figures by a quarter between runs). Below this the second
+/// chunk is too small to pay.
 pub const PARALLEL_MIN_PARTICLES: usize = 1536;
 /// Particles per parallel task.
 const PARALLEL_CHUNK: usize = 1024;

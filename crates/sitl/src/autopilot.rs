@@ -160,8 +160,7 @@ impl WorkTimes {
         }
         self.since_report = 0;
         self.sorted.clone_from(&self.us); // no allocation once the window is full
-        let p50 = crate::bench::quantile(&mut self.sorted, 0.5);
-        Some((p50, crate::bench::quantile(&mut self.sorted, 0.99)))
+        Some(crate::bench::percentiles(&mut self.sorted))
     }
 }
 

@@ -115,7 +115,12 @@ pub struct LatencyFigure {
 /// the observer stream; a heartbeat first, so that it streams to us again).
 async fn reported_work(gcs: &mut GcsClient) -> (Option<f64>, Option<f64>) {
     let mut buf = vec![0u8; 4096];
-    while gcs.sock.try_recv_from(&mut buf).is_ok() {} // what queued during the run
+    // What queued during the run (bounded: a socket's buffer holds far fewer).
+    for _ in 0..100_000 {
+        if gcs.sock.try_recv_from(&mut buf).is_err() {
+            break;
+        }
+    }
     let (mut p50, mut p99) = (None, None);
     if gcs.send(&[convert::gcs_heartbeat()]).await.is_err() {
         return (p50, p99);
@@ -213,15 +218,21 @@ fn micros_since(sent: SystemTime, at: SystemTime) -> f64 {
 /// The `p` quantile of `v` by nearest rank (sorting `v`); NaN for none.
 pub fn quantile(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
+    nearest_rank(v, p)
+}
+
+/// The 50th and 99th percentiles of `v` by nearest rank (sorting `v` once); NaN for none.
+pub fn percentiles(v: &mut [f64]) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    (nearest_rank(v, 0.5), nearest_rank(v, 0.99))
+}
+
+/// The `p` quantile of the sorted `v` by nearest rank; NaN for none.
+fn nearest_rank(v: &[f64], p: f64) -> f64 {
     match v.len() {
         0 => f64::NAN,
         n => v[((n as f64 - 1.0) * p).round() as usize],
     }
-}
-
-/// The 50th and 99th percentiles of `times`.
-fn percentiles(times: &mut [f64]) -> (f64, f64) {
-    (quantile(times, 0.5), quantile(times, 0.99))
 }
 
 /// Round trips of one kind: to the answer's arrival, and to the plant's hands (µs).
@@ -416,5 +427,10 @@ mod tests {
         assert_eq!(quantile(&mut v, 0.0), 1.0);
         assert_eq!(quantile(&mut [3.0, 1.0, 2.0], 0.5), 2.0);
         assert!(quantile(&mut [], 0.5).is_nan());
+        // Both percentiles from one sort, the same ranks.
+        let mut v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
+        assert_eq!(percentiles(&mut v), (51.0, 99.0));
+        let (a, b) = percentiles(&mut []);
+        assert!(a.is_nan() && b.is_nan());
     }
 }

@@ -1,5 +1,5 @@
 //! The real-time latency measurement against the real `tern-autopilot`: every sample is
-//! answered, and each answer is one that arrived after its sample was sent.
+//! answered, and the round trips contain the autopilot's own report of its share.
 
 use std::path::PathBuf;
 use tern_sitl::orchestrate::Daemons;
@@ -19,14 +19,13 @@ fn every_real_time_sample_is_answered_after_it_was_sent() {
         .block_on(tern_sitl::bench::realtime_latency(&daemons, 250))
         .unwrap();
     assert_eq!((l.samples, l.unanswered), (50, 0), "{l:?}");
-    // An answer is never taken from before its sample: it arrives after the send, and
-    // the plant's thread sees it no earlier than the kernel received it.
-    assert!(
-        l.arrival_p50_us > 0.0 && l.arrival_p50_us <= l.p50_us,
-        "{l:?}"
-    );
-    assert!(
-        l.arrival_p99_us <= l.p99_us && l.echo_arrival_p99_us <= l.echo_p99_us,
-        "{l:?}"
-    );
+    // The autopilot reports its own share, measured on its clock; it must lie inside the
+    // round trip measured on ours. An answer taken from before its sample (a control
+    // step's output queued ahead of it) would arrive sooner than the autopilot takes to
+    // handle a sample.
+    let (Some(w50), Some(w99)) = (l.work_p50_us, l.work_p99_us) else {
+        panic!("no WORK_P50 / WORK_P99 from the autopilot: {l:?}");
+    };
+    assert!(0.0 < w50 && w50 <= w99, "{l:?}");
+    assert!(w50 < l.arrival_p50_us, "{l:?}");
 }
