@@ -396,7 +396,7 @@ impl Autopilot {
             None => self.last_step_us = Some(now_us),
         }
         if let Some(m) = measurement {
-            if !m.is_finite() {
+            if !m.is_valid() {
                 self.rejections.measurement_non_finite += 1;
             } else if self.last_measurement_us.is_some_and(|t| m.time_us < t) {
                 self.rejections.measurement_stale += 1;
@@ -483,8 +483,10 @@ impl Autopilot {
                     let d = tern_model::wrap_pi(x.euler_rad[k] - e.euler_rad[k]);
                     let a = m.euler_rad[k] + d;
                     out.euler_rad[k] = if k == 1 { a } else { tern_model::wrap_pi(a) };
-                    out.rates_rad_s[k] = m.rates_rad_s[k] + (x.rates_rad_s[k] - e.rates_rad_s[k]);
                 }
+                out.rates_rad_s = m
+                    .rates_rad_s
+                    .map(|r| std::array::from_fn(|k| r[k] + (x.rates_rad_s[k] - e.rates_rad_s[k])));
             }
             None => {
                 let delay_s = delay_us as f64 * 1e-6;
@@ -540,7 +542,7 @@ mod tests {
         Measurement {
             time_us: t,
             euler_rad: a,
-            rates_rad_s: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
         }
     }
 
@@ -617,7 +619,7 @@ mod tests {
         let first = Measurement {
             time_us: 0,
             euler_rad: [0.0; 3],
-            rates_rad_s: [1.0, 0.0, 0.0],
+            rates_rad_s: Some([1.0, 0.0, 0.0]),
         };
         let fly = |late: Option<Measurement>| {
             let mut ap = raw_autopilot();
@@ -641,7 +643,7 @@ mod tests {
         let late = Measurement {
             time_us: 60_000,
             euler_rad: x67.euler_rad,
-            rates_rad_s: x67.rates_rad_s,
+            rates_rad_s: Some(x67.rates_rad_s),
         };
         let (_, got) = fly(Some(late));
         assert!(
@@ -689,7 +691,7 @@ mod tests {
             ap.arm();
             let _ = ap.set_reference(refr);
             for k in 0..3u64 {
-                let out = ap.step(k * 4000, Some(&Measurement { time_us: k * 4000, euler_rad: a, rates_rad_s: r }));
+                let out = ap.step(k * 4000, Some(&Measurement { time_us: k * 4000, euler_rad: a, rates_rad_s: Some(r) }));
                 prop_assert!(out.motor_cmd_n.iter().all(|f| f.is_finite() && (0.0..=5.0).contains(f)));
             }
         }

@@ -259,7 +259,7 @@ impl Vehicle {
     ///   reference becomes level at the current yaw; cleared by the next setpoint.
     pub fn step(&mut self, now_us: u64, measurement: Option<&Measurement>) -> StepOutput {
         self.now_us = now_us;
-        if measurement.is_some_and(|m| m.is_finite()) {
+        if measurement.is_some_and(|m| m.is_valid()) {
             self.last_measurement_us = Some(now_us);
             if self.health.sensor_lost {
                 self.health.sensor_lost = false;
@@ -365,7 +365,7 @@ mod tests {
         Measurement {
             time_us: t,
             euler_rad: [0.0, 0.0, 0.4],
-            rates_rad_s: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
         }
     }
 

@@ -83,7 +83,7 @@ impl PfTimer {
         pf.update(&Measurement {
             time_us: 0,
             euler_rad: [0.1, -0.2, 0.3],
-            rates_rad_s: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
         });
         pf.predict(PF_FORCES_N, 0.004); // warm-up (and the thread pool's start)
         Some(Self { pf, n })

@@ -21,7 +21,7 @@ fn pf_step(c: &mut Criterion) {
             let mut m = Measurement {
                 time_us: 0,
                 euler_rad: [0.1, -0.2, 0.3],
-                rates_rad_s: [0.0; 3],
+                rates_rad_s: Some([0.0; 3]),
             };
             pf.update(&m);
             g.throughput(Throughput::Elements(n as u64));

@@ -17,8 +17,11 @@ const RECENT: usize = 9;
 pub struct EkfConfig {
     /// Variance of the measured angles, rad² (the total attitude noise: 0.03 in the paper).
     pub angle_variance_rad2: f64,
-    /// Variance of the measured body rates, (rad/s)².
+    /// Variance of the measured body rates, (rad/s)² (on samples that carry rates).
     pub rate_variance_rad2_s2: f64,
+    /// Standard deviation of the body rates the filter starts from when a sample carries
+    /// no rates, rad/s, around zero (or, on a restart, the rates estimated so far).
+    pub initial_rate_std_rad_s: f64,
     /// Process noise on the angles, rad²/s.
     pub process_angle_rad2_s: f64,
     /// Process noise on the body rates, (rad/s)²/s.
@@ -41,6 +44,7 @@ impl Default for EkfConfig {
         Self {
             angle_variance_rad2: 0.03,
             rate_variance_rad2_s2: 1e-4,
+            initial_rate_std_rad_s: crate::particle::DEFAULT_INITIAL_RATE_STD_RAD_S,
             process_angle_rad2_s: 1e-8,
             process_rate_rad2_s3: 1e-6,
             gate_chi2: 0.0,
@@ -63,6 +67,7 @@ impl EkfConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         require_positive("angle_variance_rad2", self.angle_variance_rad2)?;
         require_positive("rate_variance_rad2_s2", self.rate_variance_rad2_s2)?;
+        require_positive("initial_rate_std_rad_s", self.initial_rate_std_rad_s)?;
         require_non_negative("process_angle_rad2_s", self.process_angle_rad2_s)?;
         require_non_negative("process_rate_rad2_s3", self.process_rate_rad2_s3)?;
         require_non_negative("gate_chi2", self.gate_chi2)?;
@@ -145,13 +150,16 @@ impl Ekf {
     }
 
     fn initialize(&mut self, m: &Measurement) {
-        self.x = Some(Vector6::from_column_slice(&m.as_state().to_array()));
-        self.p = Matrix6::from_fn(|i, j| {
-            if i == j {
-                self.measurement_variance(i)
-            } else {
-                0.0
-            }
+        let rates_so_far = self.x.map_or([0.0; 3], |x| [x[3], x[4], x[5]]);
+        let measured = m.rates_rad_s.is_some();
+        self.x = Some(Vector6::from_column_slice(
+            &m.as_state_or(rates_so_far).to_array(),
+        ));
+        let rate0 = self.cfg.initial_rate_std_rad_s.powi(2);
+        self.p = Matrix6::from_fn(|i, j| match (i == j, i < 3 || measured) {
+            (true, true) => self.measurement_variance(i),
+            (true, false) => rate0,
+            _ => 0.0,
         });
         self.gated_score = [0.0; 6];
         self.recent_len = 0;
@@ -227,7 +235,7 @@ impl Observer for Ekf {
     }
 
     fn update(&mut self, m: &Measurement) {
-        if !m.is_finite() {
+        if !m.is_valid() {
             return;
         }
         self.health.updates += 1;
@@ -235,14 +243,15 @@ impl Observer for Ekf {
             self.initialize(m);
             return;
         };
-        let z = m.as_state().to_array();
+        let z = m.as_state_or([f64::NAN; 3]).to_array();
+        let components = if m.rates_rad_s.is_some() { 6 } else { 3 };
         self.recent_at = (self.recent_at + 1) % RECENT;
         for (k, zk) in z.iter().enumerate() {
             self.recent[k][self.recent_at] = *zk;
         }
         self.recent_len = (self.recent_len + 1).min(RECENT);
         self.health.innovation_rad = std::array::from_fn(|k| wrap_pi(z[k] - x[k]));
-        for k in 0..6 {
+        for k in 0..components {
             let r = self.measurement_variance(k);
             let y = if k == 0 || k == 2 {
                 wrap_pi(z[k] - x[k])
@@ -325,7 +334,7 @@ mod tests {
         let m = Measurement {
             time_us: 0,
             euler_rad: [0.0; 3],
-            rates_rad_s: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
         };
         for _ in 0..10 {
             ekf.update(&m);
@@ -349,7 +358,7 @@ mod tests {
         ekf.update(&Measurement {
             time_us: 0,
             euler_rad: [0.0; 3],
-            rates_rad_s: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
         });
         let dt = 0.1;
         ekf.predict([p.hover_thrust_n() / 4.0; 4], dt);
@@ -390,7 +399,7 @@ mod tests {
                 ekf.update(&Measurement {
                     time_us: k,
                     euler_rad: a,
-                    rates_rad_s: x.rates_rad_s,
+                    rates_rad_s: Some(x.rates_rad_s),
                 });
                 if k > 1000 {
                     let e = wrap_pi(ekf.estimate().unwrap().euler_rad[0] - x.euler_rad[0]);
@@ -423,7 +432,7 @@ mod tests {
         let at = |roll: f64| Measurement {
             time_us: 0,
             euler_rad: [roll, 0.0, 0.0],
-            rates_rad_s: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
         };
         let mut gated = Ekf::new(p, EkfConfig::gated()).unwrap();
         let mut plain = Ekf::new(p, EkfConfig::default()).unwrap();
@@ -456,7 +465,7 @@ mod tests {
             ekf.update(&Measurement {
                 time_us: k as u64,
                 euler_rad: *a,
-                rates_rad_s: [a[1], 1e9, -1e9],
+                rates_rad_s: Some([a[1], 1e9, -1e9]),
             });
             ekf.predict([1.0, 5.0, 0.0, 2.5], 0.1);
             assert!(ekf.estimate().unwrap().is_finite());

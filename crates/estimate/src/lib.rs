@@ -39,7 +39,7 @@
 //! use tern_model::{Measurement, VehicleParams};
 //! let mut pf = ParticleFilter::new(VehicleParams::default(), PfConfig::default(), 1).unwrap();
 //! assert!(pf.estimate().is_none());
-//! pf.update(&Measurement { time_us: 0, euler_rad: [0.1, 0.0, 0.0], rates_rad_s: [0.0; 3] });
+//! pf.update(&Measurement { time_us: 0, euler_rad: [0.1, 0.0, 0.0], rates_rad_s: Some([0.0; 3]) });
 //! pf.predict([1.226; 4], 0.004);
 //! assert!(pf.estimate().unwrap().is_finite());
 //! ```

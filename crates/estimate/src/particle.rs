@@ -12,6 +12,10 @@ use tern_model::{
     Measurement, NoiseSpec, State, VehicleParams,
 };
 
+/// The observers' default spread of the body rates they start from without a gyro, rad/s
+/// (about 11 °/s: a vehicle at rest or in a steady hover).
+pub const DEFAULT_INITIAL_RATE_STD_RAD_S: f64 = 0.2;
+
 /// Largest particle count accepted (memory stays below ~60 MB).
 pub const MAX_PARTICLES: usize = 1_000_000;
 
@@ -24,8 +28,13 @@ pub struct PfConfig {
     /// Likelihood of the angle error (measured − particle), per axis; its variance, rad²,
     /// should be the total attitude noise (internal + external: 0.03 in the paper).
     pub angle_likelihood: NoiseSpec,
-    /// Variance of the gyro error in the likelihood, (rad/s)².
+    /// Variance of the gyro error in the likelihood, (rad/s)² (used on samples that carry
+    /// rates).
     pub rate_variance_rad2_s2: f64,
+    /// Standard deviation of the body rates the filter starts from when a sample carries no
+    /// rates, rad/s, around zero (the vehicle is near rest when the filter starts) or, on a
+    /// restart in flight, around the rates estimated so far.
+    pub initial_rate_std_rad_s: f64,
     /// Process noise on the angles, rad²/s (added at each update for the elapsed time).
     pub process_angle_rad2_s: f64,
     /// Process noise on the body rates, (rad/s)²/s.
@@ -59,6 +68,7 @@ impl Default for PfConfig {
             particles: 1000,
             angle_likelihood: NoiseSpec::gaussian(0.03),
             rate_variance_rad2_s2: 1e-4,
+            initial_rate_std_rad_s: DEFAULT_INITIAL_RATE_STD_RAD_S,
             process_angle_rad2_s: 1e-8,
             process_rate_rad2_s3: 1e-6,
             resample_threshold: 0.5,
@@ -88,6 +98,7 @@ impl PfConfig {
             self.angle_likelihood.variance(),
         )?;
         require_positive("rate_variance_rad2_s2", self.rate_variance_rad2_s2)?;
+        require_positive("initial_rate_std_rad_s", self.initial_rate_std_rad_s)?;
         require_non_negative("process_angle_rad2_s", self.process_angle_rad2_s)?;
         require_non_negative("process_rate_rad2_s3", self.process_rate_rad2_s3)?;
         if !(self.resample_threshold > 0.0 && self.resample_threshold <= 1.0) {
@@ -207,18 +218,29 @@ impl ParticleFilter {
     }
 
     /// Restarts angle `k` (and its body rate) of every particle around the recent median
-    /// and the measured rate. The angles are drawn from the angle likelihood itself (the
-    /// posterior of a flat prior): with outliers a fraction of the particles spreads over
-    /// the outliers' whole width, so a first sample that was an outlier costs a few
-    /// updates, not a lock onto it.
+    /// and the measured rate (without one: the rate estimated so far, zero at the start,
+    /// spread by [`PfConfig::initial_rate_std_rad_s`]). The angles are drawn from the angle
+    /// likelihood itself (the posterior of a flat prior): with outliers a fraction of the
+    /// particles spreads over the outliers' whole width, so a first sample that was an
+    /// outlier costs a few updates, not a lock onto it.
     fn reinit_axis(&mut self, k: usize, m: &Measurement) {
         let lik = self.cfg.angle_likelihood;
-        let sr = self.cfg.rate_variance_rad2_s2.sqrt();
+        let (rate, sr) = match m.rates_rad_s {
+            Some(r) => (r[k], self.cfg.rate_variance_rad2_s2.sqrt()),
+            None => (
+                if self.initialized {
+                    self.estimate.rates_rad_s[k]
+                } else {
+                    0.0
+                },
+                self.cfg.initial_rate_std_rad_s,
+            ),
+        };
         let c = self.recent_median(k);
         for i in 0..self.cfg.particles {
             let a = c + lik.sample(&mut self.rng);
             self.x[k][i] = if k == 1 { a } else { wrap_pi(a) };
-            self.x[3 + k][i] = m.rates_rad_s[k] + sr * self.normal();
+            self.x[3 + k][i] = rate + sr * self.normal();
         }
     }
 
@@ -242,6 +264,11 @@ impl ParticleFilter {
     }
 
     fn initialize(&mut self, m: &Measurement) {
+        let rates_so_far = if self.initialized {
+            self.estimate.rates_rad_s
+        } else {
+            [0.0; 3]
+        };
         for k in 0..3 {
             self.reinit_axis(k, m);
         }
@@ -253,7 +280,7 @@ impl ParticleFilter {
         self.initialized = true;
         self.since_update_s = 0.0;
         self.resample_due = false;
-        let mut start = m.as_state();
+        let mut start = m.as_state_or(rates_so_far);
         for k in 0..3 {
             start.euler_rad[k] = self.recent_median(k);
         }
@@ -686,7 +713,7 @@ impl Observer for ParticleFilter {
     }
 
     fn update(&mut self, m: &Measurement) {
-        if !m.is_finite() {
+        if !m.is_valid() {
             return;
         }
         self.health.updates += 1;
@@ -718,13 +745,17 @@ impl Observer for ParticleFilter {
         }
         self.add_process_noise();
         let lik = self.cfg.angle_likelihood;
-        let inv_2vr = 0.5 / self.cfg.rate_variance_rad2_s2;
+        // Without measured rates the rate terms vanish (zero weight on a zero residual).
+        let (rates, inv_2vr) = match m.rates_rad_s {
+            Some(r) => (r, 0.5 / self.cfg.rate_variance_rad2_s2),
+            None => ([0.0; 3], 0.0),
+        };
         let n = self.cfg.particles;
         let max_lw = if let NoiseSpec::Gaussian { variance } = lik {
             // The usual case, vectorized: every term a square.
             let [x0, x1, x2, x3, x4, x5] = &self.x;
             let [a, b, c] = m.euler_rad;
-            let [p, q, r] = m.rates_rad_s;
+            let [p, q, r] = rates;
             tern_model::simd::dispatch(GaussianWeights {
                 x: [x0, x1, x2, x3, x4, x5],
                 log_w: &mut self.log_w,
@@ -737,8 +768,10 @@ impl Observer for ParticleFilter {
                 let mut l = self.log_w[i];
                 for k in 0..3 {
                     l += lik.log_likelihood(wrap_pi(m.euler_rad[k] - self.x[k][i]));
-                    let er = m.rates_rad_s[k] - self.x[3 + k][i];
-                    l -= er * er * inv_2vr;
+                    if inv_2vr > 0.0 {
+                        let er = rates[k] - self.x[3 + k][i];
+                        l -= er * er * inv_2vr;
+                    }
                 }
                 self.log_w[i] = l;
                 if l > max_lw {
@@ -826,7 +859,9 @@ mod tests {
                 let m = Measurement {
                     time_us: (t * 1e6) as u64,
                     euler_rad: std::array::from_fn(|i| x.euler_rad[i] + noise.sample(&mut rng)),
-                    rates_rad_s: std::array::from_fn(|i| x.rates_rad_s[i] + gyro.sample(&mut rng)),
+                    rates_rad_s: Some(std::array::from_fn(|i| {
+                        x.rates_rad_s[i] + gyro.sample(&mut rng)
+                    })),
                 };
                 pf.update(&m);
                 let e = pf.estimate().unwrap();
@@ -869,7 +904,7 @@ mod tests {
         let m = |t_us: u64, roll: f64| Measurement {
             time_us: t_us,
             euler_rad: [roll, 0.0, 0.0],
-            rates_rad_s: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
         };
         pf.update(&m(0, 0.0));
         pf.predict([1.226; 4], 0.02);
@@ -1032,7 +1067,7 @@ mod tests {
             pf.update(&Measurement {
                 time_us: k as u64,
                 euler_rad: *a,
-                rates_rad_s: [a[1], 1e9, -1e9],
+                rates_rad_s: Some([a[1], 1e9, -1e9]),
             });
             pf.predict([1.0, 5.0, 0.0, 2.5], 0.1);
             let e = pf.estimate().unwrap();
@@ -1046,7 +1081,7 @@ mod tests {
         Measurement {
             time_us: t,
             euler_rad: [roll, 0.0, 0.0],
-            rates_rad_s: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
         }
     }
 
@@ -1115,7 +1150,7 @@ mod tests {
                 pf.update(&Measurement {
                     time_us: k * 4000,
                     euler_rad: [a, -a, 0.5 * a],
-                    rates_rad_s: [0.1, -0.1, 0.05],
+                    rates_rad_s: Some([0.1, -0.1, 0.05]),
                 });
                 pf.predict([1.3, 1.2, 1.25, 1.2], 0.004);
                 out.push(pf.estimate().unwrap());

@@ -50,14 +50,16 @@ impl Observer for PassThrough {
     }
 
     fn update(&mut self, m: &Measurement) {
-        if !m.is_finite() {
+        if !m.is_valid() {
             return;
         }
         if let Some(s) = self.state {
             self.health.innovation_rad =
                 std::array::from_fn(|i| wrap_pi(m.euler_rad[i] - s.euler_rad[i]));
         }
-        self.state = Some(m.as_state());
+        // Without measured rates, the rates the model predicted (zero at the start).
+        let rates = self.state.map_or([0.0; 3], |s| s.rates_rad_s);
+        self.state = Some(m.as_state_or(rates));
         self.health.updates += 1;
     }
 

@@ -64,17 +64,18 @@ pub fn state_from_sim_state(s: &SIM_STATE_DATA) -> tern_model::State {
 /// The attitude sample of a measurement, as the plant sends it: angles and body rates in
 /// single precision, `time_boot_ms` the sample's simulation time.
 pub fn attitude_from_measurement(m: &Measurement) -> MavMessage {
-    attitude((m.time_us / 1000) as u32, m.euler_rad, m.rates_rad_s)
+    attitude((m.time_us / 1000) as u32, m.euler_rad, m.wire_rates())
 }
 
-/// The measurement an ATTITUDE message carries (µs from its `time_boot_ms`). Values are
-/// passed as received; the autopilot core rejects and counts non-finite ones.
+/// The measurement an ATTITUDE message carries (µs from its `time_boot_ms`): rates that are
+/// all NaN are unmeasured (a sensor without a gyro). Values are passed as received; the
+/// autopilot core rejects and counts malformed ones.
 pub fn measurement_from_attitude(a: &ATTITUDE_DATA) -> Measurement {
-    Measurement {
-        time_us: u64::from(a.time_boot_ms) * 1000,
-        euler_rad: [a.roll, a.pitch, a.yaw].map(f64::from),
-        rates_rad_s: [a.rollspeed, a.pitchspeed, a.yawspeed].map(f64::from),
-    }
+    Measurement::from_wire(
+        u64::from(a.time_boot_ms) * 1000,
+        [a.roll, a.pitch, a.yaw].map(f64::from),
+        [a.rollspeed, a.pitchspeed, a.yawspeed].map(f64::from),
+    )
 }
 
 /// The lockstep tick: SYSTEM_TIME whose `time_unix_usec` carries simulation time, µs
@@ -207,7 +208,7 @@ mod tests {
         let m = Measurement {
             time_us: 1_200_000,
             euler_rad: [0.5f32 as f64, -0.25, 3.0f32 as f64],
-            rates_rad_s: [0.125, -1.0, 0.0],
+            rates_rad_s: Some([0.125, -1.0, 0.0]),
         };
         let MavMessage::ATTITUDE(a) = attitude_from_measurement(&m) else {
             unreachable!()

@@ -59,7 +59,7 @@ pub fn gcs_datagram(v: &mut Vehicle, g: &mut GcsEndpoint, bytes: &[u8], now_us: 
     let m = tern_model::Measurement {
         time_us: now_us,
         euler_rad: [0.1, -0.1, 0.2],
-        rates_rad_s: [0.0; 3],
+        rates_rad_s: Some([0.0; 3]),
     };
     let out = v.step(now_us, Some(&m));
     assert!(

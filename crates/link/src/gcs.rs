@@ -775,7 +775,7 @@ mod tests {
             Some(&Measurement {
                 time_us: 0,
                 euler_rad: [0.0; 3],
-                rates_rad_s: [0.0; 3],
+                rates_rad_s: Some([0.0; 3]),
             }),
         );
         v
@@ -981,7 +981,7 @@ mod tests {
             let m = tern_model::Measurement {
                 time_us: 0,
                 euler_rad: [0.1, 0.1, 0.1],
-                rates_rad_s: [0.0; 3],
+                rates_rad_s: Some([0.0; 3]),
             };
             a.arm(true).unwrap();
             b.arm(true).unwrap();

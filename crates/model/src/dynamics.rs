@@ -144,6 +144,78 @@ impl Dynamics {
         rk4_combine(x, [&k1, &k2, &k3, &k4], dt_s)
     }
 
+    /// `∂f/∂x`, the Jacobian of [`Dynamics::derivative`] with respect to the state at `x`
+    /// (rows: the derivative's components; columns: the state's), analytic.
+    pub fn derivative_jacobian(&self, x: &[f64; 6]) -> [[f64; 6]; 6] {
+        let [_, _, _, p, q, r] = *x;
+        let (sphi, cphi) = x[0].sin_cos();
+        let (stheta, ctheta) = x[1].sin_cos();
+        let (inv_c, tan_t) = (1.0 / ctheta, stheta / ctheta);
+        let qs_rc = q * sphi + r * cphi;
+        let qc_rs = q * cphi - r * sphi;
+        let [gx, gy, gz] = self.gyro_coeff;
+        let [ix, iy, iz] = self.inv_inertia;
+        let kr = self.kr;
+        [
+            [
+                qc_rs * tan_t,
+                qs_rc * inv_c * inv_c,
+                0.0,
+                1.0,
+                sphi * tan_t,
+                cphi * tan_t,
+            ],
+            [-qs_rc, 0.0, 0.0, 0.0, cphi, -sphi],
+            [
+                qc_rs * inv_c,
+                qs_rc * stheta * inv_c * inv_c,
+                0.0,
+                0.0,
+                sphi * inv_c,
+                cphi * inv_c,
+            ],
+            [0.0, 0.0, 0.0, -kr * ix, gx * r * ix, gx * q * ix],
+            [0.0, 0.0, 0.0, gy * r * iy, -kr * iy, gy * p * iy],
+            [0.0, 0.0, 0.0, gz * q * iz, gz * p * iz, -kr * iz],
+        ]
+    }
+
+    /// `∂x'/∂x`, the Jacobian of one [`Dynamics::rk4_step_array`] of length `dt_s` under the
+    /// constant torque `torque_nm` with respect to its starting state, analytic (the chain
+    /// rule through the four stages): what carries Fisher information or a covariance along
+    /// the plant's exact discrete step.
+    pub fn rk4_jacobian(&self, x: &[f64; 6], torque_nm: &[f64; 3], dt_s: f64) -> [[f64; 6]; 6] {
+        type M = [[f64; 6]; 6];
+        let mul = |a: &M, b: &M| -> M {
+            std::array::from_fn(|i| {
+                std::array::from_fn(|j| (0..6).map(|k| a[i][k] * b[k][j]).sum())
+            })
+        };
+        // I + c·D
+        let id_plus = |d: &M, c: f64| -> M {
+            std::array::from_fn(|i| {
+                std::array::from_fn(|j| f64::from(u8::from(i == j)) + c * d[i][j])
+            })
+        };
+        let h = dt_s;
+        let k1 = self.derivative(x, torque_nm);
+        let x2 = axpy(x, &k1, 0.5 * h);
+        let k2 = self.derivative(&x2, torque_nm);
+        let x3 = axpy(x, &k2, 0.5 * h);
+        let k3 = self.derivative(&x3, torque_nm);
+        let x4 = axpy(x, &k3, h);
+        let d1 = self.derivative_jacobian(x);
+        let d2 = mul(&self.derivative_jacobian(&x2), &id_plus(&d1, 0.5 * h));
+        let d3 = mul(&self.derivative_jacobian(&x3), &id_plus(&d2, 0.5 * h));
+        let d4 = mul(&self.derivative_jacobian(&x4), &id_plus(&d3, h));
+        std::array::from_fn(|i| {
+            std::array::from_fn(|j| {
+                let sum = d1[i][j] + 2.0 * d2[i][j] + 2.0 * d3[i][j] + d4[i][j];
+                f64::from(u8::from(i == j)) + h / 6.0 * sum
+            })
+        })
+    }
+
     /// [`Dynamics::derivative`] with `sin`/`cos` of roll and pitch given.
     #[inline(always)]
     fn derivative_sc(&self, x: &[f64; 6], sc: [f64; 4], torque_nm: &[f64; 3]) -> [f64; 6] {
@@ -660,6 +732,39 @@ fn sin_cos_lanes<const L: usize>(x: Lanes<L>) -> (Lanes<L>, Lanes<L>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_analytic_rk4_jacobian_matches_central_differences() {
+        let d = Dynamics::new(&VehicleParams::default());
+        let torque = [0.03, -0.02, 0.004];
+        for x in [
+            [0.0; 6],
+            [0.5, 0.7, 1.0, 0.3, -0.4, 0.8],
+            [-2.9, -1.2, 3.1, -5.0, 4.0, -6.0],
+        ] {
+            for h in [0.001, 0.004] {
+                let got = d.rk4_jacobian(&x, &torque, h);
+                for j in 0..6 {
+                    let e = 1e-6;
+                    let (mut a, mut b) = (x, x);
+                    a[j] += e;
+                    b[j] -= e;
+                    let (fa, fb) = (
+                        d.rk4_step_array(&a, &torque, h),
+                        d.rk4_step_array(&b, &torque, h),
+                    );
+                    for i in 0..6 {
+                        let fd = (fa[i] - fb[i]) / (2.0 * e);
+                        assert!(
+                            (got[i][j] - fd).abs() < 1e-7 * (1.0 + fd.abs()),
+                            "x {x:?} h {h}: d{i}/d{j} {} vs {fd}",
+                            got[i][j]
+                        );
+                    }
+                }
+            }
+        }
+    }
     use proptest::prelude::*;
 
     proptest! {

@@ -15,7 +15,8 @@
 //!   `±rate_limit_n_s` before it reaches the dynamics;
 //! - [`euler_to_quat`], [`euler_from_wire_quat`]: attitude as MAVLink carries it (q = w, x,
 //!   y, z, NED to FRD) and the validated single-precision wire path;
-//! - [`Measurement`]: a time-stamped sensor sample (noisy angles and body rates);
+//! - [`Measurement`]: a time-stamped sensor sample (noisy angles, and body rates where a gyro
+//!   measures them, [`RateSensor`]);
 //! - [`NoiseSpec`]: zero-mean noise families (Gaussian, Student-t, uniform, Gaussian with
 //!   outliers), each parameterised by its variance, sampled from a caller-provided RNG.
 //!
@@ -49,6 +50,6 @@ pub use dynamics::{
     Dynamics, State,
 };
 pub use motor::Motors;
-pub use noise::{NoiseFamily, NoiseSpec};
+pub use noise::{location_fisher_information, NoiseFamily, NoiseSpec};
 pub use params::{require_non_negative, require_positive, FieldError, MotorParams, VehicleParams};
-pub use sensor::Measurement;
+pub use sensor::{Measurement, RateSensor};

@@ -219,6 +219,113 @@ impl NoiseSpec {
     }
 }
 
+/// The Fisher information, 1/unit², that one sample of `signal + Σ parts` carries about the
+/// signal (a location parameter): `∫ p′(e)² / p(e) de`, `p` the density of the sum of the
+/// independent noise `parts`, computed numerically (the densities on a fine grid, convolved,
+/// then differentiated). `on_circle` folds the sum onto `[−π, π)` first, as a wrapped angle
+/// is measured (so outliers uniform on ±π have no edges). Infinite where the sum has a
+/// point mass or no spread (every part of zero variance).
+///
+/// Closed forms it meets (tested): Gaussians add their variances, `1/Σσ²`; a Student-t of
+/// `ν` degrees of freedom and scale `s` alone, `(ν + 1) / ((ν + 3) s²)`.
+pub fn location_fisher_information(parts: &[NoiseSpec], on_circle: bool) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    // The grid step: fine against the narrowest spread, 2π a whole number of steps.
+    let spread = |n: &NoiseSpec| -> Option<f64> {
+        match *n {
+            NoiseSpec::Outliers {
+                variance,
+                probability,
+                ..
+            } if variance == 0.0 && probability < 1.0 => Some(0.0),
+            NoiseSpec::Outliers {
+                variance,
+                half_width,
+                ..
+            } => Some(if variance > 0.0 {
+                variance.sqrt()
+            } else {
+                half_width
+            }),
+            n if n.variance() == 0.0 => None,
+            n => Some(n.variance().sqrt()),
+        }
+    };
+    let spreads: Vec<f64> = parts.iter().filter_map(spread).collect();
+    let narrowest = spreads.iter().copied().fold(f64::INFINITY, f64::min);
+    if spreads.is_empty() || narrowest == 0.0 || !narrowest.is_finite() {
+        return f64::INFINITY;
+    }
+    let steps_per_turn = ((TAU / (narrowest / 40.0)).ceil() as usize).clamp(2_000, 200_000);
+    let h = TAU / steps_per_turn as f64;
+    let mut density: Vec<f64> = vec![1.0];
+    for part in parts.iter().filter(|n| spread(n).is_some()) {
+        let reach = match *part {
+            NoiseSpec::Gaussian { variance } => 12.0 * variance.sqrt(),
+            NoiseSpec::StudentT { variance, .. } => 60.0 * variance.sqrt(),
+            NoiseSpec::Uniform { variance } => (3.0 * variance).sqrt(),
+            NoiseSpec::Outliers {
+                variance,
+                half_width,
+                ..
+            } => half_width.max(12.0 * variance.sqrt()),
+        }
+        .min(4.0 * PI);
+        let half = (reach / h).ceil() as i64;
+        let kernel: Vec<f64> = (-half..=half)
+            .map(|j| {
+                let e = j as f64 * h;
+                match *part {
+                    NoiseSpec::Uniform { variance } => {
+                        f64::from(u8::from(e.abs() <= (3.0 * variance).sqrt()))
+                    }
+                    n => n.log_likelihood(e).exp(),
+                }
+            })
+            .collect();
+        let total: f64 = kernel.iter().sum();
+        let mut out = vec![0.0; density.len() + kernel.len() - 1];
+        for (i, a) in density.iter().enumerate() {
+            if *a == 0.0 {
+                continue;
+            }
+            for (j, b) in kernel.iter().enumerate() {
+                out[i + j] += a * b / total;
+            }
+        }
+        density = out;
+    }
+    if on_circle {
+        let centre = (density.len() / 2) as i64;
+        let mut folded = vec![0.0; steps_per_turn];
+        for (i, v) in density.iter().enumerate() {
+            let j = (i as i64 - centre).rem_euclid(steps_per_turn as i64) as usize;
+            folded[j] += v;
+        }
+        density = folded;
+    }
+    let n = density.len();
+    let at = |i: i64| -> f64 {
+        if on_circle {
+            density[i.rem_euclid(n as i64) as usize]
+        } else if (0..n as i64).contains(&i) {
+            density[i as usize]
+        } else {
+            0.0
+        }
+    };
+    // Σ p h = 1 by construction; p′ by central differences.
+    let mut info = 0.0;
+    for i in 0..n as i64 {
+        let p = at(i) / h;
+        if p > 1e-300 {
+            let dp = (at(i + 1) - at(i - 1)) / (2.0 * h * h);
+            info += dp * dp / p * h;
+        }
+    }
+    info
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -285,6 +392,38 @@ mod tests {
                 assert_eq!(l, spec.log_likelihood(-e));
             }
         }
+    }
+
+    #[test]
+    fn fisher_information_meets_its_closed_forms() {
+        // Gaussians add their variances.
+        let g = location_fisher_information(
+            &[NoiseSpec::gaussian(0.01), NoiseSpec::gaussian(0.02)],
+            false,
+        );
+        assert!((g * 0.03 - 1.0).abs() < 1e-4, "{g}");
+        // On the circle a narrow Gaussian is the same.
+        let c = location_fisher_information(&[NoiseSpec::gaussian(0.03)], true);
+        assert!((c * 0.03 - 1.0).abs() < 1e-4, "{c}");
+        // Student-t alone: (ν + 1) / ((ν + 3) s²).
+        let (v, dof) = (0.02, 5.0);
+        let t = location_fisher_information(&[NoiseSpec::StudentT { variance: v, dof }], false);
+        let s2 = v * (dof - 2.0) / dof;
+        let want = (dof + 1.0) / ((dof + 3.0) * s2);
+        assert!((t / want - 1.0).abs() < 2e-3, "{t} vs {want}");
+        // Outliers uniform on the whole circle only scale the core's information down.
+        let mix = NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 0.2,
+            half_width: std::f64::consts::PI,
+        };
+        let m = location_fisher_information(&[mix], true);
+        assert!(m < 1.0 / 0.03 && m > 0.5 / 0.03, "{m}");
+        // A point mass carries everything.
+        assert_eq!(
+            location_fisher_information(&[NoiseSpec::gaussian(0.0)], false),
+            f64::INFINITY
+        );
     }
 
     #[test]

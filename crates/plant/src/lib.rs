@@ -24,7 +24,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tern_model::{
     to_wire_f32, torques_from_forces, wrap_pi, Dynamics, FieldError, Measurement, Motors,
-    NoiseSpec, State, VehicleParams,
+    NoiseSpec, RateSensor, State, VehicleParams,
 };
 
 /// The noise sources of the sensors.
@@ -67,6 +67,59 @@ impl SensorNoise {
     }
 }
 
+/// A constant external torque on the vehicle (a centre of gravity off the axis, a bent
+/// arm): body frame (FRD), N·m, acting from `from_s` on. The plant's alone: the autopilot
+/// is not told. In TOML:
+///
+/// ```toml
+/// [disturbance]
+/// torque_nm = [0.02, 0.02, 0.0]
+/// from_s = 0.0
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Disturbance {
+    /// Roll, pitch and yaw torque, N·m (body frame).
+    pub torque_nm: [f64; 3],
+    /// When it starts, s from the start of the run.
+    pub from_s: f64,
+}
+
+/// Largest disturbance torque accepted on any axis, N·m: several times what the motors can
+/// answer on roll and pitch (`l × max_force_n` = 1.3 N·m at Table 8.1), so any torque the
+/// vehicle could ever meet, and far from what breaks the arithmetic.
+pub const MAX_DISTURBANCE_NM: f64 = 10.0;
+
+impl Disturbance {
+    /// Validates every field; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        for (k, t) in self.torque_nm.iter().enumerate() {
+            if !(t.is_finite() && t.abs() <= MAX_DISTURBANCE_NM) {
+                return Err(FieldError::new(
+                    format!("torque_nm[{k}]"),
+                    format!("must be finite and within ±{MAX_DISTURBANCE_NM} N·m (got {t})"),
+                ));
+            }
+        }
+        if !(self.from_s.is_finite() && (0.0..=86_400.0).contains(&self.from_s)) {
+            return Err(FieldError::new(
+                "from_s",
+                format!("must be in [0, 86400] (got {})", self.from_s),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The torque acting at `time_us`, N·m.
+    pub fn torque_at(&self, time_us: u64) -> [f64; 3] {
+        if time_us as f64 >= self.from_s * 1e6 {
+            self.torque_nm
+        } else {
+            [0.0; 3]
+        }
+    }
+}
+
 /// Ground truth at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Truth {
@@ -85,6 +138,8 @@ pub struct Plant {
     dynamics: Dynamics,
     motors: Motors,
     noise: SensorNoise,
+    rate_sensor: RateSensor,
+    disturbance: Disturbance,
     rng: ChaCha8Rng,
     state: State,
     command_n: [f64; 4],
@@ -116,12 +171,31 @@ impl Plant {
             dynamics: Dynamics::new(&params),
             motors: Motors::with_forces(params.motor, hover),
             noise,
+            rate_sensor: RateSensor::Gyro,
+            disturbance: Disturbance::default(),
             rng: ChaCha8Rng::seed_from_u64(seed),
             state: initial,
             command_n: hover,
             physics_period_us,
             time_us: 0,
         })
+    }
+
+    /// The plant with another rate sensor: with [`RateSensor::None`] its samples carry the
+    /// angles alone (rates NaN). The gyro's noise is drawn either way, so the angle noise of
+    /// a seed is the same with and without a gyro.
+    pub fn with_rate_sensor(mut self, rate_sensor: RateSensor) -> Self {
+        self.rate_sensor = rate_sensor;
+        self
+    }
+
+    /// The plant with an external torque acting on it ([`Disturbance`]); validated.
+    pub fn with_disturbance(mut self, disturbance: Disturbance) -> Result<Self, FieldError> {
+        disturbance
+            .validate()
+            .map_err(|e| e.within("disturbance"))?;
+        self.disturbance = disturbance;
+        Ok(self)
     }
 
     /// Latches the motor force commands, N. Non-finite or out-of-range values are
@@ -141,13 +215,36 @@ impl Plant {
 
     /// Integrates `duration_us` (rounded down to whole physics steps).
     pub fn advance(&mut self, duration_us: u64) {
+        self.advance_observed(duration_us, |_, _, _| {});
+    }
+
+    /// [`Plant::advance`], calling `each_step(state, torque_nm, dt_s)` before every physics
+    /// step with the state it starts from and the total torque it integrates under (what a
+    /// linearization of the exact discrete step along the flown trajectory needs).
+    pub fn advance_observed(
+        &mut self,
+        duration_us: u64,
+        mut each_step: impl FnMut(&State, [f64; 3], f64),
+    ) {
         let dt_s = self.physics_period_us as f64 * 1e-6;
         for _ in 0..duration_us / self.physics_period_us {
             let applied = self.motors.step(self.command_n, dt_s);
-            let torque = torques_from_forces(&self.params, applied);
+            let mut torque = torques_from_forces(&self.params, applied);
+            if self.disturbance.torque_nm != [0.0; 3] {
+                let d = self.disturbance.torque_at(self.time_us);
+                for k in 0..3 {
+                    torque[k] += d[k];
+                }
+            }
+            each_step(&self.state, torque, dt_s);
             self.state = self.dynamics.rk4_step(&self.state, torque, dt_s);
             self.time_us += self.physics_period_us;
         }
+    }
+
+    /// The plant's dynamics (its own model, not the autopilot's).
+    pub fn dynamics(&self) -> &Dynamics {
+        &self.dynamics
     }
 
     /// A sensor sample taken now.
@@ -162,11 +259,12 @@ impl Plant {
         for r in &mut rates {
             *r += self.noise.gyro.sample(&mut self.rng);
         }
+
         // Sensors report single precision, as MAVLink's ATTITUDE carries it.
         Measurement {
             time_us: self.time_us,
             euler_rad: euler.map(to_wire_f32),
-            rates_rad_s: rates.map(to_wire_f32),
+            rates_rad_s: (self.rate_sensor == RateSensor::Gyro).then(|| rates.map(to_wire_f32)),
         }
     }
 
@@ -218,7 +316,8 @@ mod tests {
         for _ in 0..n {
             let m = plant.sample();
             acc[0] += m.euler_rad[1] * m.euler_rad[1];
-            acc[1] += m.rates_rad_s[0] * m.rates_rad_s[0];
+            let r = m.rates_rad_s.unwrap();
+            acc[1] += r[0] * r[0];
         }
         assert!((acc[0] / n as f64 / 0.03 - 1.0).abs() < 0.03);
         assert!((acc[1] / n as f64 / 1e-4 - 1.0).abs() < 0.03);

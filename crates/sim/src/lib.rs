@@ -16,6 +16,8 @@
 //! - [`compare`]: the matrix of estimators × controllers × noise families × scenarios over
 //!   seeds behind `tern compare`, split into shards (`K/N`) for batch engines and merged
 //!   back with a completeness check, summarised as means with 95 % intervals;
+//! - [`bound`]: the posterior Cramér-Rao bound on the estimate error of a scenario, the
+//!   accuracy no observer with the same sensors and knowledge can beat;
 //! - [`stepinfo`]: rise time, overshoot, settling time and steady-state error of a step;
 //! - [`report`]: the tables in the paper's layout beside the paper's numbers
 //!   ([`paper::paper_row`]), the JSON summary and the CSV time series.
@@ -23,6 +25,7 @@
 //! Boundaries: no network, no clock; the only I/O is reading a scenario file and writing
 //! to a caller-provided writer. Same scenario and seed, same bytes out.
 
+pub mod bound;
 pub mod compare;
 mod metrics;
 mod montecarlo;
@@ -35,6 +38,9 @@ pub mod stepinfo;
 pub use metrics::{ErrorStats, RunMetrics};
 pub use montecarlo::{monte_carlo, Summary};
 pub use run::{
-    derive_seed, ideal, run, ControlRow, RunRecord, Sample, AUTOPILOT_STREAM, PLANT_STREAM,
+    derive_seed, ideal, plant_for, run, run_observed, ControlRow, FlightObserver, RunRecord,
+    Sample, AUTOPILOT_STREAM, PLANT_STREAM,
 };
-pub use scenario::{AutopilotSection, Initial, Overrides, ReferenceStep, Scenario, ScenarioError};
+pub use scenario::{
+    AutopilotSection, Initial, Overrides, ReferenceStep, Scenario, ScenarioError, SensorSection,
+};

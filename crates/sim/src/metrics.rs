@@ -13,7 +13,9 @@ pub struct ErrorStats {
     pub snr_db: [f64; 3],
     /// Largest |e| over the run, rad.
     pub max_abs_rad: [f64; 3],
-    /// Root mean square of the error (its bias included, unlike `std_rad`), rad.
+    /// Root mean square of the error (its bias included, unlike `std_rad`), rad; over
+    /// several runs ([`ErrorStats::mean`]) pooled: the square root of the mean over runs of
+    /// each run's mean square error.
     #[serde(default)]
     pub rms_rad: [f64; 3],
 }
@@ -40,7 +42,9 @@ impl ErrorStats {
         out
     }
 
-    /// Element-wise mean of several statistics.
+    /// Element-wise mean of several statistics, the RMS pooled (the square root of the
+    /// mean of the squares: every run weighs by its mean square error, which a mean of
+    /// RMS values would bias low).
     pub fn mean(all: &[ErrorStats]) -> Self {
         let n = all.len().max(1) as f64;
         let mut out = ErrorStats::default();
@@ -49,9 +53,10 @@ impl ErrorStats {
                 out.std_rad[i] += s.std_rad[i] / n;
                 out.snr_db[i] += s.snr_db[i] / n;
                 out.max_abs_rad[i] += s.max_abs_rad[i] / n;
-                out.rms_rad[i] += s.rms_rad[i] / n;
+                out.rms_rad[i] += s.rms_rad[i] * s.rms_rad[i] / n;
             }
         }
+        out.rms_rad = out.rms_rad.map(f64::sqrt);
         out
     }
 }
@@ -134,5 +139,21 @@ mod tests {
         assert!((s.snr_db[0] - 20.0).abs() < 1e-12 && (s.snr_db[1] - 20.0).abs() < 1e-12);
         assert_eq!(s.max_abs_rad, [0.1, 0.2, 3.0]);
         assert_eq!(s.snr_db[2], f64::NEG_INFINITY);
+    }
+
+    #[test]
+    fn the_rms_over_runs_is_pooled() {
+        let a = ErrorStats {
+            rms_rad: [3.0, 0.0, 1.0],
+            ..Default::default()
+        };
+        let b = ErrorStats {
+            rms_rad: [4.0, 0.0, 1.0],
+            ..Default::default()
+        };
+        let m = ErrorStats::mean(&[a, b]);
+        // sqrt((9 + 16) / 2), not (3 + 4) / 2.
+        assert!((m.rms_rad[0] - 12.5f64.sqrt()).abs() < 1e-15);
+        assert_eq!(m.rms_rad[1..], [0.0, 1.0]);
     }
 }

@@ -1,5 +1,6 @@
 //! Many seeds of one scenario, in parallel, and their mean.
 
+use crate::bound::{crlb, Bound};
 use crate::metrics::RunMetrics;
 use crate::paper::{paper_row, PaperRow};
 use crate::run::{ideal, run, RunRecord};
@@ -31,6 +32,20 @@ pub struct Summary {
     pub per_seed: Vec<RunMetrics>,
     /// The paper's numbers for this scenario, if it is one of the paper's.
     pub paper: Option<PaperRow>,
+    /// The Cramér-Rao bound on the estimate's RMS error at this scenario's sensors and
+    /// noise ([`crate::bound`]); `None` where it cannot be computed.
+    pub bound: Option<Bound>,
+}
+
+impl Summary {
+    /// The pooled RMS estimate error over the bound, per axis (1 is as good as any
+    /// observer can be).
+    pub fn efficiency(&self) -> Option<[f64; 3]> {
+        let b = self.bound?;
+        Some(std::array::from_fn(|k| {
+            self.mean.estimate.rms_rad[k] / b.rms_rad[k]
+        }))
+    }
 }
 
 impl Summary {
@@ -47,6 +62,7 @@ impl Summary {
             mean: RunMetrics::mean(&per_seed),
             per_seed,
             paper: scn.paper_scenario.and_then(paper_row),
+            bound: crlb(scn).ok(),
         }
     }
 }

@@ -28,6 +28,8 @@ pub fn summary_json(s: &Summary) -> Value {
             "noise": stats_json(&p.noise),
             "method": stats_json(&p.method),
         })),
+        "bound": s.bound.map(|b| json!({ "rms_rad": b.rms_rad })),
+        "efficiency": s.efficiency(),
     })
 }
 
@@ -74,28 +76,54 @@ pub fn tables(s: &Summary) -> String {
     for (name, what, pick, prec) in tables {
         let _ = writeln!(out, "\n{name}: {what}");
         let _ = writeln!(out, "  {:<30}{:>10}{:>10}{:>10}", "", "phi", "theta", "psi");
-        let mut row = |label: &str, v: [f64; 3]| {
+        let row = |out: &mut String, label: &str, v: [f64; 3], prec: usize| {
             let _ = writeln!(
                 out,
                 "  {label:<30}{:>10.prec$}{:>10.prec$}{:>10.prec$}",
                 v[0], v[1], v[2]
             );
         };
-        row("Noise          (Tern)", pick(&s.mean.noise));
+        row(&mut out, "Noise          (Tern)", pick(&s.mean.noise), prec);
         if let Some(p) = &s.paper {
-            row("Noise          (paper)", pick(&p.noise));
+            row(&mut out, "Noise          (paper)", pick(&p.noise), prec);
         }
-        row("Method: x^ - x (Tern)", pick(&s.mean.estimate));
+        row(
+            &mut out,
+            "Method: x^ - x (Tern)",
+            pick(&s.mean.estimate),
+            prec,
+        );
         if let Some(p) = &s.paper {
-            row("Method         (paper)", pick(&p.method));
+            row(&mut out, "Method         (paper)", pick(&p.method), prec);
         }
-        row("Tracking: x - x_ideal (Tern)", pick(&s.mean.tracking));
+        row(
+            &mut out,
+            "Tracking: x - x_ideal (Tern)",
+            pick(&s.mean.tracking),
+            prec,
+        );
+        if name == "Table 8.2" {
+            // The bound is on the RMS (bias included), so the RMS goes beside it.
+            let _ = writeln!(out, "  RMS of the error [rad]");
+            row(
+                &mut out,
+                "Method: x^ - x (Tern)",
+                s.mean.estimate.rms_rad,
+                prec,
+            );
+            if let Some(b) = &s.bound {
+                row(&mut out, "Bound (CRLB)", b.rms_rad, prec);
+            }
+            if let Some(e) = s.efficiency() {
+                row(&mut out, "Tern / bound", e, 2);
+            }
+        }
     }
     out
 }
 
 /// Writes the time series of a run (recorded with rows) as CSV. Empty measurement cells
-/// mean no sample was due at that step.
+/// mean no sample was due at that step (or, for the rates, that no gyro measures them).
 pub fn write_csv(rec: &RunRecord, w: &mut dyn Write) -> io::Result<()> {
     writeln!(
         w,
@@ -105,15 +133,24 @@ est_roll_rad,est_pitch_rad,est_yaw_rad,est_p_rad_s,est_q_rad_s,est_r_rad_s,\
 ref_roll_rad,ref_pitch_rad,ref_yaw_rad,cmd_f1_n,cmd_f2_n,cmd_f3_n,cmd_f4_n,\
 applied_f1_n,applied_f2_n,applied_f3_n,applied_f4_n,saturated"
     )?;
+    // An empty cell: no sample at that step, or a quantity the sensor does not measure.
     let cells = |v: Option<[f64; 6]>| -> String {
         match v {
-            Some(a) => a.map(|x| format!("{x:.9}")).join(","),
+            Some(a) => a
+                .map(|x| {
+                    if x.is_nan() {
+                        String::new()
+                    } else {
+                        format!("{x:.9}")
+                    }
+                })
+                .join(","),
             None => ",,,,,".to_string(),
         }
     };
     for r in &rec.rows {
         let m = r.measurement.map(|m| {
-            [m.euler_rad, m.rates_rad_s]
+            [m.euler_rad, m.wire_rates()]
                 .concat()
                 .try_into()
                 .unwrap_or([0.0; 6])

@@ -4,9 +4,10 @@ use crate::Scenario;
 use tern_autopilot::{Autopilot, EstimatorKind};
 use tern_control::Saturation;
 use tern_model::{
-    euler_from_wire_quat, wire_quat_from_euler, FieldError, Measurement, NoiseSpec, State,
+    euler_from_wire_quat, wire_quat_from_euler, FieldError, Measurement, NoiseSpec, RateSensor,
+    State,
 };
-use tern_plant::{Plant, SensorNoise};
+use tern_plant::{Disturbance, Plant, SensorNoise};
 
 /// One sensor sample of a run: what the metrics are computed on.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -65,10 +66,12 @@ pub const PLANT_STREAM: u64 = 1;
 /// Stream id of the autopilot's filter.
 pub const AUTOPILOT_STREAM: u64 = 2;
 
-/// The scenario without noise, flown with the pass-through observer and the chapter's
-/// FL+LQR law: the "ideal" response the tracking error is measured against, whatever
-/// controller the scenario itself uses (the designed closed loop `η̈ = −K (z − z_ref)`,
-/// which a controller that does not cancel the dynamics only approximates).
+/// The scenario without noise, flown with the pass-through observer of a full-state sensor
+/// (angles and rates), the chapter's FL+LQR law, an exact model and no disturbance: the
+/// "ideal" (designed) response the tracking error is measured against, whatever sensor set,
+/// controller, model mismatch or disturbance the scenario itself has (the designed closed
+/// loop `η̈ = −K (z − z_ref)`, which a controller that does not cancel the dynamics only
+/// approximates).
 pub fn ideal(scn: &Scenario) -> Scenario {
     let mut s = scn.clone();
     let silence = |n: NoiseSpec| match n {
@@ -84,20 +87,58 @@ pub fn ideal(scn: &Scenario) -> Scenario {
         external: silence(s.noise.external),
         gyro: silence(s.noise.gyro),
     };
+    s.sensor.rates = RateSensor::Gyro;
+    s.disturbance = Disturbance::default();
+    s.autopilot.model = None;
     s.autopilot.estimator = EstimatorKind::Raw;
     s.autopilot.controller = tern_control::ControllerKind::FlLqr;
     s
 }
 
-/// Flies `scn` once with `seed`. `keep_rows` records every control step.
-pub fn run(scn: &Scenario, seed: u64, keep_rows: bool) -> Result<RunRecord, FieldError> {
-    let mut plant = Plant::new(
+/// The scenario's plant, seeded with `seed`'s plant stream: its vehicle, noise, sensor set
+/// and disturbance.
+pub fn plant_for(scn: &Scenario, seed: u64) -> Result<Plant, FieldError> {
+    Plant::new(
         scn.plant,
         scn.noise,
         State::new(scn.initial.euler_rad, scn.initial.rates_rad_s),
         scn.physics_period_us(),
         derive_seed(seed, PLANT_STREAM),
-    )?;
+    )?
+    .with_rate_sensor(scn.sensor.rates)
+    .with_disturbance(scn.disturbance)
+}
+
+/// Flies `scn` once with `seed`. `keep_rows` records every control step.
+pub fn run(scn: &Scenario, seed: u64, keep_rows: bool) -> Result<RunRecord, FieldError> {
+    run_observed(scn, seed, keep_rows, &mut NoObserver)
+}
+
+/// What a caller watching a flight from outside is told ([`run_observed`]): the truth
+/// only, never anything on the autopilot's input path.
+pub trait FlightObserver {
+    /// A sensor sample was taken at control step `k` (before the step's command).
+    fn sample_taken(&mut self, k: u64);
+    /// The plant integrates one physics step of `dt_s` from `state` under `torque_nm`.
+    fn physics_step(&mut self, state: &State, torque_nm: [f64; 3], dt_s: f64);
+}
+
+/// Watches nothing.
+struct NoObserver;
+
+impl FlightObserver for NoObserver {
+    fn sample_taken(&mut self, _: u64) {}
+    fn physics_step(&mut self, _: &State, _: [f64; 3], _: f64) {}
+}
+
+/// [`run`], telling `watch` of every sample and every physics step.
+pub fn run_observed(
+    scn: &Scenario,
+    seed: u64,
+    keep_rows: bool,
+    watch: &mut dyn FlightObserver,
+) -> Result<RunRecord, FieldError> {
+    let mut plant = plant_for(scn, seed)?;
     let mut ap = Autopilot::new(scn.autopilot_config(), derive_seed(seed, AUTOPILOT_STREAM))?;
     ap.arm();
     let dt_us = scn.control_period_us();
@@ -122,6 +163,9 @@ pub fn run(scn: &Scenario, seed: u64, keep_rows: bool) -> Result<RunRecord, Fiel
         }
         let truth = plant.truth();
         let measurement = (k % per_sample == 0).then(|| plant.sample());
+        if measurement.is_some() {
+            watch.sample_taken(k);
+        }
         let out = ap.step(t_us, measurement.as_ref());
         if let (Some(m), Some(e)) = (measurement, out.estimate) {
             rec.samples.push(Sample {
@@ -144,7 +188,7 @@ pub fn run(scn: &Scenario, seed: u64, keep_rows: bool) -> Result<RunRecord, Fiel
             });
         }
         plant.set_controls(out.controls);
-        plant.advance(dt_us);
+        plant.advance_observed(dt_us, |x, tq, dt| watch.physics_step(x, tq, dt));
     }
     Ok(rec)
 }

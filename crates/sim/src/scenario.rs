@@ -6,8 +6,8 @@ use std::path::Path;
 use tern_autopilot::{AutopilotConfig, EstimatorKind};
 use tern_control::{ControllerKind, LqrConfig, PidConfig};
 use tern_estimate::{EkfConfig, PfConfig};
-use tern_model::{FieldError, NoiseFamily, NoiseSpec, State, VehicleParams};
-use tern_plant::SensorNoise;
+use tern_model::{FieldError, NoiseFamily, NoiseSpec, RateSensor, State, VehicleParams};
+use tern_plant::{Disturbance, SensorNoise};
 
 /// A scenario that could not be loaded: the file, the field and what is wrong.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,6 +67,19 @@ pub struct ReferenceStep {
     pub t_s: f64,
     /// `[φ, θ, ψ]`, rad.
     pub euler_rad: [f64; 3],
+}
+
+/// The sensor set: what each sample measures.
+///
+/// ```toml
+/// [sensor]
+/// rates = "none"   # gyro (default) | none: the chapter's three angles alone
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorSection {
+    /// Whether a gyro measures the body rates with every sample.
+    pub rates: RateSensor,
 }
 
 /// The autopilot section: the autopilot's own model copy and its settings.
@@ -141,9 +154,15 @@ pub struct Scenario {
     /// The true vehicle (Table 8.1 by default).
     #[serde(default)]
     pub plant: VehicleParams,
+    /// The sensor set (a gyro by default).
+    #[serde(default)]
+    pub sensor: SensorSection,
     /// Sensor noise.
     #[serde(default)]
     pub noise: SensorNoise,
+    /// A torque on the plant the autopilot is not told of (none by default).
+    #[serde(default)]
+    pub disturbance: Disturbance,
     /// The autopilot.
     #[serde(default)]
     pub autopilot: AutopilotSection,
@@ -314,6 +333,9 @@ impl Scenario {
         }
         self.plant.validate().map_err(|e| e.within("plant"))?;
         self.noise.validate().map_err(|e| e.within("noise"))?;
+        self.disturbance
+            .validate()
+            .map_err(|e| e.within("disturbance"))?;
         self.autopilot_config()
             .validate()
             .map_err(|e| e.within("autopilot"))?;

@@ -318,7 +318,7 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
         let m = Measurement {
             time_us: t_us,
             euler_rad: [0.1, -0.05, 0.2],
-            rates_rad_s: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
         };
         let d = codec::encode(250, 1, k as u8, &convert::attitude_from_measurement(&m));
         plant

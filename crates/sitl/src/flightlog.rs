@@ -119,8 +119,8 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
             }
             MavMessage::ATTITUDE(a) if sys == u32::from(VEHICLE_SYSID) => {
                 let m = convert::measurement_from_attitude(a);
-                est.insert(a.time_boot_ms, m.as_state());
-                est_by_stamp.push((e.time_us, m.as_state()));
+                est.insert(a.time_boot_ms, State::new(m.euler_rad, m.wire_rates()));
+                est_by_stamp.push((e.time_us, State::new(m.euler_rad, m.wire_rates())));
             }
             _ => {}
         }

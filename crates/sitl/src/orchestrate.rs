@@ -416,11 +416,8 @@ pub async fn fly(
     } in rows
     {
         let truth = State::from_array(truth);
-        let measurement = meas.map(|m| Measurement {
-            time_us: t_us,
-            euler_rad: [m[0], m[1], m[2]],
-            rates_rad_s: [m[3], m[4], m[5]],
-        });
+        let measurement =
+            meas.map(|m| Measurement::from_wire(t_us, [m[0], m[1], m[2]], [m[3], m[4], m[5]]));
         let estimate = estimates.get(&t_us).map(|e| State::from_array(*e));
         if let (Some(m), Some(e)) = (measurement, estimate) {
             record.samples.push(Sample {

@@ -7,9 +7,9 @@ use std::time::Duration;
 use tern_link::codec::{self, Frame};
 use tern_link::convert;
 use tern_link::{MavMessage, PLANT_SYSID};
-use tern_model::{Measurement, State};
+use tern_model::Measurement;
 use tern_plant::{Plant, Truth};
-use tern_sim::{derive_seed, Scenario};
+use tern_sim::Scenario;
 use tokio::net::UdpSocket;
 
 /// How time advances.
@@ -65,7 +65,7 @@ fn row(t_us: u64, truth: &Truth, meas: Option<&Measurement>, controls: [f32; 4])
         truth: truth.state.to_array(),
         meas: meas.map(|m| {
             let [a, b, c] = m.euler_rad;
-            let [p, q, r] = m.rates_rad_s;
+            let [p, q, r] = m.wire_rates();
             [a, b, c, p, q, r]
         }),
         applied_n: truth.applied_forces_n,
@@ -76,14 +76,7 @@ fn row(t_us: u64, truth: &Truth, meas: Option<&Measurement>, controls: [f32; 4])
 /// Runs the plant until the scenario ends (or forever). Prints the ready line first.
 pub async fn run(opts: PlantOptions) -> Result<PlantReport, String> {
     let scn = &opts.scenario;
-    let mut plant = Plant::new(
-        scn.plant,
-        scn.noise,
-        State::new(scn.initial.euler_rad, scn.initial.rates_rad_s),
-        scn.physics_period_us(),
-        derive_seed(opts.seed, tern_sim::PLANT_STREAM),
-    )
-    .map_err(|e| e.to_string())?;
+    let mut plant = tern_sim::plant_for(scn, opts.seed).map_err(|e| e.to_string())?;
     let sock = SpinSocket::bind(opts.bind).map_err(|e| format!("bind {}: {e}", opts.bind))?;
     let truth_sock = match opts.truth {
         Some(_) => Some(

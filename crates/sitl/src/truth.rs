@@ -66,12 +66,29 @@ pub struct Row {
     pub t_us: u64,
     /// True `[φ, θ, ψ, P, Q, R]`.
     pub truth: [f64; 6],
-    /// The measurement sent at this step, if one was due.
+    /// The measurement sent at this step, if one was due: `[φ, θ, ψ, P, Q, R]`, the rates
+    /// NaN (JSON `null`) where the sensor set measures none.
+    #[serde(with = "nan_as_null")]
     pub meas: Option<[f64; 6]>,
     /// Motor forces produced at this step, N.
     pub applied_n: [f64; 4],
     /// The controls the autopilot answered with for this step.
     pub controls: [f32; 4],
+}
+
+/// `Option<[f64; 6]>` with NaN written as JSON `null` (JSON has no NaN) and read back.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &Option<[f64; 6]>, s: S) -> Result<S::Ok, S::Error> {
+        v.map(|a| a.map(|x| (!x.is_nan()).then_some(x)))
+            .serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<[f64; 6]>, D::Error> {
+        let v = Option::<[Option<f64>; 6]>::deserialize(d)?;
+        Ok(v.map(|a| a.map(|x| x.unwrap_or(f64::NAN))))
+    }
 }
 
 impl TruthMsg {
@@ -123,5 +140,21 @@ mod tests {
         };
         assert_eq!(TruthMsg::from_bytes(&est.to_bytes()), Some(est));
         assert_eq!(TruthMsg::from_bytes(b"{\"kind\":\"rows\"}"), None);
+    }
+
+    #[test]
+    fn unmeasured_rates_travel_as_null_and_come_back_nan() {
+        let mut r = row(8000);
+        r.meas = Some([0.1, 0.2, 0.3, f64::NAN, f64::NAN, f64::NAN]);
+        let bytes = TruthMsg::Row(r.clone()).to_bytes();
+        let v: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+        assert_eq!(v["meas"][3], serde_json::Value::Null);
+        assert_eq!(v["meas"][0], 0.1);
+        let Some(TruthMsg::Row(back)) = TruthMsg::from_bytes(&bytes) else {
+            panic!("row did not round-trip");
+        };
+        let m = back.meas.unwrap();
+        assert_eq!(m[..3], [0.1, 0.2, 0.3]);
+        assert!(m[3..].iter().all(|x| x.is_nan()));
     }
 }

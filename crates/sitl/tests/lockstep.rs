@@ -108,7 +108,7 @@ mod wire {
             let m = Measurement {
                 time_us: t_us,
                 euler_rad: [0.2, -0.1, 0.3],
-                rates_rad_s: [0.0; 3],
+                rates_rad_s: Some([0.0; 3]),
             };
             codec::encode_into(&mut d, 250, 1, 0, &convert::attitude_from_measurement(&m));
         }
