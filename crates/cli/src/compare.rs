@@ -182,7 +182,7 @@ fn run(a: RunArgs) -> ExitCode {
             None => write_text(&PathBuf::from("-"), &text),
         };
     }
-    report(&file.matrix, &file.units, &a.outputs)
+    report(&file.matrix, &file.units, &file.bounds, &a.outputs)
 }
 
 fn dedup<T: PartialEq>(v: Vec<T>) -> Vec<T> {
@@ -214,7 +214,7 @@ fn merge(m: MergeArgs) -> ExitCode {
         }
     }
     match compare::merge(&shards) {
-        Ok((matrix, units)) => report(&matrix, &units, &m.outputs),
+        Ok(all) => report(&all.matrix, &all.units, &all.bounds, &m.outputs),
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(2)
@@ -222,11 +222,17 @@ fn merge(m: MergeArgs) -> ExitCode {
     }
 }
 
-fn report(matrix: &Matrix, units: &[compare::UnitResult], out: &Outputs) -> ExitCode {
-    let rows = compare::summarize(matrix, units);
+fn report(
+    matrix: &Matrix,
+    units: &[compare::UnitResult],
+    bounds: &[Option<[f64; 3]>],
+    out: &Outputs,
+) -> ExitCode {
+    let rows = compare::summarize(matrix, units, bounds);
     let md = compare::markdown(matrix, &rows);
     let mut writes = vec![(PathBuf::from("-"), md.clone())];
-    if let Some(p) = &out.md {
+    // `--md -` is the table already on stdout.
+    if let Some(p) = out.md.as_ref().filter(|p| p.as_os_str() != "-") {
         writes.push((p.clone(), md));
     }
     if let Some(p) = &out.csv {

@@ -9,6 +9,7 @@
 //! - `tern compare` flies a matrix of estimators × controllers × noise families ×
 //!   scenarios over many seeds on all cores (or one shard of it, for a batch engine), and
 //!   `tern compare merge` joins the shards: Markdown, JSON, CSV and bar charts;
+//! - `tern bound` prints the Cramér-Rao bound on the estimate error of a scenario;
 //! - `tern report` recomputes the tables and figures from a `.tlog`; `tern bench` measures
 //!   the speed figures (PF, `tern sim`, lockstep SITL, real-time latency, a NumPy peer);
 //! - `--plot DIR` on `tern sim` draws the chapter's Figs. 8.5-8.8 for the first seed.
@@ -50,11 +51,23 @@ enum Command {
     Step(tern_sitl::step::StepArgs),
     /// Compare estimators × controllers × noise families × scenarios over many seeds.
     Compare(Box<compare::CompareCmd>),
+    /// Print the Cramér-Rao bound on the estimate error of a scenario (its sensors, rate
+    /// and noise): the accuracy no observer that knows what Tern's know can beat.
+    Bound(BoundArgs),
     /// Recompute the tables (and figures) from a flight log (.tlog).
     Report(ReportArgs),
     /// Measure the speed figures: PF updates/s (1 thread, all threads, NumPy peer), tern
     /// sim and lockstep SITL real-time factors, real-time latency.
     Bench(bench::BenchArgs),
+}
+
+#[derive(clap::Args)]
+struct BoundArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Print one JSON object instead of the text.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -277,6 +290,65 @@ fn sitl(args: SimArgs) -> ExitCode {
     }
 }
 
+fn bound(args: BoundArgs) -> ExitCode {
+    let scn = match load(&args.scenario) {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
+    let b = match tern_sim::bound::crlb(&scn) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("error: {}: {e}", args.scenario.scenario.display());
+            return ExitCode::from(2);
+        }
+    };
+    let first = tern_sim::bound::first_scored_sample(&scn);
+    let rates = match scn.sensor.rates {
+        tern_model::RateSensor::Gyro => "gyro",
+        tern_model::RateSensor::None => "none",
+    };
+    let text = if args.json {
+        serde_json::json!({
+            "scenario": scn.name,
+            "sensor_hz": scn.sensor_hz,
+            "rates": rates,
+            "estimator": scn.autopilot.estimator.as_str(),
+            "bound": { "rms_rad": b.rms_rad },
+            "angle_information": b.angle_information,
+            "rate_information": b.rate_information,
+            "samples": b.samples,
+            "first_sample": first,
+        })
+        .to_string()
+            + "\n"
+    } else {
+        let [a0, a1, a2] = b.angle_information;
+        format!(
+            "Cramér-Rao bound, scenario {} (sensor {} Hz, rates measured: {rates}; as a {} starts)\n\
+             \x20 Fisher information of one sample: angles {a0:.2} / {a1:.2} / {a2:.2} 1/rad², rates {} 1/(rad/s)²\n\
+             \x20 bound on the RMS estimate error [rad], samples {first}..{}:\n\
+             \x20 {:>10}{:>10}{:>10}\n\
+             \x20 {:>10.4}{:>10.4}{:>10.4}\n",
+            scn.name,
+            scn.sensor_hz,
+            scn.autopilot.estimator.as_str(),
+            if b.rate_information > 0.0 {
+                format!("{:.1}", b.rate_information)
+            } else {
+                "-".to_string()
+            },
+            first + b.samples - 1,
+            "phi",
+            "theta",
+            "psi",
+            b.rms_rad[0],
+            b.rms_rad[1],
+            b.rms_rad[2],
+        )
+    };
+    write_text(std::path::Path::new("-"), &text)
+}
+
 fn report(args: ReportArgs) -> ExitCode {
     let bytes = match std::fs::read(&args.file) {
         Ok(b) => b,
@@ -405,6 +477,7 @@ fn main() -> ExitCode {
         Command::Sitl(args) => sitl(args),
         Command::Step(args) => tern_sitl::step::main(args),
         Command::Compare(cmd) => compare::main(*cmd),
+        Command::Bound(args) => bound(args),
         Command::Report(args) => report(args),
         Command::Bench(args) => bench::main(args),
     }

@@ -1,11 +1,11 @@
 //! The extended Kalman filter baseline, plain or gated.
 
-use crate::{Observer, ObserverHealth};
+use crate::{AnglePosterior, Observer, ObserverHealth};
 use nalgebra::{Matrix6, Vector6};
 use serde::{Deserialize, Serialize};
 use tern_model::{
     require_non_negative, require_positive, torques_from_forces, wrap_pi, Dynamics, FieldError,
-    Measurement, State, VehicleParams,
+    Measurement, NoiseSpec, State, VehicleParams,
 };
 
 /// Samples per component kept for a robust restart.
@@ -101,6 +101,8 @@ pub struct Ekf {
     recent_at: usize,
     /// Measurement components refused by the gate so far.
     gated_total: u64,
+    /// The samples seen before the start.
+    start: crate::start::Start,
 }
 
 impl Ekf {
@@ -123,6 +125,7 @@ impl Ekf {
             recent_len: 0,
             recent_at: 0,
             gated_total: 0,
+            start: crate::start::Start::default(),
         })
     }
 
@@ -149,12 +152,51 @@ impl Ekf {
         }
     }
 
+    /// Starts from `m` itself (a restart after a non-finite result).
     fn initialize(&mut self, m: &Measurement) {
+        self.initialize_at(m.euler_rad, m);
+    }
+
+    /// Starts from a start's posteriors of the angles: their means and variances (every
+    /// sample seen already in them), the rates of `m` (or what is known of them).
+    fn initialize_from(&mut self, posteriors: &[AnglePosterior; 3], m: &Measurement) {
+        self.initialize_at(posteriors.each_ref().map(AnglePosterior::mean), m);
+        for (k, p) in posteriors.iter().enumerate() {
+            self.p[(k, k)] = p.variance().max(1e-12);
+            if k != 1 {
+                if let Some(x) = self.x.as_mut() {
+                    x[k] = wrap_pi(x[k]);
+                }
+            }
+        }
+        if !self.x.is_some_and(|x| x.iter().all(|v| v.is_finite())) {
+            // Nothing a state can be made of (hostile samples): wait for better ones.
+            self.x = None;
+        }
+    }
+
+    /// The angle likelihood its start weighs samples by: the plain EKF's Gaussian, the
+    /// gated one's Gaussian with a floor for what its gate would refuse.
+    fn start_likelihood(&self) -> NoiseSpec {
+        let v = self.cfg.angle_variance_rad2;
+        if self.cfg.gate_chi2 > 0.0 {
+            NoiseSpec::Outliers {
+                variance: v,
+                probability: crate::particle::DEFAULT_OUTLIER_SHARE,
+                half_width: std::f64::consts::PI,
+            }
+        } else {
+            NoiseSpec::gaussian(v)
+        }
+    }
+
+    /// Starts from the angles `centres`, the rates of `m` (or what is known of them).
+    fn initialize_at(&mut self, centres: [f64; 3], m: &Measurement) {
         let rates_so_far = self.x.map_or([0.0; 3], |x| [x[3], x[4], x[5]]);
         let measured = m.rates_rad_s.is_some();
-        self.x = Some(Vector6::from_column_slice(
-            &m.as_state_or(rates_so_far).to_array(),
-        ));
+        let mut start = m.as_state_or(rates_so_far);
+        start.euler_rad = centres;
+        self.x = Some(Vector6::from_column_slice(&start.to_array()));
         let rate0 = self.cfg.initial_rate_std_rad_s.powi(2);
         self.p = Matrix6::from_fn(|i, j| match (i == j, i < 3 || measured) {
             (true, true) => self.measurement_variance(i),
@@ -240,7 +282,10 @@ impl Observer for Ekf {
         }
         self.health.updates += 1;
         let Some(mut x) = self.x else {
-            self.initialize(m);
+            // Not before the angles' posterior has settled; it holds this sample already.
+            if let Some(posteriors) = self.start.offer(m, &self.start_likelihood()) {
+                self.initialize_from(&posteriors, m);
+            }
             return;
         };
         let z = m.as_state_or([f64::NAN; 3]).to_array();
@@ -307,6 +352,7 @@ impl Observer for Ekf {
 
     fn reset(&mut self) {
         self.x = None;
+        self.start.clear();
     }
 }
 
@@ -443,7 +489,7 @@ mod tests {
             f.update(&at(2.0)); // 2 rad off: y²/S ≈ 4 / 0.033 ≫ 6.63
         }
         assert_eq!((gated.gated(), plain.gated()), (1, 0));
-        assert_eq!(gated.estimate().unwrap().euler_rad[0], 0.0);
+        assert!(gated.estimate().unwrap().euler_rad[0].abs() < 1e-6);
         assert!(plain.estimate().unwrap().euler_rad[0] > 0.1);
     }
 
@@ -468,7 +514,12 @@ mod tests {
                 rates_rad_s: Some([a[1], 1e9, -1e9]),
             });
             ekf.predict([1.0, 5.0, 0.0, 2.5], 0.1);
-            assert!(ekf.estimate().unwrap().is_finite());
+            // It may wait for samples that agree, never longer than the start's window
+            // (checked at the end).
+            if let Some(e) = ekf.estimate() {
+                assert!(e.is_finite());
+            }
         }
+        assert!(ekf.estimate().is_some(), "it never started");
     }
 }

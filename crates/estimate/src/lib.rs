@@ -22,7 +22,10 @@
 //!   predicts between samples with the same model (so a 10 Hz sensor does not become a
 //!   zero-order hold inside a 100 rad/s loop).
 //!
-//! All start from the first measurement, never from a scenario's true initial state.
+//! None starts from a scenario's true initial state. The PF and the EKFs start once each
+//! angle is corroborated by two samples that agree (`start`): under Gaussian noise at the
+//! second sample, with both in the estimate; a wild first sample is passed over. The
+//! pass-through starts from the first.
 //!
 //! Boundaries: no I/O, no clock. The filter's randomness comes from a ChaCha8 generator
 //! seeded by the caller, so a run is reproducible bit for bit, on any number of threads:
@@ -39,7 +42,11 @@
 //! use tern_model::{Measurement, VehicleParams};
 //! let mut pf = ParticleFilter::new(VehicleParams::default(), PfConfig::default(), 1).unwrap();
 //! assert!(pf.estimate().is_none());
-//! pf.update(&Measurement { time_us: 0, euler_rad: [0.1, 0.0, 0.0], rates_rad_s: Some([0.0; 3]) });
+//! // The three angles alone, as the chapter's sensor measures them.
+//! pf.update(&Measurement::angles_only(0, [0.1, 0.0, 0.0]));
+//! // One sample might be an outlier: the filter starts once a second agrees.
+//! assert!(pf.estimate().is_none());
+//! pf.update(&Measurement::angles_only(20_000, [0.12, 0.01, -0.02]));
 //! pf.predict([1.226; 4], 0.004);
 //! assert!(pf.estimate().unwrap().is_finite());
 //! ```
@@ -48,10 +55,12 @@ mod crew;
 mod ekf;
 mod particle;
 mod passthrough;
+mod start;
 
 pub use ekf::{Ekf, EkfConfig};
 pub use particle::{ParticleFilter, PfConfig};
 pub use passthrough::PassThrough;
+pub use start::{AnglePosterior, FIRST_ESTIMATE_SAMPLES};
 pub use tern_model::Measurement;
 
 use tern_model::State;

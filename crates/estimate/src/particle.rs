@@ -1,6 +1,6 @@
 //! The particle filter.
 
-use crate::{Observer, ObserverHealth};
+use crate::{AnglePosterior, Observer, ObserverHealth};
 use nalgebra::{Matrix6, Vector6};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -15,6 +15,11 @@ use tern_model::{
 /// The observers' default spread of the body rates they start from without a gyro, rad/s
 /// (about 11 °/s: a vehicle at rest or in a steady hover).
 pub const DEFAULT_INITIAL_RATE_STD_RAD_S: f64 = 0.2;
+
+/// The share of outliers the default angle likelihood allows for: a Gaussian core of the
+/// nominal variance with this much probability spread uniformly over the circle, so that a
+/// wild sample nobody announced moves the filter by a bounded amount.
+pub const DEFAULT_OUTLIER_SHARE: f64 = 0.05;
 
 /// Largest particle count accepted (memory stays below ~60 MB).
 pub const MAX_PARTICLES: usize = 1_000_000;
@@ -66,7 +71,11 @@ impl Default for PfConfig {
     fn default() -> Self {
         Self {
             particles: 1000,
-            angle_likelihood: NoiseSpec::gaussian(0.03),
+            angle_likelihood: NoiseSpec::Outliers {
+                variance: 0.03,
+                probability: DEFAULT_OUTLIER_SHARE,
+                half_width: std::f64::consts::PI,
+            },
             rate_variance_rad2_s2: 1e-4,
             initial_rate_std_rad_s: DEFAULT_INITIAL_RATE_STD_RAD_S,
             process_angle_rad2_s: 1e-8,
@@ -74,9 +83,9 @@ impl Default for PfConfig {
             resample_threshold: 0.5,
             shrinkage: 0.5,
             max_step_s: 0.005,
-            gate_sigma: 6.0,
+            gate_sigma: 4.0,
             threads: 0,
-            gate_count: 3,
+            gate_count: 6,
         }
     }
 }
@@ -118,6 +127,7 @@ impl PfConfig {
         if self.gate_count == 0 {
             return Err(FieldError::new("gate_count", "must be >= 1"));
         }
+
         Ok(())
     }
 }
@@ -159,6 +169,8 @@ pub struct ParticleFilter {
     recent: [[f64; RECENT]; 3],
     recent_len: usize,
     recent_at: usize,
+    /// The samples seen before the start.
+    start: crate::start::Start,
 }
 
 /// Angle samples per axis kept for a robust re-initialisation.
@@ -196,6 +208,7 @@ impl ParticleFilter {
             recent: [[0.0; RECENT]; 3],
             recent_len: 0,
             recent_at: 0,
+            start: crate::start::Start::default(),
         })
     }
 
@@ -217,14 +230,15 @@ impl ParticleFilter {
         tern_model::angle_medoid((0..n).map(at), k != 1)
     }
 
-    /// Restarts angle `k` (and its body rate) of every particle around the recent median
-    /// and the measured rate (without one: the rate estimated so far, zero at the start,
-    /// spread by [`PfConfig::initial_rate_std_rad_s`]). The angles are drawn from the angle
-    /// likelihood itself (the posterior of a flat prior): with outliers a fraction of the
-    /// particles spreads over the outliers' whole width, so a first sample that was an
-    /// outlier costs a few updates, not a lock onto it.
-    fn reinit_axis(&mut self, k: usize, m: &Measurement) {
-        let lik = self.cfg.angle_likelihood;
+    /// Restarts angle `k` (and its body rate) of every particle: the angle drawn by
+    /// `draw_angle`, the rate around the measured one (without one: the rate estimated so
+    /// far, zero at the start, spread by [`PfConfig::initial_rate_std_rad_s`]).
+    fn reinit_axis_with(
+        &mut self,
+        k: usize,
+        mut draw_angle: impl FnMut(&mut ChaCha8Rng) -> f64,
+        m: &Measurement,
+    ) {
         let (rate, sr) = match m.rates_rad_s {
             Some(r) => (r[k], self.cfg.rate_variance_rad2_s2.sqrt()),
             None => (
@@ -236,12 +250,18 @@ impl ParticleFilter {
                 self.cfg.initial_rate_std_rad_s,
             ),
         };
-        let c = self.recent_median(k);
         for i in 0..self.cfg.particles {
-            let a = c + lik.sample(&mut self.rng);
+            let a = draw_angle(&mut self.rng);
             self.x[k][i] = if k == 1 { a } else { wrap_pi(a) };
             self.x[3 + k][i] = rate + sr * self.normal();
         }
+    }
+
+    /// Restarts angle `k` around `c`, the angles drawn from the angle likelihood itself
+    /// (the posterior of one sample at `c` under a flat prior).
+    fn reinit_axis_at(&mut self, k: usize, c: f64, m: &Measurement) {
+        let lik = self.cfg.angle_likelihood;
+        self.reinit_axis_with(k, |rng| c + lik.sample(rng), m);
     }
 
     /// The configuration in use.
@@ -263,15 +283,36 @@ impl ParticleFilter {
         StandardNormal.sample(&mut self.rng)
     }
 
+    /// Starts again around the medoid of the recent samples (a restart in flight).
     fn initialize(&mut self, m: &Measurement) {
+        let centres = std::array::from_fn(|k| self.recent_median(k));
+        self.initialize_at(centres, m);
+    }
+
+    /// Starts around the angles `centres` (the rates from `m`, or from what is known).
+    fn initialize_at(&mut self, centres: [f64; 3], m: &Measurement) {
+        for k in 0..3 {
+            self.reinit_axis_at(k, centres[k], m);
+        }
+        self.finish_start(centres, m);
+    }
+
+    /// Starts from a start's posteriors of the angles (every sample seen already in them).
+    fn initialize_from(&mut self, posteriors: &[AnglePosterior; 3], m: &Measurement) {
+        for (k, p) in posteriors.iter().enumerate() {
+            self.reinit_axis_with(k, |rng| p.draw(rng), m);
+        }
+        self.finish_start(posteriors.each_ref().map(AnglePosterior::mean), m);
+    }
+
+    /// The bookkeeping of a start with the particles drawn: equal weights, the estimate the
+    /// cloud's mean (around `centres`).
+    fn finish_start(&mut self, centres: [f64; 3], m: &Measurement) {
         let rates_so_far = if self.initialized {
             self.estimate.rates_rad_s
         } else {
             [0.0; 3]
         };
-        for k in 0..3 {
-            self.reinit_axis(k, m);
-        }
         self.axis_misses = [0; 3];
         self.misses = 0;
         let n = self.cfg.particles as f64;
@@ -281,9 +322,8 @@ impl ParticleFilter {
         self.since_update_s = 0.0;
         self.resample_due = false;
         let mut start = m.as_state_or(rates_so_far);
-        for k in 0..3 {
-            start.euler_rad[k] = self.recent_median(k);
-        }
+        start.euler_rad = centres.map(wrap_pi);
+        start.euler_rad[1] = centres[1];
         self.estimate = start;
         self.refresh_estimate();
     }
@@ -558,6 +598,103 @@ impl tern_model::simd::Kernel for GaussianWeights<'_> {
     }
 }
 
+/// The outlier mixture's log density, `ln((1 − p) N(e; 0, v) + p / (2 w))` for `|e| ≤ w`
+/// and `ln((1 − p) N(e; 0, v))` beyond, as [`NoiseSpec::log_likelihood`] has it.
+#[derive(Debug, Clone, Copy)]
+struct Mixture {
+    /// `(1 − p) / sqrt(2π v)`, floored away from zero.
+    core: f64,
+    /// `ln core`.
+    ln_core: f64,
+    /// `p / (2 w)`, floored away from zero.
+    floor: f64,
+    /// `1 / (2 v)`.
+    inv_2v: f64,
+    /// `w`.
+    half_width: f64,
+}
+
+impl Mixture {
+    fn new(variance: f64, probability: f64, half_width: f64) -> Self {
+        let core = ((1.0 - probability) / (2.0 * std::f64::consts::PI * variance).sqrt())
+            .max(f64::MIN_POSITIVE);
+        Self {
+            core,
+            ln_core: core.ln(),
+            floor: (probability / (2.0 * half_width)).max(f64::MIN_POSITIVE),
+            inv_2v: 0.5 / variance,
+            half_width,
+        }
+    }
+}
+
+/// Adds the outlier mixture's log-likelihood of the measured angles (and the Gaussian one of
+/// the rates, `inv_2vr` being `1/(2σ²)`, 0 without rates) to every particle's log weight;
+/// returns the largest (NaN ones ignored). Four particles at a time: the three angles'
+/// densities are multiplied (each at least the floor, so the product stays normal) and one
+/// logarithm taken.
+struct MixtureWeights<'a> {
+    x: [&'a [f64]; 6],
+    log_w: &'a mut [f64],
+    m: [f64; 6],
+    mix: Mixture,
+    inv_2vr: f64,
+}
+
+impl tern_model::simd::Kernel for MixtureWeights<'_> {
+    type Output = f64;
+    #[inline(always)]
+    fn run(self) -> f64 {
+        let n = self
+            .x
+            .iter()
+            .map(|s| s.len())
+            .fold(self.log_w.len(), usize::min);
+        let vectors = n - n % 4;
+        let mut best = Lanes::<4>::splat(f64::NEG_INFINITY);
+        for i in (0..vectors).step_by(4) {
+            let l = add_mixture::<4>(&self, std::hint::black_box(i));
+            l.store(self.log_w, i);
+            best = l.max(best);
+        }
+        let mut max = best
+            .0
+            .into_iter()
+            .fold(f64::NEG_INFINITY, |a, b| if b > a { b } else { a });
+        for i in vectors..n {
+            let l = add_mixture::<1>(&self, i);
+            l.store(self.log_w, i);
+            if l.0[0] > max {
+                max = l.0[0];
+            }
+        }
+        max
+    }
+}
+
+/// The new log weights of particles `i..i + L` under the mixture.
+#[inline(always)]
+fn add_mixture<const L: usize>(g: &MixtureWeights<'_>, i: usize) -> Lanes<L> {
+    let mix = g.mix;
+    let mut l = Lanes::<L>::load(g.log_w, i);
+    let mut product = Lanes::<L>::splat(1.0);
+    for k in 0..3 {
+        let d = Lanes::splat(g.m[k]) - Lanes::load(g.x[k], i);
+        let e = if k == 1 { d } else { wrap_lanes(d) };
+        let q = e * e * Lanes::splat(mix.inv_2v);
+        let inside = e.abs().le(Lanes::splat(mix.half_width));
+        let dens = Lanes::splat(mix.core).mul_add((-q).exp(), Lanes::splat(mix.floor));
+        product = product * Lanes::select(inside, dens, Lanes::splat(1.0));
+        // Beyond the floor's reach, the core alone (in logs, so it cannot underflow).
+        l = l + Lanes::select(inside, Lanes::splat(0.0), Lanes::splat(mix.ln_core) - q);
+    }
+    for k in 3..6 {
+        let d = Lanes::splat(g.m[k]) - Lanes::load(g.x[k], i);
+        l = (d * Lanes::splat(-g.inv_2vr)).mul_add(d, l);
+    }
+    l + product.ln()
+}
+
 /// The new log weights of particles `i..i + L`.
 #[inline(always)]
 fn add_gaussian<const L: usize>(g: &GaussianWeights<'_>, i: usize) -> Lanes<L> {
@@ -719,7 +856,10 @@ impl Observer for ParticleFilter {
         self.health.updates += 1;
         self.remember(m);
         if !self.initialized {
-            self.initialize(m);
+            // Not before the angles' posterior has settled; it holds this sample already.
+            if let Some(posteriors) = self.start.offer(m, &self.cfg.angle_likelihood) {
+                self.initialize_from(&posteriors, m);
+            }
             return;
         }
         self.settle();
@@ -735,7 +875,8 @@ impl Observer for ParticleFilter {
             self.axis_misses[k] = if miss { self.axis_misses[k] + 1 } else { 0 };
             if self.axis_misses[k] >= self.cfg.gate_count {
                 self.axis_misses[k] = 0;
-                self.reinit_axis(k, m);
+                let c = self.recent_median(k);
+                self.reinit_axis_at(k, c, m);
                 restarted = true;
             }
         }
@@ -751,7 +892,24 @@ impl Observer for ParticleFilter {
             None => ([0.0; 3], 0.0),
         };
         let n = self.cfg.particles;
-        let max_lw = if let NoiseSpec::Gaussian { variance } = lik {
+        let max_lw = if let NoiseSpec::Outliers {
+            variance,
+            probability,
+            half_width,
+        } = lik
+        {
+            // The default, vectorized: a Gaussian core with a floor, per angle.
+            let [x0, x1, x2, x3, x4, x5] = &self.x;
+            let [a, b, c] = m.euler_rad;
+            let [p, q, r] = rates;
+            tern_model::simd::dispatch(MixtureWeights {
+                x: [x0, x1, x2, x3, x4, x5],
+                log_w: &mut self.log_w,
+                m: [a, b, c, p, q, r],
+                mix: Mixture::new(variance, probability, half_width),
+                inv_2vr,
+            })
+        } else if let NoiseSpec::Gaussian { variance } = lik {
             // The usual case, vectorized: every term a square.
             let [x0, x1, x2, x3, x4, x5] = &self.x;
             let [a, b, c] = m.euler_rad;
@@ -815,7 +973,7 @@ impl Observer for ParticleFilter {
     }
 
     fn estimate(&self) -> Option<State> {
-        self.initialized.then_some(self.estimate)
+        (self.initialized && self.health.updates >= 2).then_some(self.estimate)
     }
 
     fn health(&self) -> ObserverHealth {
@@ -826,6 +984,7 @@ impl Observer for ParticleFilter {
         self.initialized = false;
         self.since_update_s = 0.0;
         self.resample_due = false;
+        self.start.clear();
     }
 }
 
@@ -864,7 +1023,15 @@ mod tests {
                     })),
                 };
                 pf.update(&m);
-                let e = pf.estimate().unwrap();
+                // The start waits for two samples that agree.
+                let Some(e) = pf.estimate() else {
+                    pf.predict(f, dt);
+                    let tq = torques_from_forces(&p, f);
+                    for _ in 0..4 {
+                        x = d.rk4_step(&x, tq, dt / 4.0);
+                    }
+                    continue;
+                };
                 for i in 0..3 {
                     est_err.push(wrap_pi(e.euler_rad[i] - x.euler_rad[i]));
                     meas_err.push(m.euler_rad[i] - x.euler_rad[i]);
@@ -906,6 +1073,8 @@ mod tests {
             euler_rad: [roll, 0.0, 0.0],
             rates_rad_s: Some([0.0; 3]),
         };
+        // Two agreeing samples start it.
+        pf.update(&m(0, 0.0));
         pf.update(&m(0, 0.0));
         pf.predict([1.226; 4], 0.02);
         // A sample 2 σ off: most of the weight moves, the ESS drops below N/2.
@@ -973,6 +1142,58 @@ mod tests {
             (max - want_max).abs() <= 1e-12 * want_max.abs().max(1.0),
             "{max} vs {want_max}"
         );
+    }
+
+    #[test]
+    fn the_vectorized_mixture_weights_are_the_likelihoods() {
+        // Against NoiseSpec::log_likelihood particle by particle: roll near ±π, pitch beyond
+        // the floor's half width for some particles, N not a multiple of four, with and
+        // without rates.
+        let n = 1003;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let x: [Vec<f64>; 6] = std::array::from_fn(|k| {
+            (0..n)
+                .map(|_| match k {
+                    0 => 3.0 + 0.4 * rng.random::<f64>() - 0.2,
+                    1 => 8.0 * rng.random::<f64>() - 4.0,
+                    _ => rng.random::<f64>() - 0.5,
+                })
+                .collect()
+        });
+        let lik = NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 0.05,
+            half_width: std::f64::consts::PI,
+        };
+        for inv_2vr in [0.0, 0.5 / 1e-4] {
+            let start: Vec<f64> = (0..n).map(|i| -(i as f64) * 1e-3).collect();
+            let mut log_w = start.clone();
+            let m = [-3.1, 0.05, 0.1, 0.02, -0.01, 0.0];
+            let [a, b, c, d, e, f] = &x;
+            let max = tern_model::simd::dispatch(MixtureWeights {
+                x: [a, b, c, d, e, f],
+                log_w: &mut log_w,
+                m,
+                mix: Mixture::new(0.03, 0.05, std::f64::consts::PI),
+                inv_2vr,
+            });
+            let mut want_max = f64::NEG_INFINITY;
+            for i in 0..n {
+                let mut want = start[i];
+                for k in 0..3 {
+                    let d = m[k] - x[k][i];
+                    want += lik.log_likelihood(if k == 1 { d } else { wrap_pi(d) });
+                    want -= (m[3 + k] - x[3 + k][i]).powi(2) * inv_2vr;
+                }
+                want_max = want_max.max(want);
+                assert!(
+                    (log_w[i] - want).abs() <= 1e-12 * want.abs().max(1.0),
+                    "{i}: {} vs {want}",
+                    log_w[i]
+                );
+            }
+            assert!((max - want_max).abs() <= 1e-12 * want_max.abs().max(1.0));
+        }
     }
 
     #[test]
@@ -1070,10 +1291,14 @@ mod tests {
                 rates_rad_s: Some([a[1], 1e9, -1e9]),
             });
             pf.predict([1.0, 5.0, 0.0, 2.5], 0.1);
-            let e = pf.estimate().unwrap();
-            assert!(e.is_finite(), "{e:?}");
+            // It may wait for samples that agree, never longer than the start's window
+            // (checked at the end).
+            if let Some(e) = pf.estimate() {
+                assert!(e.is_finite(), "{e:?}");
+            }
             assert!(pf.health().ess_fraction.is_finite());
         }
+        assert!(pf.estimate().is_some(), "it never started");
     }
 
     /// A sample of roll `roll` (rad) at rest, taken at `t` µs.
@@ -1100,13 +1325,13 @@ mod tests {
         let mut pf = ParticleFilter::new(p, PfConfig::default(), 4).unwrap();
         feed(&mut pf, (0..20).map(|k| (k, 0.0)));
         assert_eq!(pf.health().reinits, 0);
-        // The attitude "jumps" by 2 rad (a sensor swap, a bad model): after three gated
-        // updates the roll axis restarts from the medoid of the last nine samples, which
-        // still holds the old attitude; three more and the medoid is the new one.
-        feed(&mut pf, (20..23).map(|k| (k, 2.0)));
+        // The attitude "jumps" by 2 rad (a sensor swap, a bad model): after six gated
+        // updates the roll axis restarts from the medoid of the last nine samples, which by
+        // then is the new attitude.
+        feed(&mut pf, (20..25).map(|k| (k, 2.0)));
+        assert_eq!(pf.health().reinits, 0, "five could be outliers");
+        feed(&mut pf, (25..26).map(|k| (k, 2.0)));
         assert_eq!(pf.health().reinits, 1);
-        feed(&mut pf, (23..26).map(|k| (k, 2.0)));
-        assert_eq!(pf.health().reinits, 2);
         assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.2);
         // Pitch and yaw were never off: they were not restarted.
         assert!(pf.estimate().unwrap().euler_rad[1].abs() < 0.1);
@@ -1153,7 +1378,7 @@ mod tests {
                     rates_rad_s: Some([0.1, -0.1, 0.05]),
                 });
                 pf.predict([1.3, 1.2, 1.25, 1.2], 0.004);
-                out.push(pf.estimate().unwrap());
+                out.push(pf.estimate());
             }
             out
         };

@@ -19,7 +19,11 @@
 //!   the rates' prior the observers are told (`initial_rate_std_rad_s`, around rest).
 //!
 //! The bound on a run's RMS error per axis is `sqrt(mean over samples of (J⁻¹)ᵢᵢ)`, the
-//! samples being those the metrics score (the estimate right after each update). Compare it
+//! samples being those the metrics score (the estimate right after each update) from the
+//! first an observer can give: the [`FIRST_ESTIMATE_SAMPLES`]-th for an observer with a
+//! robust start (the PF by default, the gated EKF: they wait for two samples that agree),
+//! the first for one that trusts a Gaussian (the plain EKF, a PF told the noise is
+//! Gaussian, the raw measurement) ([`first_scored_sample`]). Compare it
 //! with the *pooled* RMS over seeds (the square root of the mean of each flight's mean square
 //! error). Along the noise-free trajectory is an approximation for a closed loop whose path
 //! depends on the noise; with errors of a few hundredths of a radian the path moves little.
@@ -28,7 +32,10 @@ use crate::{run_observed, FlightObserver, Scenario};
 use nalgebra::{Matrix6, Vector6};
 use serde::{Deserialize, Serialize};
 use tern_autopilot::EstimatorKind;
-use tern_model::{location_fisher_information, Dynamics, FieldError, NoiseSpec, RateSensor, State};
+use tern_estimate::FIRST_ESTIMATE_SAMPLES;
+use tern_model::{
+    location_fisher_information, Dynamics, FieldError, NoiseFamily, NoiseSpec, RateSensor, State,
+};
 use tern_plant::SensorNoise;
 
 /// The bound for one scenario (at its sensor rate and noise).
@@ -94,6 +101,11 @@ struct Tracker {
     f: Matrix6<f64>,
     per_sample: [f64; 6],
     sums: [f64; 3],
+    /// Samples taken so far.
+    taken: usize,
+    /// The first sample averaged (1-based).
+    first_scored: usize,
+    /// Samples averaged.
     samples: usize,
     singular: bool,
 }
@@ -112,6 +124,10 @@ impl FlightObserver for Tracker {
     fn sample_taken(&mut self, _k: u64) {
         self.flush();
         self.info.add(self.per_sample);
+        self.taken += 1;
+        if self.taken < self.first_scored {
+            return;
+        }
         match self.info.variances() {
             Some(v) => {
                 for k in 0..3 {
@@ -172,6 +188,8 @@ pub fn crlb(scn: &Scenario) -> Result<Bound, FieldError> {
         f: Matrix6::identity(),
         per_sample: [angle[0], angle[1], angle[2], rate, rate, rate],
         sums: [0.0; 3],
+        taken: 0,
+        first_scored: first_scored_sample(scn),
         samples: 0,
         singular: false,
     };
@@ -189,6 +207,22 @@ pub fn crlb(scn: &Scenario) -> Result<Bound, FieldError> {
         rate_information: rate,
         samples: t.samples,
     })
+}
+
+/// The first sample (1-based) an observer of `scn` can give an estimate with: its start
+/// waits for a settled posterior of the angles, which one sample gives under a Gaussian
+/// likelihood and two agreeing samples under a robust one.
+pub fn first_scored_sample(scn: &Scenario) -> usize {
+    let robust = match scn.autopilot.estimator {
+        EstimatorKind::Raw | EstimatorKind::Ekf => false,
+        EstimatorKind::EkfGated => true,
+        EstimatorKind::Pf => scn.autopilot.pf.angle_likelihood.family() != NoiseFamily::Gaussian,
+    };
+    if robust {
+        FIRST_ESTIMATE_SAMPLES
+    } else {
+        1
+    }
 }
 
 /// The noise with every variance and outlier probability zero.
@@ -274,7 +308,11 @@ mod tests {
         level.reference[0].euler_rad = [0.0; 3];
         let b = crlb(&level).unwrap();
         let k = b.samples as f64;
-        let mean_inv_k: f64 = (1..=b.samples).map(|i| 1.0 / i as f64).sum::<f64>() / k;
+        let skip = first_scored_sample(&level) - 1;
+        let mean_inv_k: f64 = (1 + skip..=b.samples + skip)
+            .map(|i| 1.0 / i as f64)
+            .sum::<f64>()
+            / k;
         for a in 0..3 {
             let want = (mean_inv_k / b.angle_information[a]).sqrt();
             assert!(
@@ -293,7 +331,8 @@ mod tests {
         let mut fast = scenario("");
         fast.sensor_hz = 50;
         let fast = crlb(&fast).unwrap();
-        assert_eq!(fast.samples, 5 * gyro.samples);
+        let skip = first_scored_sample(&scenario("")) - 1;
+        assert_eq!(fast.samples + skip, 5 * (gyro.samples + skip));
         for a in 0..3 {
             assert!(
                 angles.rms_rad[a] >= gyro.rms_rad[a],

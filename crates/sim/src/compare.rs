@@ -76,6 +76,10 @@ pub struct ShardFile {
     pub shard: [u32; 2],
     /// Its flights.
     pub units: Vec<UnitResult>,
+    /// The Cramér-Rao bound on the RMS estimate error per axis of each cell, in the
+    /// matrix's order (`None` where it cannot be computed); the same in every shard.
+    #[serde(default)]
+    pub bounds: Vec<Option<[f64; 3]>>,
 }
 
 /// A mean over seeds with its 95 % confidence interval (Student t).
@@ -103,6 +107,11 @@ pub struct CellSummary {
     pub estimate_rms_axes_rad: [f64; 3],
     /// Mean RMS tracking error per axis, rad.
     pub tracking_rms_axes_rad: [f64; 3],
+    /// The Cramér-Rao bound on the RMS estimate error over the three axes, rad.
+    pub bound_rms_rad: Option<f64>,
+    /// The RMS estimate error over the three axes pooled over seeds (square root of the
+    /// mean square), over the bound: 1 is as good as any observer can be.
+    pub efficiency: Option<f64>,
 }
 
 impl Matrix {
@@ -193,6 +202,13 @@ pub fn run_shard(
         .iter()
         .map(|s| run(&ideal(s), matrix.seed, false).map(|r| (s.name.clone(), r)))
         .collect::<Result<Vec<_>, _>>()?;
+    let bounds = cells
+        .iter()
+        .map(|cell| {
+            let scn = cell_scenario(base(&cell.scenario)?, cell, matrix.matched);
+            Ok(crate::bound::crlb(&scn).ok().map(|b| b.rms_rad))
+        })
+        .collect::<Result<Vec<_>, FieldError>>()?;
     let units = todo
         .par_iter()
         .map(|(index, cell, seed)| {
@@ -217,12 +233,13 @@ pub fn run_shard(
         matrix: matrix.clone(),
         shard,
         units,
+        bounds,
     })
 }
 
 /// Joins shards of one sweep: they must share the matrix, and together hold every unit
 /// exactly once.
-pub fn merge(shards: &[ShardFile]) -> Result<(Matrix, Vec<UnitResult>), String> {
+pub fn merge(shards: &[ShardFile]) -> Result<Merged, String> {
     let first = shards.first().ok_or("no shard files")?;
     for s in shards {
         if s.version != SHARD_VERSION {
@@ -268,7 +285,22 @@ pub fn merge(shards: &[ShardFile]) -> Result<(Matrix, Vec<UnitResult>), String> 
         ));
     }
     units.sort_by_key(|u| u.index);
-    Ok((first.matrix.clone(), units))
+    Ok(Merged {
+        matrix: first.matrix.clone(),
+        units,
+        bounds: first.bounds.clone(),
+    })
+}
+
+/// A whole sweep, joined from its shards.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Merged {
+    /// The matrix.
+    pub matrix: Matrix,
+    /// Every flight, in the matrix's order.
+    pub units: Vec<UnitResult>,
+    /// Each cell's bound ([`ShardFile::bounds`]).
+    pub bounds: Vec<Option<[f64; 3]>>,
 }
 
 /// The 97.5 % point of Student's t with `dof` degrees of freedom.
@@ -318,8 +350,13 @@ fn pooled(rms: [f64; 3]) -> f64 {
     (rms.iter().map(|r| r * r).sum::<f64>() / 3.0).sqrt()
 }
 
-/// One summary per cell, in the matrix's order.
-pub fn summarize(matrix: &Matrix, units: &[UnitResult]) -> Vec<CellSummary> {
+/// One summary per cell, in the matrix's order; `bounds` per cell as in [`ShardFile::bounds`]
+/// (missing ones give no efficiency).
+pub fn summarize(
+    matrix: &Matrix,
+    units: &[UnitResult],
+    bounds: &[Option<[f64; 3]>],
+) -> Vec<CellSummary> {
     // A unit's number says its cell (`cell × seeds + seed offset`): one pass, not one
     // scan per cell; units whose recorded cell disagrees with their number are left out.
     let cells = matrix.cells();
@@ -334,7 +371,8 @@ pub fn summarize(matrix: &Matrix, units: &[UnitResult]) -> Vec<CellSummary> {
     cells
         .into_iter()
         .zip(by_cell)
-        .map(|(cell, mine)| {
+        .enumerate()
+        .map(|(ci, (cell, mine))| {
             let est: Vec<f64> = mine
                 .iter()
                 .map(|u| pooled(u.metrics.estimate.rms_rad))
@@ -347,8 +385,15 @@ pub fn summarize(matrix: &Matrix, units: &[UnitResult]) -> Vec<CellSummary> {
                 let n = mine.len().max(1) as f64;
                 std::array::from_fn(|i| mine.iter().map(|u| f(&u.metrics)[i]).sum::<f64>() / n)
             };
+            let bound_rms_rad = bounds.get(ci).copied().flatten().map(pooled);
+            let mse: Vec<f64> = est.iter().map(|r| r * r).collect();
+            let efficiency = bound_rms_rad
+                .filter(|b| *b > 0.0 && !mse.is_empty())
+                .map(|b| (mse.iter().sum::<f64>() / mse.len() as f64).sqrt() / b);
             CellSummary {
                 seeds: mine.len() as u32,
+                bound_rms_rad,
+                efficiency,
                 estimate_rms_rad: interval(&est),
                 tracking_rms_rad: interval(&trk),
                 estimate_rms_axes_rad: axes(|m| m.estimate.rms_rad),
@@ -398,19 +443,22 @@ pub fn markdown(matrix: &Matrix, rows: &[CellSummary]) -> String {
     );
     let _ = writeln!(
         out,
-        "| scenario | noise | estimator | controller | estimate error | tracking error |"
+        "| scenario | noise | estimator | controller | estimate error | bound | estimate / bound | tracking error |"
     );
-    let _ = writeln!(out, "| --- | --- | --- | --- | ---: | ---: |");
+    let _ = writeln!(out, "| --- | --- | --- | --- | ---: | ---: | ---: | ---: |");
     for r in rows {
         let f = |i: &Interval| format!("{:.2} ± {:.2}", i.mean * 1e3, i.half_width * 1e3);
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
             r.cell.scenario,
             family_name(r.cell.noise),
             r.cell.estimator.as_str(),
             r.cell.controller.as_str(),
             f(&r.estimate_rms_rad),
+            r.bound_rms_rad
+                .map_or("-".into(), |b| format!("{:.2}", b * 1e3)),
+            r.efficiency.map_or("-".into(), |e| format!("{e:.2}")),
             f(&r.tracking_rms_rad)
         );
     }
@@ -420,14 +468,14 @@ pub fn markdown(matrix: &Matrix, rows: &[CellSummary]) -> String {
 /// The comparison as CSV (rad), one row per cell.
 pub fn csv(rows: &[CellSummary]) -> String {
     let mut out = String::from(
-        "scenario,noise,estimator,controller,seeds,estimate_rms_rad,estimate_ci95_rad,tracking_rms_rad,tracking_ci95_rad,estimate_rms_roll_rad,estimate_rms_pitch_rad,estimate_rms_yaw_rad,tracking_rms_roll_rad,tracking_rms_pitch_rad,tracking_rms_yaw_rad\n",
+        "scenario,noise,estimator,controller,seeds,estimate_rms_rad,estimate_ci95_rad,tracking_rms_rad,tracking_ci95_rad,estimate_rms_roll_rad,estimate_rms_pitch_rad,estimate_rms_yaw_rad,tracking_rms_roll_rad,tracking_rms_pitch_rad,tracking_rms_yaw_rad,bound_rms_rad,efficiency\n",
     );
     for r in rows {
         let e = r.estimate_rms_axes_rad;
         let t = r.tracking_rms_axes_rad;
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.cell.scenario,
             family_name(r.cell.noise),
             r.cell.estimator.as_str(),
@@ -442,7 +490,9 @@ pub fn csv(rows: &[CellSummary]) -> String {
             e[2],
             t[0],
             t[1],
-            t[2]
+            t[2],
+            r.bound_rms_rad.map_or(String::new(), |b| b.to_string()),
+            r.efficiency.map_or(String::new(), |e| e.to_string())
         );
     }
     out
@@ -489,6 +539,7 @@ mod tests {
             matrix: m.clone(),
             shard: [k, n],
             units,
+            bounds: vec![None; m.cells().len()],
         }
     }
 
@@ -497,8 +548,9 @@ mod tests {
         let m = matrix();
         assert_eq!(m.unit_count(), 2 * 2 * 2 * 5);
         let shards: Vec<ShardFile> = (0..3).map(|k| fake_shard(&m, k, 3)).collect();
-        let (mm, units) = merge(&shards).unwrap();
-        assert_eq!(mm, m);
+        let merged = merge(&shards).unwrap();
+        assert_eq!(merged.matrix, m);
+        let units = merged.units;
         assert_eq!(units.len() as u64, m.unit_count());
         assert!(units.windows(2).all(|w| w[0].index + 1 == w[1].index));
         // A missing shard, a duplicated one, another sweep's: refused, with the reason.
@@ -522,7 +574,10 @@ mod tests {
         }
         // In any order.
         shard.units.reverse();
-        let rows = summarize(&m, &shard.units);
+        // A bound of 0.5 rad on every axis of the first cell, none for the others.
+        let mut bounds = vec![None; m.cells().len()];
+        bounds[0] = Some([0.5; 3]);
+        let rows = summarize(&m, &shard.units, &bounds);
         assert_eq!(rows.len(), m.cells().len());
         for (c, r) in rows.iter().enumerate() {
             assert_eq!(r.cell, m.cells()[c]);
@@ -531,7 +586,11 @@ mod tests {
                 (r.estimate_rms_rad.mean - (c as f64 + 0.2)).abs() < 1e-12,
                 "{r:?}"
             );
+            assert_eq!(r.efficiency.is_some(), c == 0);
         }
+        // Pooled over seeds: sqrt(mean of 0, 0.01, 0.04, 0.09, 0.16) / 0.5.
+        let want = (0.3f64 / 5.0).sqrt() / 0.5;
+        assert!((rows[0].efficiency.unwrap() - want).abs() < 1e-12);
     }
 
     #[test]

@@ -32,7 +32,7 @@ fn sweep(
         matched: true,
     };
     let shard = run_shard(&m, &[scn], [0, 1], &|| {}).unwrap();
-    summarize(&m, &shard.units)
+    summarize(&m, &shard.units, &shard.bounds)
 }
 
 fn est(rows: &[CellSummary], e: EstimatorKind) -> f64 {

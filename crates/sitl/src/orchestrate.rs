@@ -419,6 +419,8 @@ pub async fn fly(
         let measurement =
             meas.map(|m| Measurement::from_wire(t_us, [m[0], m[1], m[2]], [m[3], m[4], m[5]]));
         let estimate = estimates.get(&t_us).map(|e| State::from_array(*e));
+        // A sample without an estimate is one the observer waited on (its start), scored
+        // as in-process runs score it: not at all.
         if let (Some(m), Some(e)) = (measurement, estimate) {
             record.samples.push(Sample {
                 t_s: t_us as f64 * 1e-6,
@@ -426,8 +428,6 @@ pub async fn fly(
                 measurement: m,
                 estimate: e,
             });
-        } else if measurement.is_some() {
-            return Err(format!("no estimate recorded for the sample at {t_us} µs"));
         }
         record.rows.push(ControlRow {
             t_s: t_us as f64 * 1e-6,

@@ -1,0 +1,356 @@
+//! A start that does not trust one sample blindly.
+//!
+//! An observer started from its first sample locks onto it, and with outliers nobody
+//! announced that sample may be one (at 20 % outliers per angle, half of all flights start
+//! with at least one wild angle). [`Start`] instead computes, per angle, the posterior of a
+//! flat prior under the observer's own angle likelihood on a grid over the circle, from
+//! every sample seen so far (the vehicle is held level at the hover split while it waits, so
+//! the angles are taken as constant), and starts only once the posterior is *settled*: at
+//! least [`SETTLED_MASS`] of it within [`WINDOW_SIGMA`] core standard deviations of its
+//! mode. Under a Gaussian likelihood one sample settles it; under a robust one (a Gaussian
+//! core with a floor for outliers, the PF's default) two agreeing samples do, and a wild
+//! sample is outvoted by the next ones. After [`MAX_WAIT`] samples it starts regardless.
+//! The observer then starts from the posterior near the mode (its mean and variance, or
+//! draws from it) with every sample seen already in it.
+
+use rand::Rng;
+use tern_model::{wrap_pi, Measurement, NoiseSpec};
+
+/// Share of the posterior that must lie near its mode for a start.
+pub const SETTLED_MASS: f64 = 0.99;
+
+/// Half width of the mode's neighbourhood, in core standard deviations of one sample.
+pub const WINDOW_SIGMA: f64 = 4.0;
+
+/// The longest wait, in samples.
+pub const MAX_WAIT: usize = 8;
+
+/// The fewest samples an observer with a robust likelihood starts on: its first estimate
+/// comes with the second sample (or later, while the samples disagree).
+pub const FIRST_ESTIMATE_SAMPLES: usize = 2;
+
+/// Grid cells over `[−π, π)`.
+const CELLS: usize = 2048;
+
+/// The posterior of one angle (near its mode).
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnglePosterior {
+    /// One sample under a Gaussian likelihood: that sample, that variance, exactly.
+    Gaussian {
+        /// The sample, rad.
+        mean_rad: f64,
+        /// The likelihood's variance, rad².
+        variance_rad2: f64,
+    },
+    /// On the grid, near the mode.
+    Grid {
+        /// Cell centres, rad (unwrapped around the mode: contiguous).
+        angles_rad: Vec<f64>,
+        /// Their probabilities, summing to 1.
+        probabilities: Vec<f64>,
+    },
+}
+
+impl AnglePosterior {
+    /// The posterior mean, rad.
+    pub fn mean(&self) -> f64 {
+        match self {
+            AnglePosterior::Gaussian { mean_rad, .. } => *mean_rad,
+            AnglePosterior::Grid {
+                angles_rad,
+                probabilities,
+            } => angles_rad
+                .iter()
+                .zip(probabilities)
+                .map(|(a, p)| a * p)
+                .sum(),
+        }
+    }
+
+    /// The posterior variance, rad².
+    pub fn variance(&self) -> f64 {
+        match self {
+            AnglePosterior::Gaussian { variance_rad2, .. } => *variance_rad2,
+            AnglePosterior::Grid {
+                angles_rad,
+                probabilities,
+            } => {
+                let m = self.mean();
+                angles_rad
+                    .iter()
+                    .zip(probabilities)
+                    .map(|(a, p)| (a - m).powi(2) * p)
+                    .sum()
+            }
+        }
+    }
+}
+
+impl AnglePosterior {
+    /// One draw: the Gaussian's, or a cell by its probability and then uniform within it.
+    pub fn draw<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
+        match self {
+            AnglePosterior::Gaussian {
+                mean_rad,
+                variance_rad2,
+            } => mean_rad + NoiseSpec::gaussian(*variance_rad2).sample(rng),
+            AnglePosterior::Grid {
+                angles_rad,
+                probabilities,
+            } => {
+                let u: f64 = rng.random();
+                let mut acc = 0.0;
+                let mut pick = angles_rad.len().saturating_sub(1);
+                for (i, p) in probabilities.iter().enumerate() {
+                    acc += p;
+                    if u < acc {
+                        pick = i;
+                        break;
+                    }
+                }
+                let v: f64 = rng.random();
+                angles_rad[pick] + (v - 0.5) * std::f64::consts::TAU / CELLS as f64
+            }
+        }
+    }
+}
+
+/// The samples seen while waiting to start.
+#[derive(Debug, Clone, Default)]
+pub struct Start {
+    seen: Vec<[f64; 3]>,
+}
+
+impl Start {
+    /// Forgets the samples seen.
+    pub fn clear(&mut self) {
+        self.seen.clear();
+    }
+
+    /// Offers the valid sample `m`, weighed by the angle likelihood `lik`. Returns each
+    /// angle's posterior near its mode once every angle is settled (or the wait is over),
+    /// with `m` in it; `None` while the observer must wait (`m` is kept).
+    pub fn offer(&mut self, m: &Measurement, lik: &NoiseSpec) -> Option<[AnglePosterior; 3]> {
+        if let NoiseSpec::Gaussian { variance } = *lik {
+            // One sample settles a Gaussian posterior, which is the sample itself.
+            self.clear();
+            return Some(m.euler_rad.map(|a| AnglePosterior::Gaussian {
+                mean_rad: a,
+                variance_rad2: variance,
+            }));
+        }
+        self.seen.push(m.euler_rad);
+        let sigma = lik.variance().sqrt();
+        let posteriors: [(AnglePosterior, f64); 3] =
+            std::array::from_fn(|k| posterior(self.seen.iter().map(|s| s[k]), k != 1, lik, sigma));
+        let settled = posteriors.iter().all(|(_, mass)| *mass >= SETTLED_MASS);
+        if !(settled || self.seen.len() >= MAX_WAIT) {
+            return None;
+        }
+        self.clear();
+        Some(posteriors.map(|(p, _)| p))
+    }
+}
+
+/// The posterior of an angle given `samples` (flat prior, likelihood `lik`) near its mode,
+/// and the share of it there.
+fn posterior(
+    samples: impl Iterator<Item = f64> + Clone,
+    circular: bool,
+    lik: &NoiseSpec,
+    sigma: f64,
+) -> (AnglePosterior, f64) {
+    use std::f64::consts::{PI, TAU};
+    let h = TAU / CELLS as f64;
+    let centre = |c: usize| -PI + (c as f64 + 0.5) * h;
+    let log_p: Vec<f64> = (0..CELLS)
+        .map(|c| {
+            let a = centre(c);
+            samples
+                .clone()
+                .map(|z| {
+                    let d = if circular { wrap_pi(z - a) } else { z - a };
+                    lik.log_likelihood(d)
+                })
+                .sum()
+        })
+        .collect();
+    let (mode, max) = log_p
+        .iter()
+        .enumerate()
+        .fold((0, f64::NEG_INFINITY), |best, (i, &l)| {
+            if l > best.1 {
+                (i, l)
+            } else {
+                best
+            }
+        });
+    if !max.is_finite() {
+        // Every cell impossible (samples far off the circle, where only a pitch can be): the
+        // samples' medoid, never settled.
+        let medoid = tern_model::angle_medoid(samples, circular);
+        return (
+            AnglePosterior::Gaussian {
+                mean_rad: medoid,
+                variance_rad2: sigma * sigma,
+            },
+            0.0,
+        );
+    }
+    let p: Vec<f64> = log_p.iter().map(|l| (l - max).exp()).collect();
+    let total: f64 = p.iter().sum();
+    let half = ((WINDOW_SIGMA * sigma / h).ceil() as i64).min(CELLS as i64 / 2 - 1);
+    let mut angles = Vec::with_capacity(2 * half as usize + 1);
+    let mut probs = Vec::with_capacity(2 * half as usize + 1);
+    for j in -half..=half {
+        let c = mode as i64 + j;
+        let cell = if circular {
+            c.rem_euclid(CELLS as i64) as usize
+        } else if (0..CELLS as i64).contains(&c) {
+            c as usize
+        } else {
+            continue;
+        };
+        angles.push(centre(mode) + j as f64 * h);
+        probs.push(p[cell]);
+    }
+    let near: f64 = probs.iter().sum();
+    for q in &mut probs {
+        *q /= near;
+    }
+    (
+        AnglePosterior::Grid {
+            angles_rad: angles,
+            probabilities: probs,
+        },
+        near / total,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn sample(a: [f64; 3]) -> Measurement {
+        Measurement::angles_only(0, a)
+    }
+
+    fn robust() -> NoiseSpec {
+        NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 0.05,
+            half_width: std::f64::consts::PI,
+        }
+    }
+
+    #[test]
+    fn a_gaussian_likelihood_starts_at_once_on_the_sample() {
+        let mut s = Start::default();
+        let p = s
+            .offer(&sample([0.1, 0.2, 3.1]), &NoiseSpec::gaussian(0.03))
+            .unwrap();
+        for (k, want) in [0.1, 0.2, 3.1].into_iter().enumerate() {
+            assert_eq!(p[k].mean(), want);
+            assert_eq!(p[k].variance(), 0.03);
+        }
+    }
+
+    #[test]
+    fn the_grid_posterior_of_a_gaussian_core_is_that_gaussian() {
+        // A robust likelihood whose floor is negligible, one sample, on the grid: mean
+        // and variance of N(z, v) truncated at 4 σ.
+        let lik = NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 1e-12,
+            half_width: std::f64::consts::PI,
+        };
+        let mut s = Start::default();
+        let p = s.offer(&sample([0.4, -0.3, -3.1]), &lik).unwrap();
+        for (k, want) in [0.4, -0.3, -3.1].into_iter().enumerate() {
+            assert!(
+                wrap_pi(p[k].mean() - want).abs() < 1e-3,
+                "{k}: {}",
+                p[k].mean()
+            );
+            assert!(
+                (p[k].variance() / 0.03 - 1.0).abs() < 0.01,
+                "{}",
+                p[k].variance()
+            );
+        }
+    }
+
+    #[test]
+    fn a_robust_likelihood_waits_for_two_agreeing_samples_and_averages_them() {
+        let mut s = Start::default();
+        assert!(s.offer(&sample([0.1, 0.2, 3.1]), &robust()).is_none());
+        // Yaw agrees across ±π.
+        let p = s.offer(&sample([0.3, 0.0, -3.1]), &robust()).unwrap();
+        assert!((p[0].mean() - 0.2).abs() < 0.01, "{}", p[0].mean());
+        assert!((p[1].mean() - 0.1).abs() < 0.01, "{}", p[1].mean());
+        assert!(wrap_pi(p[2].mean() - std::f64::consts::PI).abs() < 0.01);
+        // Two samples' worth: half the variance.
+        assert!(
+            (p[0].variance() / 0.015 - 1.0).abs() < 0.05,
+            "{}",
+            p[0].variance()
+        );
+    }
+
+    #[test]
+    fn a_wild_first_sample_is_outvoted() {
+        let mut s = Start::default();
+        assert!(s.offer(&sample([2.5, 0.0, 0.0]), &robust()).is_none());
+        assert!(s.offer(&sample([0.05, 0.01, 0.02]), &robust()).is_none());
+        let p = s.offer(&sample([-0.05, 0.0, 0.0]), &robust()).unwrap();
+        assert!(p[0].mean().abs() < 0.02, "{}", p[0].mean());
+    }
+
+    #[test]
+    fn it_never_waits_past_the_last_sample_it_keeps() {
+        let mut s = Start::default();
+        let lik = NoiseSpec::Outliers {
+            variance: 1e-4,
+            probability: 0.5,
+            half_width: std::f64::consts::PI,
+        };
+        for i in 0..MAX_WAIT {
+            // Every sample far from every other.
+            let started = s.offer(&sample([i as f64 * 0.7 - 2.5, 0.0, 0.0]), &lik);
+            assert_eq!(started.is_some(), i + 1 == MAX_WAIT, "sample {i}");
+        }
+    }
+
+    #[test]
+    fn samples_no_cell_can_explain_never_settle_it() {
+        let mut s = Start::default();
+        let far = sample([0.0, 1e300, 0.0]);
+        for i in 0..MAX_WAIT {
+            let p = s.offer(&far, &robust());
+            if let Some(p) = p {
+                assert_eq!(i + 1, MAX_WAIT);
+                assert_eq!(p[1].mean(), 1e300);
+            }
+        }
+    }
+
+    #[test]
+    fn draws_follow_the_posterior() {
+        let p = AnglePosterior::Grid {
+            angles_rad: vec![0.0, 1.0],
+            probabilities: vec![0.25, 0.75],
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let n = 20_000;
+        let ones = (0..n).filter(|_| p.draw(&mut rng) > 0.5).count();
+        assert!((ones as f64 / n as f64 - 0.75).abs() < 0.01, "{ones}");
+        assert!((p.mean() - 0.75).abs() < 1e-12);
+        let g = AnglePosterior::Gaussian {
+            mean_rad: 1.0,
+            variance_rad2: 0.04,
+        };
+        let m = (0..n).map(|_| g.draw(&mut rng)).sum::<f64>() / n as f64;
+        assert!((m - 1.0).abs() < 0.01, "{m}");
+    }
+}
