@@ -113,6 +113,64 @@ pub struct AutopilotConfig {
     pub control_period_s: f64,
     /// Step of the autopilot's copy of the motor model, s (the plant's physics period).
     pub motor_model_step_s: f64,
+    /// Estimating and cancelling the torque the model does not explain.
+    pub torque_bias: TorqueBiasConfig,
+}
+
+/// The torque the autopilot's model does not explain (a centre of gravity off the axis, a
+/// bent arm, a model that is a little wrong): a companion EKF with three torque-bias states
+/// (`ekf`'s settings, gated) estimates it from the same samples and forces as the
+/// observer; once an axis's estimate is significant (beyond `on_sigma` of its own standard
+/// deviation, until it falls below `off_sigma`), the controller cancels it and the observer
+/// propagates with it. A bias that is not significant is not acted on, so the nominal
+/// flight stays the observer's alone.
+///
+/// Off by default: measured over 40 seeds of paper-1 at 10 Hz it leaves the Gaussian
+/// flights unchanged bit for bit and cuts the tracking error under a 0.02 N·m torque on
+/// roll and pitch about fourfold, but with 20 % outliers nobody announced the companion's
+/// estimate is fooled in some flights (RMS estimate error 89 ± 71 mrad against 39 ± 7
+/// without it), which no significance threshold up to 12 σ cured.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TorqueBiasConfig {
+    /// Whether it is estimated and cancelled at all (off by default).
+    pub enabled: bool,
+    /// Spread of the torque the companion starts from, N·m.
+    pub initial_std_nm: f64,
+    /// Its random walk, (N·m)²/s.
+    pub process_nm2_s: f64,
+    /// Significance that turns an axis's cancellation on, in standard deviations.
+    pub on_sigma: f64,
+    /// Significance below which it turns off again.
+    pub off_sigma: f64,
+}
+
+impl Default for TorqueBiasConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            initial_std_nm: tern_estimate::DEFAULT_BIAS_STD_NM,
+            process_nm2_s: tern_estimate::DEFAULT_BIAS_PROCESS_NM2_S,
+            on_sigma: 4.0,
+            off_sigma: 1.0,
+        }
+    }
+}
+
+impl TorqueBiasConfig {
+    /// Validates every field; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        tern_model::require_positive("initial_std_nm", self.initial_std_nm)?;
+        tern_model::require_non_negative("process_nm2_s", self.process_nm2_s)?;
+        tern_model::require_non_negative("off_sigma", self.off_sigma)?;
+        if !(self.on_sigma.is_finite() && self.on_sigma >= self.off_sigma) {
+            return Err(FieldError::new(
+                "on_sigma",
+                format!("must be finite and >= off_sigma (got {})", self.on_sigma),
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for AutopilotConfig {
@@ -128,6 +186,7 @@ impl Default for AutopilotConfig {
             max_pitch_deg: 85.0,
             control_period_s: 0.004,
             motor_model_step_s: 0.001,
+            torque_bias: TorqueBiasConfig::default(),
         }
     }
 }
@@ -146,6 +205,9 @@ impl AutopilotConfig {
                 format!("must be in (0, 90) (got {})", self.max_pitch_deg),
             ));
         }
+        self.torque_bias
+            .validate()
+            .map_err(|e| e.within("torque_bias"))?;
         tern_model::require_positive("control_period_s", self.control_period_s)?;
         tern_model::require_positive("motor_model_step_s", self.motor_model_step_s)
     }
@@ -198,6 +260,10 @@ pub struct Autopilot {
     cfg: AutopilotConfig,
     seed: u64,
     observer: Box<dyn Observer>,
+    /// The companion that estimates the unexplained torque ([`TorqueBiasConfig`]).
+    companion: Option<Ekf>,
+    /// Per axis, whether the companion's estimate is being cancelled.
+    bias_on: [bool; 3],
     fl: FeedbackLinearization,
     lqr: BrunovskyLqr,
     hover_lqr: HoverLqr,
@@ -242,6 +308,29 @@ fn build_observer(cfg: &AutopilotConfig, seed: u64) -> Result<Box<dyn Observer>,
     })
 }
 
+/// The companion EKF that estimates the unexplained torque.
+fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
+    if !cfg.torque_bias.enabled {
+        return Ok(None);
+    }
+    let gate = if cfg.ekf.gate_chi2 > 0.0 {
+        cfg.ekf.gate_chi2
+    } else {
+        EkfConfig::gated().gate_chi2
+    };
+    Ekf::new(
+        cfg.model,
+        EkfConfig {
+            gate_chi2: gate,
+            initial_bias_std_nm: cfg.torque_bias.initial_std_nm,
+            bias_process_nm2_s: cfg.torque_bias.process_nm2_s,
+            ..cfg.ekf
+        },
+    )
+    .map(Some)
+    .map_err(|e| e.within("ekf"))
+}
+
 impl Autopilot {
     /// An autopilot, disarmed, reference level, observer seeded with `seed`.
     pub fn new(cfg: AutopilotConfig, seed: u64) -> Result<Self, FieldError> {
@@ -252,6 +341,8 @@ impl Autopilot {
             .map_err(|e| FieldError::new("lqr", format!("no hover LQR gain: {e}")))?;
         Ok(Self {
             observer: build_observer(&cfg, seed)?,
+            companion: build_companion(&cfg)?,
+            bias_on: [false; 3],
             hover_lqr,
             pid: Pid::new(cfg.pid, &cfg.model),
             fl: FeedbackLinearization::new(&cfg.model)
@@ -292,6 +383,11 @@ impl Autopilot {
             || cfg.model != self.cfg.model
         {
             self.observer = build_observer(&cfg, self.seed)?;
+            self.companion = build_companion(&cfg)?;
+        }
+        if cfg.torque_bias != self.cfg.torque_bias {
+            self.companion = build_companion(&cfg)?;
+            self.bias_on = [false; 3];
         }
         if cfg.controller != self.cfg.controller
             || cfg.pid != self.cfg.pid
@@ -373,6 +469,37 @@ impl Autopilot {
         self.rejections
     }
 
+    /// The torque the model does not explain, as cancelled now, N·m (body frame; zero on
+    /// the axes whose estimate is not significant, and without [`TorqueBiasConfig`]).
+    pub fn torque_bias_nm(&self) -> [f64; 3] {
+        let Some(c) = &self.companion else {
+            return [0.0; 3];
+        };
+        let b = c.torque_bias_nm();
+        std::array::from_fn(|k| {
+            if self.bias_on[k] && b[k].is_finite() {
+                b[k]
+            } else {
+                0.0
+            }
+        })
+    }
+
+    /// Turns each axis's cancellation on or off by the significance of its estimate.
+    fn refresh_bias_switches(&mut self) {
+        let Some(c) = &self.companion else { return };
+        let (b, sd) = (c.torque_bias_nm(), c.torque_bias_std_nm());
+        let t = self.cfg.torque_bias;
+        for k in 0..3 {
+            let z = if sd[k] > 0.0 { b[k].abs() / sd[k] } else { 0.0 };
+            if z > t.on_sigma {
+                self.bias_on[k] = true;
+            } else if z < t.off_sigma {
+                self.bias_on[k] = false;
+            }
+        }
+    }
+
     /// The observer's estimate now.
     pub fn estimate(&self) -> Option<State> {
         self.observer.estimate()
@@ -391,6 +518,9 @@ impl Autopilot {
                 dt_s = (now_us - last) as f64 * 1e-6;
                 let forces = self.propagate_motors(dt_s);
                 self.observer.predict(forces, dt_s);
+                if let Some(c) = self.companion.as_mut() {
+                    c.predict(forces, dt_s);
+                }
                 self.last_step_us = Some(now_us);
             }
             None => self.last_step_us = Some(now_us),
@@ -404,8 +534,14 @@ impl Autopilot {
                 self.last_measurement_us = Some(m.time_us);
                 let m = self.compensate_latency(now_us, m);
                 self.observer.update(&m);
+                if let Some(c) = self.companion.as_mut() {
+                    c.update(&m);
+                }
             }
         }
+        self.refresh_bias_switches();
+        let bias_nm = self.torque_bias_nm();
+        self.observer.set_extra_torque_nm(bias_nm);
         let estimate = self.observer.estimate();
         if let Some(x) = estimate {
             if self.history.len() == HISTORY_LEN {
@@ -427,6 +563,7 @@ impl Autopilot {
                     ControllerKind::LqrHover => self.hover_lqr.torque(&x, &self.reference_rad),
                     ControllerKind::Pid => self.pid.torque(&x, &self.reference_rad, dt_s),
                 };
+                let u: [f64; 3] = std::array::from_fn(|k| u[k] - bias_nm[k]);
                 let u = u.map(|t| if t.is_finite() { t } else { 0.0 });
                 let out = self.mixer.mix(u, hover_n);
                 (out.forces_n, out.saturation)

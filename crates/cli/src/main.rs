@@ -421,6 +421,11 @@ fn report(args: ReportArgs) -> ExitCode {
         };
         return write_text(std::path::Path::new("-"), &text);
     };
+    // The log does not carry the reference; the scenario does.
+    let mut log = log;
+    for smp in &mut log.record.samples {
+        smp.reference_rad = scn.reference_at(smp.t_s);
+    }
     // The ideal response is noise-free, hence the same for any seed.
     let ideal = match run(&tern_sim::ideal(&scn), scn.seed, false) {
         Ok(r) => r,

@@ -288,3 +288,84 @@ fn figures_are_written_as_png_and_svg() {
     assert!(svg.contains("ekf") && svg.contains("pf"));
     assert!(figs.join("compare-tracking.png").exists());
 }
+
+#[test]
+fn sensor_set_and_disturbance_keys_are_validated_by_field() {
+    let dir = scratch("robust-keys");
+    type Edit = fn(String) -> String;
+    let cases: [(&str, Edit, &str); 5] = [
+        (
+            "NaN torque",
+            |t| t + "\n[disturbance]\ntorque_nm = [0.02, nan, 0.0]\n",
+            "disturbance.torque_nm[1]",
+        ),
+        (
+            "huge torque",
+            |t| t + "\n[disturbance]\ntorque_nm = [1e300, 0.0, 0.0]\n",
+            "disturbance.torque_nm[0]",
+        ),
+        (
+            "negative start",
+            |t| t + "\n[disturbance]\ntorque_nm = [0.02, 0.0, 0.0]\nfrom_s = -1.0\n",
+            "disturbance.from_s",
+        ),
+        (
+            "unknown disturbance key",
+            |t| t + "\n[disturbance]\nforce_n = 1.0\n",
+            "force_n",
+        ),
+        (
+            "unknown sensor set",
+            |t| t.replace("rates = \"none\"", "rates = \"lidar\""),
+            "sensor.rates",
+        ),
+    ];
+    for (what, edit, field) in cases {
+        let p = short_scenario(&dir, edit);
+        for cmd in ["sim", "bound"] {
+            let out = tern(&[cmd, "--scenario", p.to_str().unwrap()]);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{cmd} {what}: {err}");
+            assert!(out.stdout.is_empty(), "{cmd} {what}");
+            assert!(err.contains(field), "{cmd} {what}: {err}");
+        }
+    }
+}
+
+#[test]
+fn bound_prints_the_bound_the_tables_and_json_carry() {
+    let dir = scratch("bound");
+    let p = short_scenario(&dir, |t| t);
+    let out = tern(&["bound", "--scenario", p.to_str().unwrap(), "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let b: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(b["rates"], "none");
+    assert_eq!(b["first_sample"], 2);
+    // 2 s at 10 Hz, from the second sample.
+    assert_eq!(b["samples"], 19);
+    let info = b["angle_information"][1].as_f64().unwrap();
+    assert!((info * 0.03 - 1.0).abs() < 1e-3, "{info}");
+    let sim = tern(&["sim", "--scenario", p.to_str().unwrap(), "--json"]);
+    let s: serde_json::Value = serde_json::from_slice(&sim.stdout).unwrap();
+    assert_eq!(s["bound"]["rms_rad"], b["bound"]["rms_rad"]);
+    for k in 0..3 {
+        let rms = s["estimate"]["rms_rad"][k].as_f64().unwrap();
+        let bound = b["bound"]["rms_rad"][k].as_f64().unwrap();
+        let eff = s["efficiency"][k].as_f64().unwrap();
+        assert!((eff - rms / bound).abs() < 1e-12);
+        assert!(
+            bound > 0.0 && bound < 0.17,
+            "one sample's σ bounds it above: {bound}"
+        );
+    }
+    let text = tern(&["sim", "--scenario", p.to_str().unwrap()]);
+    let t = String::from_utf8_lossy(&text.stdout);
+    assert!(
+        t.contains("Bound (CRLB)") && t.contains("Tern / bound"),
+        "{t}"
+    );
+}

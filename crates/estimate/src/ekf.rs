@@ -1,12 +1,28 @@
 //! The extended Kalman filter baseline, plain or gated.
 
 use crate::{AnglePosterior, Observer, ObserverHealth};
-use nalgebra::{Matrix6, Vector6};
+use nalgebra::{Matrix6, SMatrix, SVector};
+
+/// The filter's state: `[φ, θ, ψ, P, Q, R, b_φ, b_θ, b_ψ]`, the last three the torque on the
+/// vehicle its model does not explain, N·m.
+type Vec9 = SVector<f64, 9>;
+/// Its covariance.
+type Mat9 = SMatrix<f64, 9, 9>;
 use serde::{Deserialize, Serialize};
 use tern_model::{
     require_non_negative, require_positive, torques_from_forces, wrap_pi, Dynamics, FieldError,
     Measurement, NoiseSpec, State, VehicleParams,
 };
+
+/// The default spread of the unexplained torque the torque-bias companion starts from, N·m
+/// (a centre of gravity 4 mm off the axis of Table 8.1's vehicle). Chosen by measurement
+/// with the defaults below and the autopilot's significance switch: the nominal paper
+/// flights unchanged bit for bit over 40 seeds, a 0.02 N·m torque on roll and pitch
+/// tracked four times better than without.
+pub const DEFAULT_BIAS_STD_NM: f64 = 0.02;
+
+/// The default random walk of the unexplained torque, (N·m)²/s.
+pub const DEFAULT_BIAS_PROCESS_NM2_S: f64 = 1e-8;
 
 /// Samples per component kept for a robust restart.
 const RECENT: usize = 9;
@@ -37,6 +53,13 @@ pub struct EkfConfig {
     pub gate_reset_fraction: f64,
     /// Longest RK4 step of the propagation, s.
     pub max_step_s: f64,
+    /// Standard deviation of the unexplained torque the filter starts from, N·m, around
+    /// zero (a centre of gravity off the axis, a bent arm, a model that is a little
+    /// wrong); 0 (the default) estimates none. The autopilot's torque-bias companion sets it
+    /// ([`DEFAULT_BIAS_STD_NM`]).
+    pub initial_bias_std_nm: f64,
+    /// Random walk of the unexplained torque, (N·m)²/s: how fast it may change.
+    pub bias_process_nm2_s: f64,
 }
 
 impl Default for EkfConfig {
@@ -50,6 +73,8 @@ impl Default for EkfConfig {
             gate_chi2: 0.0,
             gate_reset_fraction: 0.75,
             max_step_s: 0.005,
+            initial_bias_std_nm: 0.0,
+            bias_process_nm2_s: 0.0,
         }
     }
 }
@@ -77,21 +102,25 @@ impl EkfConfig {
                 format!("must be in (0, 1] (got {})", self.gate_reset_fraction),
             ));
         }
+        require_non_negative("initial_bias_std_nm", self.initial_bias_std_nm)?;
+        require_non_negative("bias_process_nm2_s", self.bias_process_nm2_s)?;
         require_positive("max_step_s", self.max_step_s)
     }
 }
 
-/// An EKF over `[φ, θ, ψ, P, Q, R]` on the same model and inputs as the particle filter:
-/// the mean is propagated by RK4 with the known motor forces, the covariance by the
-/// Jacobian of that very step (central differences), and every sample is taken as six
-/// scalar updates (exact for the diagonal measurement noise), each optionally gated.
+/// An EKF over `[φ, θ, ψ, P, Q, R]` on the same model and inputs as the particle filter,
+/// and the torque its model does not explain (`b`, three states more, a random walk;
+/// [`EkfConfig::initial_bias_std_nm`] 0 leaves it out): the mean is propagated by RK4 with
+/// the known motor forces plus `b`, the covariance by the Jacobian of that very step
+/// (central differences), and every sample is taken as scalar updates (exact for the
+/// diagonal measurement noise), each optionally gated.
 #[derive(Debug, Clone)]
 pub struct Ekf {
     cfg: EkfConfig,
     model: VehicleParams,
     dynamics: Dynamics,
-    x: Option<Vector6<f64>>,
-    p: Matrix6<f64>,
+    x: Option<Vec9>,
+    p: Mat9,
     health: ObserverHealth,
     /// Smoothed fraction of gated samples per component.
     gated_score: [f64; 6],
@@ -103,6 +132,8 @@ pub struct Ekf {
     gated_total: u64,
     /// The samples seen before the start.
     start: crate::start::Start,
+    /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
+    extra_torque_nm: [f64; 3],
 }
 
 impl Ekf {
@@ -115,7 +146,7 @@ impl Ekf {
             model,
             dynamics: Dynamics::new(&model),
             x: None,
-            p: Matrix6::zeros(),
+            p: Mat9::zeros(),
             health: ObserverHealth {
                 ess_fraction: 1.0,
                 ..Default::default()
@@ -126,6 +157,7 @@ impl Ekf {
             recent_at: 0,
             gated_total: 0,
             start: crate::start::Start::default(),
+            extra_torque_nm: [0.0; 3],
         })
     }
 
@@ -141,7 +173,22 @@ impl Ekf {
 
     /// The covariance of the estimate (rad², (rad/s)²), once initialised.
     pub fn covariance(&self) -> Option<Matrix6<f64>> {
-        self.x.map(|_| self.p)
+        self.x.map(|_| self.p.fixed_view::<6, 6>(0, 0).into_owned())
+    }
+
+    /// The torque the model does not explain, as estimated, N·m (body frame; zeros before
+    /// the start or when not estimated).
+    pub fn torque_bias_nm(&self) -> [f64; 3] {
+        self.x.map_or([0.0; 3], |x| [x[6], x[7], x[8]])
+    }
+
+    /// The standard deviation of each torque-bias estimate, N·m (zeros before the start or
+    /// when not estimated).
+    pub fn torque_bias_std_nm(&self) -> [f64; 3] {
+        match self.x {
+            Some(_) => std::array::from_fn(|k| self.p[(6 + k, 6 + k)].max(0.0).sqrt()),
+            None => [0.0; 3],
+        }
     }
 
     fn measurement_variance(&self, k: usize) -> f64 {
@@ -196,12 +243,16 @@ impl Ekf {
         let measured = m.rates_rad_s.is_some();
         let mut start = m.as_state_or(rates_so_far);
         start.euler_rad = centres;
-        self.x = Some(Vector6::from_column_slice(&start.to_array()));
+        let s = start.to_array();
+        self.x = Some(Vec9::from_fn(|i, _| if i < 6 { s[i] } else { 0.0 }));
         let rate0 = self.cfg.initial_rate_std_rad_s.powi(2);
-        self.p = Matrix6::from_fn(|i, j| match (i == j, i < 3 || measured) {
-            (true, true) => self.measurement_variance(i),
-            (true, false) => rate0,
-            _ => 0.0,
+        let bias0 = self.cfg.initial_bias_std_nm.powi(2);
+        self.p = Mat9::from_fn(|i, j| match (i == j, i) {
+            (false, _) => 0.0,
+            (true, 0..=2) => self.measurement_variance(i),
+            (true, 3..=5) if measured => self.measurement_variance(i),
+            (true, 3..=5) => rate0,
+            (true, _) => bias0,
         });
         self.gated_score = [0.0; 6];
         self.recent_len = 0;
@@ -215,14 +266,16 @@ impl Ekf {
         tern_model::angle_medoid(self.recent[k][..n].iter().copied(), k == 0 || k == 2)
     }
 
-    fn propagate(&self, x: &[f64; 6], torque: &[f64; 3], dt_s: f64) -> [f64; 6] {
+    /// The state after `dt_s` under the motors' `torque` plus the state's own bias.
+    fn propagate(&self, x: &[f64; 9], torque: &[f64; 3], dt_s: f64) -> [f64; 9] {
         let n = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
         let h = dt_s / n as f64;
-        let mut s = *x;
+        let total = [torque[0] + x[6], torque[1] + x[7], torque[2] + x[8]];
+        let mut s = [x[0], x[1], x[2], x[3], x[4], x[5]];
         for _ in 0..n {
-            s = self.dynamics.rk4_step_array(&s, torque, h);
+            s = self.dynamics.rk4_step_array(&s, &total, h);
         }
-        s
+        [s[0], s[1], s[2], s[3], s[4], s[5], x[6], x[7], x[8]]
     }
 }
 
@@ -240,15 +293,24 @@ impl Observer for Ekf {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return;
         }
-        let torque = torques_from_forces(&self.model, forces_n);
+        let mut torque = torques_from_forces(&self.model, forces_n);
+        for k in 0..3 {
+            torque[k] += self.extra_torque_nm[k];
+        }
         if !torque.iter().all(|t| t.is_finite()) {
             return;
         }
-        let xa: [f64; 6] = x.into();
+        let xa: [f64; 9] = x.into();
         let next = self.propagate(&xa, &torque, dt_s);
-        // Jacobian of the discrete step, column by column.
-        let mut f = Matrix6::zeros();
-        for j in 0..6 {
+        // Jacobian of the discrete step, column by column (the bias's only where it is
+        // estimated).
+        let mut f = Mat9::identity();
+        let columns = if self.cfg.initial_bias_std_nm > 0.0 {
+            9
+        } else {
+            6
+        };
+        for j in 0..columns {
             let h = 1e-6 * (1.0 + xa[j].abs());
             let (mut plus, mut minus) = (xa, xa);
             plus[j] += h;
@@ -257,17 +319,23 @@ impl Observer for Ekf {
                 self.propagate(&plus, &torque, dt_s),
                 self.propagate(&minus, &torque, dt_s),
             );
-            for i in 0..6 {
+            for i in 0..9 {
                 f[(i, j)] = (a[i] - b[i]) / (2.0 * h);
             }
         }
-        let q = Matrix6::from_fn(|i, j| match (i == j, i < 3) {
-            (true, true) => self.cfg.process_angle_rad2_s * dt_s,
-            (true, false) => self.cfg.process_rate_rad2_s3 * dt_s,
-            _ => 0.0,
+        let bias_q = if columns == 9 {
+            self.cfg.bias_process_nm2_s * dt_s
+        } else {
+            0.0
+        };
+        let q = Mat9::from_fn(|i, j| match (i == j, i) {
+            (false, _) => 0.0,
+            (true, 0..=2) => self.cfg.process_angle_rad2_s * dt_s,
+            (true, 3..=5) => self.cfg.process_rate_rad2_s3 * dt_s,
+            (true, _) => bias_q,
         });
         let p = f * self.p * f.transpose() + q;
-        let mut next = Vector6::from_column_slice(&next);
+        let mut next = Vec9::from_column_slice(&next);
         next[0] = wrap_pi(next[0]);
         next[2] = wrap_pi(next[2]);
         if next.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
@@ -317,7 +385,7 @@ impl Observer for Ekf {
                 // and forget what we knew of it.
                 self.health.reinits += 1;
                 x[k] = self.recent_median(k);
-                for j in 0..6 {
+                for j in 0..9 {
                     self.p[(k, j)] = 0.0;
                     self.p[(j, k)] = 0.0;
                 }
@@ -326,7 +394,7 @@ impl Observer for Ekf {
                 continue;
             }
             // Scalar update with H = e_k; Joseph-equivalent symmetric form.
-            let pk: Vector6<f64> = self.p.column(k).into_owned();
+            let pk: Vec9 = self.p.column(k).into_owned();
             let gain = pk / s;
             x += gain * y;
             self.p -= gain * pk.transpose();
@@ -343,7 +411,19 @@ impl Observer for Ekf {
     }
 
     fn estimate(&self) -> Option<State> {
-        self.x.map(|x| State::from_array(x.into()))
+        self.x
+            .map(|x| State::from_array([x[0], x[1], x[2], x[3], x[4], x[5]]))
+    }
+
+    fn torque_bias_nm(&self) -> [f64; 3] {
+        Ekf::torque_bias_nm(self)
+    }
+
+    fn set_extra_torque_nm(&mut self, torque_nm: [f64; 3]) {
+        // One that estimates its own has it in its state already.
+        if self.cfg.initial_bias_std_nm == 0.0 && torque_nm.iter().all(|t| t.is_finite()) {
+            self.extra_torque_nm = torque_nm;
+        }
     }
 
     fn health(&self) -> ObserverHealth {

@@ -57,7 +57,7 @@ mod particle;
 mod passthrough;
 mod start;
 
-pub use ekf::{Ekf, EkfConfig};
+pub use ekf::{Ekf, EkfConfig, DEFAULT_BIAS_PROCESS_NM2_S, DEFAULT_BIAS_STD_NM};
 pub use particle::{ParticleFilter, PfConfig};
 pub use passthrough::PassThrough;
 pub use start::{AnglePosterior, FIRST_ESTIMATE_SAMPLES};
@@ -96,4 +96,14 @@ pub trait Observer: Send {
     fn health(&self) -> ObserverHealth;
     /// Forgets everything; the next measurement starts it again.
     fn reset(&mut self);
+    /// The torque on the vehicle its model does not explain, as this observer estimates
+    /// it, N·m (body frame): what a controller should cancel. Zeros for observers that do
+    /// not estimate it.
+    fn torque_bias_nm(&self) -> [f64; 3] {
+        [0.0; 3]
+    }
+    /// Tells the observer of a torque beyond the motors' to propagate with, N·m (an
+    /// unexplained torque another observer estimates). Ignored by observers that estimate
+    /// their own or use none.
+    fn set_extra_torque_nm(&mut self, _torque_nm: [f64; 3]) {}
 }

@@ -171,6 +171,8 @@ pub struct ParticleFilter {
     recent_at: usize,
     /// The samples seen before the start.
     start: crate::start::Start,
+    /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
+    extra_torque_nm: [f64; 3],
 }
 
 /// Angle samples per axis kept for a robust re-initialisation.
@@ -209,6 +211,7 @@ impl ParticleFilter {
             recent_len: 0,
             recent_at: 0,
             start: crate::start::Start::default(),
+            extra_torque_nm: [0.0; 3],
         })
     }
 
@@ -838,7 +841,12 @@ impl Observer for ParticleFilter {
         if !(self.initialized && dt_s.is_finite() && dt_s > 0.0) {
             return;
         }
-        let torque = torques_from_forces(&self.model, forces_n);
+        let mut torque = torques_from_forces(&self.model, forces_n);
+        if self.extra_torque_nm != [0.0; 3] {
+            for k in 0..3 {
+                torque[k] += self.extra_torque_nm[k];
+            }
+        }
         if !torque.iter().all(|t| t.is_finite()) {
             return;
         }
@@ -985,6 +993,12 @@ impl Observer for ParticleFilter {
         self.since_update_s = 0.0;
         self.resample_due = false;
         self.start.clear();
+    }
+
+    fn set_extra_torque_nm(&mut self, torque_nm: [f64; 3]) {
+        if torque_nm.iter().all(|t| t.is_finite()) {
+            self.extra_torque_nm = torque_nm;
+        }
     }
 }
 

@@ -308,6 +308,59 @@ mod tests {
     }
 
     #[test]
+    fn a_constant_torque_spins_the_vehicle_up_against_its_drag() {
+        // From rest at the hover split, a roll torque d from t0 on: P(t) = d/k_r (1 −
+        // exp(−k_r (t − t0) / Ix)) (level, so no gyroscopic coupling), nothing before t0.
+        let p = VehicleParams::default();
+        let d = 0.02;
+        let plant = Plant::new(p, SensorNoise::none(), State::default(), 1000, 1).unwrap();
+        let mut plant = plant
+            .with_disturbance(Disturbance {
+                torque_nm: [d, 0.0, 0.0],
+                from_s: 0.5,
+            })
+            .unwrap();
+        plant.advance(500_000);
+        assert_eq!(
+            plant.truth().state,
+            State::default(),
+            "nothing before from_s"
+        );
+        plant.advance(200_000);
+        let t = 0.2;
+        let want = d / p.rot_drag_nm_s * (1.0 - (-p.rot_drag_nm_s * t / p.inertia_kg_m2[0]).exp());
+        let got = plant.truth().state.rates_rad_s[0];
+        assert!((got - want).abs() < 1e-6 * want, "{got} vs {want}");
+        // Validated: finite and bounded.
+        for bad in [f64::NAN, 1e3] {
+            let e = Plant::new(p, SensorNoise::none(), State::default(), 1000, 1)
+                .unwrap()
+                .with_disturbance(Disturbance {
+                    torque_nm: [0.0, bad, 0.0],
+                    from_s: 0.0,
+                })
+                .unwrap_err();
+            assert_eq!(e.field, "disturbance.torque_nm[1]");
+        }
+    }
+
+    #[test]
+    fn without_a_gyro_samples_carry_the_angles_alone_and_the_same_noise() {
+        let p = VehicleParams::default();
+        let mk = |r| {
+            Plant::new(p, SensorNoise::default(), State::default(), 1000, 5)
+                .unwrap()
+                .with_rate_sensor(r)
+        };
+        let (mut gyro, mut none) = (mk(RateSensor::Gyro), mk(RateSensor::None));
+        for _ in 0..10 {
+            let (a, b) = (gyro.sample(), none.sample());
+            assert!(a.rates_rad_s.is_some() && b.rates_rad_s.is_none());
+            assert_eq!(a.euler_rad, b.euler_rad);
+        }
+    }
+
+    #[test]
     fn measured_angle_noise_has_the_sum_of_both_variances() {
         let p = VehicleParams::default();
         let mut plant = Plant::new(p, SensorNoise::default(), State::default(), 1000, 9).unwrap();

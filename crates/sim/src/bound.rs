@@ -182,6 +182,7 @@ pub fn crlb(scn: &Scenario) -> Result<Bound, FieldError> {
     path.noise = silent(scn.noise);
     path.sensor.rates = RateSensor::Gyro;
     path.autopilot.estimator = EstimatorKind::Raw;
+    path.autopilot.torque_bias.enabled = false;
     let mut t = Tracker {
         dynamics: Dynamics::new(&scn.plant),
         info: Information::new([0.0, 0.0, 0.0, rate_prior, rate_prior, rate_prior]),

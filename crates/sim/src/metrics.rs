@@ -61,6 +61,9 @@ impl ErrorStats {
     }
 }
 
+/// Time over which the steady-state error is averaged: the run's last 5 s.
+pub const STEADY_STATE_S: f64 = 5.0;
+
 /// The three tables' columns for one run (or their mean over seeds).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct RunMetrics {
@@ -70,6 +73,10 @@ pub struct RunMetrics {
     pub estimate: ErrorStats,
     /// Tracking error `e = x − x_ideal`, signal x.
     pub tracking: ErrorStats,
+    /// Steady-state error: the mean of `x − x_ref` over the samples of the run's last
+    /// [`STEADY_STATE_S`], rad (NaN where the reference is unknown).
+    #[serde(default)]
+    pub steady_state_rad: [f64; 3],
 }
 
 impl RunMetrics {
@@ -95,10 +102,24 @@ impl RunMetrics {
                 std::array::from_fn(|i| wrap_pi(a.truth.euler_rad[i] - b.truth.euler_rad[i]))
             })
             .collect();
+        let end = run.samples.last().map_or(0.0, |s| s.t_s);
+        let tail: Vec<&crate::run::Sample> = run
+            .samples
+            .iter()
+            .filter(|s| s.t_s >= end - STEADY_STATE_S + 1e-9)
+            .collect();
+        let steady_state_rad = std::array::from_fn(|i| {
+            let n = tail.len().max(1) as f64;
+            tail.iter()
+                .map(|s| wrap_pi(s.truth.euler_rad[i] - s.reference_rad[i]))
+                .sum::<f64>()
+                / n
+        });
         RunMetrics {
             noise: ErrorStats::compute(&y, &noise_e),
             estimate: ErrorStats::compute(&xhat, &est_e),
             tracking: ErrorStats::compute(&x, &track_e),
+            steady_state_rad,
         }
     }
 
@@ -106,10 +127,14 @@ impl RunMetrics {
     pub fn mean(all: &[RunMetrics]) -> Self {
         let pick =
             |f: fn(&RunMetrics) -> ErrorStats| -> Vec<ErrorStats> { all.iter().map(f).collect() };
+        let n = all.len().max(1) as f64;
         RunMetrics {
             noise: ErrorStats::mean(&pick(|m| m.noise)),
             estimate: ErrorStats::mean(&pick(|m| m.estimate)),
             tracking: ErrorStats::mean(&pick(|m| m.tracking)),
+            steady_state_rad: std::array::from_fn(|i| {
+                all.iter().map(|m| m.steady_state_rad[i]).sum::<f64>() / n
+            }),
         }
     }
 }

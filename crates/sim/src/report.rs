@@ -28,6 +28,7 @@ pub fn summary_json(s: &Summary) -> Value {
             "noise": stats_json(&p.noise),
             "method": stats_json(&p.method),
         })),
+        "steady_state_rad": s.mean.steady_state_rad,
         "bound": s.bound.map(|b| json!({ "rms_rad": b.rms_rad })),
         "efficiency": s.efficiency(),
     })
@@ -73,6 +74,15 @@ pub fn tables(s: &Summary) -> String {
             4,
         ),
     ];
+    let ss = s.mean.steady_state_rad.map(f64::to_degrees);
+    let _ = writeln!(
+        out,
+        "Steady-state error x - x_ref over the last {} s [deg]: {:.3} / {:.3} / {:.3}",
+        crate::metrics::STEADY_STATE_S,
+        ss[0],
+        ss[1],
+        ss[2]
+    );
     for (name, what, pick, prec) in tables {
         let _ = writeln!(out, "\n{name}: {what}");
         let _ = writeln!(out, "  {:<30}{:>10}{:>10}{:>10}", "", "phi", "theta", "psi");

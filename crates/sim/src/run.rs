@@ -20,6 +20,8 @@ pub struct Sample {
     pub measurement: Measurement,
     /// The estimate the controller used after this sample.
     pub estimate: State,
+    /// The reference in force, rad (NaN where unknown, as in a log without its scenario).
+    pub reference_rad: [f64; 3],
 }
 
 /// One control step of a run (the time series `--csv` writes).
@@ -90,6 +92,7 @@ pub fn ideal(scn: &Scenario) -> Scenario {
     s.sensor.rates = RateSensor::Gyro;
     s.disturbance = Disturbance::default();
     s.autopilot.model = None;
+    s.autopilot.torque_bias.enabled = false;
     s.autopilot.estimator = EstimatorKind::Raw;
     s.autopilot.controller = tern_control::ControllerKind::FlLqr;
     s
@@ -173,6 +176,7 @@ pub fn run_observed(
                 truth: truth.state,
                 measurement: m,
                 estimate: e,
+                reference_rad: r,
             });
         }
         if keep_rows {

@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::Path;
-use tern_autopilot::{AutopilotConfig, EstimatorKind};
+use tern_autopilot::{AutopilotConfig, EstimatorKind, TorqueBiasConfig};
 use tern_control::{ControllerKind, LqrConfig, PidConfig};
 use tern_estimate::{EkfConfig, PfConfig};
 use tern_model::{FieldError, NoiseFamily, NoiseSpec, RateSensor, State, VehicleParams};
@@ -102,6 +102,8 @@ pub struct AutopilotSection {
     pub pid: PidConfig,
     /// Gimbal guard, deg.
     pub max_pitch_deg: f64,
+    /// Estimating and cancelling the torque the model does not explain.
+    pub torque_bias: TorqueBiasConfig,
 }
 
 impl Default for AutopilotSection {
@@ -116,6 +118,7 @@ impl Default for AutopilotSection {
             ekf: d.ekf,
             pid: d.pid,
             max_pitch_deg: d.max_pitch_deg,
+            torque_bias: d.torque_bias,
         }
     }
 }
@@ -403,6 +406,7 @@ impl Scenario {
             max_pitch_deg: a.max_pitch_deg,
             control_period_s: 1.0 / self.control_hz as f64,
             motor_model_step_s: 1.0 / self.physics_hz as f64,
+            torque_bias: a.torque_bias,
         }
     }
 

@@ -1,4 +1,4 @@
-//! The comparison's claims (issue 6), asserted on the comparison machinery itself: paper
+//! The comparison's claims, asserted on the comparison machinery itself: paper
 //! scenario 1 at 50 Hz, observers matched to the noise. Deterministic: fixed seeds.
 
 use std::path::PathBuf;

@@ -151,6 +151,8 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
             truth: t,
             measurement: m,
             estimate: e,
+            // Known from the scenario flown, where the reader is told it.
+            reference_rad: [f64::NAN; 3],
         });
     }
     LogSamples {

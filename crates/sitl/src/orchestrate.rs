@@ -427,6 +427,7 @@ pub async fn fly(
                 truth,
                 measurement: m,
                 estimate: e,
+                reference_rad: scn.reference_at(t_us as f64 * 1e-6),
             });
         }
         record.rows.push(ControlRow {

@@ -1,0 +1,159 @@
+//! Off the paper's ideal, at seed counts a test can afford: the observer against the
+//! Cramér-Rao bound, outliers nobody announced, a torque the model does not know. The
+//! published figures (100 seeds and more) come from `tern compare` (README); these check
+//! the same claims with margins for the fewer seeds.
+
+use std::path::PathBuf;
+use tern_autopilot::{Autopilot, EstimatorKind};
+use tern_control::ControllerKind;
+use tern_model::NoiseFamily;
+use tern_sim::compare::{run_shard, summarize, CellSummary, Matrix};
+use tern_sim::{monte_carlo, plant_for, Scenario, AUTOPILOT_STREAM};
+
+fn scenario(name: &str) -> Scenario {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../sitl/scenarios")
+        .join(format!("{name}.toml"));
+    Scenario::load(&p).unwrap()
+}
+
+fn sweep(scn: Scenario, noise: &[NoiseFamily], seeds: u32) -> Vec<CellSummary> {
+    let m = Matrix {
+        scenarios: vec![scn.name.clone()],
+        noise: noise.to_vec(),
+        estimators: vec![EstimatorKind::Pf, EstimatorKind::EkfGated],
+        controllers: vec![ControllerKind::FlLqr],
+        seed: 0,
+        seeds,
+        matched: false,
+    };
+    let shard = run_shard(&m, &[scn], [0, 1], &|| {}).unwrap();
+    summarize(&m, &shard.units, &shard.bounds)
+}
+
+fn cell(rows: &[CellSummary], noise: NoiseFamily, e: EstimatorKind) -> &CellSummary {
+    rows.iter()
+        .find(|r| r.cell.noise == noise && r.cell.estimator == e)
+        .unwrap()
+}
+
+/// Under the paper's Gaussian noise the default PF is within 10 % of the bound on every
+/// axis (the aim; 16 seeds put the pooled RMS within a few per cent of its 100-seed value,
+/// so the margin here is 15 %), and not below it by more than that sampling allows.
+#[test]
+fn the_default_pf_is_near_the_bound_on_the_paper_s_sensors() {
+    for name in ["paper-1", "paper-2"] {
+        let s = monte_carlo(&scenario(name), 0, 16, &|| {}).unwrap();
+        let eff = s.efficiency().unwrap();
+        for (axis, e) in eff.iter().enumerate() {
+            assert!(
+                (0.85..=1.15).contains(e),
+                "{name} axis {axis}: pooled RMS / bound = {e} ({:?} vs {:?})",
+                s.mean.estimate.rms_rad,
+                s.bound.unwrap().rms_rad
+            );
+        }
+    }
+}
+
+/// With 20 % outliers nobody announced (the observers not told), the default PF's error
+/// stays within 1.3x of its Gaussian figure (1.5x at these few seeds) and is no worse than
+/// the gated EKF's; under Student-t and uniform noise it is no worse than the gated EKF
+/// (within the seeds' spread).
+#[test]
+fn outliers_nobody_announced_cost_the_default_pf_little() {
+    let seeds = 16;
+    let rows = sweep(
+        scenario("paper-1"),
+        &[
+            NoiseFamily::Gaussian,
+            NoiseFamily::Outliers,
+            NoiseFamily::StudentT,
+            NoiseFamily::Uniform,
+        ],
+        seeds,
+    );
+    let pf = |n| cell(&rows, n, EstimatorKind::Pf).estimate_rms_rad.mean;
+    let ekf = |n| {
+        cell(&rows, n, EstimatorKind::EkfGated)
+            .estimate_rms_rad
+            .mean
+    };
+    let gaussian = pf(NoiseFamily::Gaussian);
+    let outliers = pf(NoiseFamily::Outliers);
+    assert!(
+        outliers < 1.5 * gaussian,
+        "outliers {outliers} vs gaussian {gaussian}"
+    );
+    assert!(outliers < 1.1 * ekf(NoiseFamily::Outliers));
+    for n in [
+        NoiseFamily::Gaussian,
+        NoiseFamily::StudentT,
+        NoiseFamily::Uniform,
+    ] {
+        assert!(pf(n) < 1.05 * ekf(n), "{n:?}: pf {} ekf {}", pf(n), ekf(n));
+    }
+}
+
+/// A constant torque the model does not know is found by the torque-bias companion (opt-in),
+/// and cancelled: the estimate comes within 30 % of the true torque on both loaded axes, the
+/// unloaded yaw stays near zero, and the flight tracks far better than with the
+/// companion off.
+#[test]
+fn a_torque_the_model_does_not_know_is_estimated_and_cancelled() {
+    let mut scn = scenario("robust/torque");
+    scn.autopilot.torque_bias.enabled = true;
+    let d = scn.disturbance.torque_nm;
+    let seed = 3;
+    let mut plant = plant_for(&scn, seed).unwrap();
+    let mut ap = Autopilot::new(
+        scn.autopilot_config(),
+        tern_sim::derive_seed(seed, AUTOPILOT_STREAM),
+    )
+    .unwrap();
+    ap.arm();
+    ap.set_reference([0.2, 0.1, 0.0]).unwrap();
+    let dt_us = scn.control_period_us();
+    for k in 0..scn.control_steps() {
+        let m = (k % scn.steps_per_sample() == 0).then(|| plant.sample());
+        let out = ap.step(k * dt_us, m.as_ref());
+        plant.set_controls(out.controls);
+        plant.advance(dt_us);
+    }
+    let b = ap.torque_bias_nm();
+    for axis in 0..2 {
+        assert!(
+            (b[axis] - d[axis]).abs() < 0.3 * d[axis].abs(),
+            "axis {axis}: {b:?} vs {d:?}"
+        );
+    }
+    assert!(b[2].abs() < 0.005, "{b:?}");
+
+    let mut off = scn.clone();
+    off.autopilot.torque_bias.enabled = false;
+    let with = monte_carlo(&scn, 0, 8, &|| {}).unwrap();
+    let without = monte_carlo(&off, 0, 8, &|| {}).unwrap();
+    for axis in 0..2 {
+        assert!(
+            with.mean.tracking.std_rad[axis] < 0.5 * without.mean.tracking.std_rad[axis],
+            "axis {axis}: with {:?} without {:?}",
+            with.mean.tracking.std_rad,
+            without.mean.tracking.std_rad
+        );
+    }
+}
+
+/// The companion never acts on a nominal flight: the paper's tables are the same with it
+/// on and off (no axis's bias estimate becomes significant).
+#[test]
+fn the_torque_bias_companion_leaves_a_nominal_flight_alone() {
+    let mut scn = scenario("paper-1");
+    scn.autopilot.torque_bias.enabled = true;
+    let mut off = scn.clone();
+    off.autopilot.torque_bias.enabled = false;
+    for seed in 0..4 {
+        let a = tern_sim::run(&scn, seed, false).unwrap();
+        let b = tern_sim::run(&off, seed, false).unwrap();
+        assert_eq!(a.samples, b.samples, "seed {seed}");
+    }
+}
