@@ -1,4 +1,4 @@
-//! `tern bench`: the speed figures of issue 7, measured on this machine in one session
+//! `tern bench`: the speed figures, measured on this machine in one session
 //! (never asserted anywhere: machines are shared and noisy; compare ratios).
 
 use crate::write_text;

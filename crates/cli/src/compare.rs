@@ -65,6 +65,9 @@ struct RunArgs {
     /// Sensor rate, Hz (overrides the scenarios').
     #[arg(long)]
     sensor_hz: Option<u32>,
+    /// Sensor set, gyro or none (overrides the scenarios').
+    #[arg(long, value_parser = tern_sitl::args::rate_sensor)]
+    rates: Option<tern_model::RateSensor>,
     /// Particle count (overrides the scenarios').
     #[arg(long)]
     particles: Option<usize>,
@@ -111,6 +114,7 @@ fn run(a: RunArgs) -> ExitCode {
     }
     let overrides = Overrides {
         sensor_hz: a.sensor_hz,
+        rates: a.rates,
         particles: a.particles,
         ..Default::default()
     };
@@ -182,7 +186,13 @@ fn run(a: RunArgs) -> ExitCode {
             None => write_text(&PathBuf::from("-"), &text),
         };
     }
-    report(&file.matrix, &file.units, &file.bounds, &a.outputs)
+    report(
+        &file.matrix,
+        &file.units,
+        &file.bounds,
+        &file.steps,
+        &a.outputs,
+    )
 }
 
 fn dedup<T: PartialEq>(v: Vec<T>) -> Vec<T> {
@@ -214,7 +224,7 @@ fn merge(m: MergeArgs) -> ExitCode {
         }
     }
     match compare::merge(&shards) {
-        Ok(all) => report(&all.matrix, &all.units, &all.bounds, &m.outputs),
+        Ok(all) => report(&all.matrix, &all.units, &all.bounds, &all.steps, &m.outputs),
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(2)
@@ -226,10 +236,15 @@ fn report(
     matrix: &Matrix,
     units: &[compare::UnitResult],
     bounds: &[Option<[f64; 3]>],
+    steps: &[Option<compare::StepFigures>],
     out: &Outputs,
 ) -> ExitCode {
-    let rows = compare::summarize(matrix, units, bounds);
-    let md = compare::markdown(matrix, &rows);
+    let rows = compare::summarize(matrix, units, bounds, steps);
+    let mut md = compare::markdown(matrix, &rows);
+    if matrix.controllers.len() > 1 {
+        md += "\nEach controller against its own noise-free flight and against the reference:\n\n";
+        md += &compare::controller_markdown(&rows);
+    }
     let mut writes = vec![(PathBuf::from("-"), md.clone())];
     // `--md -` is the table already on stdout.
     if let Some(p) = out.md.as_ref().filter(|p| p.as_os_str() != "-") {

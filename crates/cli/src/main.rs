@@ -303,10 +303,7 @@ fn bound(args: BoundArgs) -> ExitCode {
         }
     };
     let first = tern_sim::bound::first_scored_sample(&scn);
-    let rates = match scn.sensor.rates {
-        tern_model::RateSensor::Gyro => "gyro",
-        tern_model::RateSensor::None => "none",
-    };
+    let rates = tern_sitl::args::rate_sensor_name(scn.sensor.rates);
     let text = if args.json {
         serde_json::json!({
             "scenario": scn.name,

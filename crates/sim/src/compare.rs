@@ -63,6 +63,23 @@ pub struct UnitResult {
     pub seed: u64,
     /// What it measured.
     pub metrics: RunMetrics,
+    /// RMS of `x − x_own` per axis, `x_own` the same controller's noise-free flight
+    /// ([`crate::noise_free`]): the controller's sensitivity to the noise, rad.
+    #[serde(default)]
+    pub own_rms_rad: [f64; 3],
+    /// RMS of `x − x_ref` per axis over the flight, rad.
+    #[serde(default)]
+    pub reference_rms_rad: [f64; 3],
+}
+
+/// A controller's noise-free response to a scenario's first reference step, per axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepFigures {
+    /// Largest excursion past the target, % of the step.
+    pub overshoot_pct: [f64; 3],
+    /// Time to stay within 2 % of the step (at least 0.5°) of the target, s (`None`: not
+    /// within the run, or no step on that axis).
+    pub settling_time_s: [Option<f64>; 3],
 }
 
 /// What a shard writes and [`merge`] reads.
@@ -80,6 +97,9 @@ pub struct ShardFile {
     /// matrix's order (`None` where it cannot be computed); the same in every shard.
     #[serde(default)]
     pub bounds: Vec<Option<[f64; 3]>>,
+    /// Each cell's controller's noise-free step figures, in the matrix's order.
+    #[serde(default)]
+    pub steps: Vec<Option<StepFigures>>,
 }
 
 /// A mean over seeds with its 95 % confidence interval (Student t).
@@ -112,6 +132,13 @@ pub struct CellSummary {
     /// The RMS estimate error over the three axes pooled over seeds (square root of the
     /// mean square), over the bound: 1 is as good as any observer can be.
     pub efficiency: Option<f64>,
+    /// RMS over the three axes of `x − x_own` (the controller's own noise-free flight),
+    /// rad: its sensitivity to the noise.
+    pub own_rms_rad: Interval,
+    /// RMS over the three axes of `x − x_ref`, rad.
+    pub reference_rms_rad: Interval,
+    /// The controller's noise-free step figures.
+    pub step: Option<StepFigures>,
 }
 
 impl Matrix {
@@ -209,6 +236,16 @@ pub fn run_shard(
             Ok(crate::bound::crlb(&scn).ok().map(|b| b.rms_rad))
         })
         .collect::<Result<Vec<_>, FieldError>>()?;
+    // Each cell's controller's own noise-free flight (its noise sensitivity's reference).
+    let own = cells
+        .iter()
+        .map(|cell| {
+            let scn = cell_scenario(base(&cell.scenario)?, cell, matrix.matched);
+            let rec = run(&crate::run::noise_free(&scn), matrix.seed, false)?;
+            Ok((step_figures(&scn, &rec), rec))
+        })
+        .collect::<Result<Vec<_>, FieldError>>()?;
+    let seeds = u64::from(matrix.seeds.max(1));
     let units = todo
         .par_iter()
         .map(|(index, cell, seed)| {
@@ -219,21 +256,72 @@ pub fn run_shard(
                 .find(|(name, _)| *name == cell.scenario)
                 .ok_or_else(|| FieldError::new("scenarios", "no ideal run"))?
                 .1;
+            let own_rec = &own[(*index / seeds) as usize].1;
             tick();
             Ok(UnitResult {
                 index: *index,
                 cell: (*cell).clone(),
                 seed: *seed,
                 metrics: RunMetrics::compute(&rec, ideal),
+                own_rms_rad: RunMetrics::compute(&rec, own_rec).tracking.rms_rad,
+                reference_rms_rad: reference_rms(&rec),
             })
         })
         .collect::<Result<Vec<_>, FieldError>>()?;
+    let steps = own.into_iter().map(|(s, _)| s).collect();
     Ok(ShardFile {
         version: SHARD_VERSION,
         matrix: matrix.clone(),
         shard,
         units,
         bounds,
+        steps,
+    })
+}
+
+/// RMS of `x − x_ref` per axis over a run's samples, rad.
+fn reference_rms(rec: &crate::RunRecord) -> [f64; 3] {
+    let n = rec.samples.len().max(1) as f64;
+    std::array::from_fn(|k| {
+        let ss: f64 = rec
+            .samples
+            .iter()
+            .map(|s| tern_model::wrap_pi(s.truth.euler_rad[k] - s.reference_rad[k]).powi(2))
+            .sum();
+        (ss / n).sqrt()
+    })
+}
+
+/// Overshoot and 2 % settling time of a noise-free flight's response to the scenario's
+/// first reference step, per axis (the response from the step's time to the next step or
+/// the end).
+fn step_figures(scn: &Scenario, rec: &crate::RunRecord) -> Option<StepFigures> {
+    let first = scn.reference.first()?;
+    let until = scn.reference.get(1).map_or(f64::INFINITY, |r| r.t_s);
+    let mut overshoot_pct = [0.0; 3];
+    let mut settling_time_s = [None; 3];
+    for k in 0..3 {
+        let y0 = if first.t_s <= 0.0 {
+            scn.initial.euler_rad[k]
+        } else {
+            0.0
+        };
+        let samples: Vec<(f64, f64)> = rec
+            .samples
+            .iter()
+            .filter(|s| s.t_s >= first.t_s && s.t_s < until)
+            .map(|s| (s.t_s - first.t_s, s.truth.euler_rad[k]))
+            .collect();
+        if let Some(info) =
+            crate::stepinfo::step_info(&samples, y0, first.euler_rad[k], 0.02, 0.5f64.to_radians())
+        {
+            overshoot_pct[k] = info.overshoot_pct;
+            settling_time_s[k] = info.settling_time_s;
+        }
+    }
+    Some(StepFigures {
+        overshoot_pct,
+        settling_time_s,
     })
 }
 
@@ -289,6 +377,7 @@ pub fn merge(shards: &[ShardFile]) -> Result<Merged, String> {
         matrix: first.matrix.clone(),
         units,
         bounds: first.bounds.clone(),
+        steps: first.steps.clone(),
     })
 }
 
@@ -301,6 +390,8 @@ pub struct Merged {
     pub units: Vec<UnitResult>,
     /// Each cell's bound ([`ShardFile::bounds`]).
     pub bounds: Vec<Option<[f64; 3]>>,
+    /// Each cell's step figures ([`ShardFile::steps`]).
+    pub steps: Vec<Option<StepFigures>>,
 }
 
 /// The 97.5 % point of Student's t with `dof` degrees of freedom.
@@ -350,12 +441,13 @@ fn pooled(rms: [f64; 3]) -> f64 {
     (rms.iter().map(|r| r * r).sum::<f64>() / 3.0).sqrt()
 }
 
-/// One summary per cell, in the matrix's order; `bounds` per cell as in [`ShardFile::bounds`]
-/// (missing ones give no efficiency).
+/// One summary per cell, in the matrix's order; `bounds` and `steps` per cell as in
+/// [`ShardFile::bounds`] and [`ShardFile::steps`] (missing ones give none).
 pub fn summarize(
     matrix: &Matrix,
     units: &[UnitResult],
     bounds: &[Option<[f64; 3]>],
+    steps: &[Option<StepFigures>],
 ) -> Vec<CellSummary> {
     // A unit's number says its cell (`cell × seeds + seed offset`): one pass, not one
     // scan per cell; units whose recorded cell disagrees with their number are left out.
@@ -390,10 +482,15 @@ pub fn summarize(
             let efficiency = bound_rms_rad
                 .filter(|b| *b > 0.0 && !mse.is_empty())
                 .map(|b| (mse.iter().sum::<f64>() / mse.len() as f64).sqrt() / b);
+            let own: Vec<f64> = mine.iter().map(|u| pooled(u.own_rms_rad)).collect();
+            let reference: Vec<f64> = mine.iter().map(|u| pooled(u.reference_rms_rad)).collect();
             CellSummary {
                 seeds: mine.len() as u32,
                 bound_rms_rad,
                 efficiency,
+                own_rms_rad: interval(&own),
+                reference_rms_rad: interval(&reference),
+                step: steps.get(ci).copied().flatten(),
                 estimate_rms_rad: interval(&est),
                 tracking_rms_rad: interval(&trk),
                 estimate_rms_axes_rad: axes(|m| m.estimate.rms_rad),
@@ -465,6 +562,40 @@ pub fn markdown(matrix: &Matrix, rows: &[CellSummary]) -> String {
     out
 }
 
+/// The controllers' own figures as a Markdown table (mrad, %, s): each controller's noise
+/// sensitivity against its own noise-free flight, its error against the reference, and its
+/// noise-free step response.
+pub fn controller_markdown(rows: &[CellSummary]) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "| scenario | noise | estimator | controller | noise sensitivity `x − x_own` | error `x − x_ref` | overshoot % (φ/θ/ψ) | 2 % settling s (φ/θ/ψ) |"
+    );
+    let _ = writeln!(out, "| --- | --- | --- | --- | ---: | ---: | ---: | ---: |");
+    let settle = |v: Option<f64>| v.map_or("-".to_string(), |t| format!("{t:.2}"));
+    for r in rows {
+        let f = |i: &Interval| format!("{:.2} ± {:.2}", i.mean * 1e3, i.half_width * 1e3);
+        let (os, st) = match r.step {
+            Some(s) => (
+                s.overshoot_pct.map(|v| format!("{v:.1}")).join(" / "),
+                s.settling_time_s.map(settle).join(" / "),
+            ),
+            None => ("-".into(), "-".into()),
+        };
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {os} | {st} |",
+            r.cell.scenario,
+            family_name(r.cell.noise),
+            r.cell.estimator.as_str(),
+            r.cell.controller.as_str(),
+            f(&r.own_rms_rad),
+            f(&r.reference_rms_rad),
+        );
+    }
+    out
+}
+
 /// The comparison as CSV (rad), one row per cell.
 pub fn csv(rows: &[CellSummary]) -> String {
     let mut out = String::from(
@@ -530,6 +661,8 @@ mod tests {
                         cell: cell.clone(),
                         seed: m.seed + j,
                         metrics: RunMetrics::default(),
+                        own_rms_rad: [0.0; 3],
+                        reference_rms_rad: [0.0; 3],
                     });
                 }
             }
@@ -540,6 +673,7 @@ mod tests {
             shard: [k, n],
             units,
             bounds: vec![None; m.cells().len()],
+            steps: vec![None; m.cells().len()],
         }
     }
 
@@ -577,7 +711,7 @@ mod tests {
         // A bound of 0.5 rad on every axis of the first cell, none for the others.
         let mut bounds = vec![None; m.cells().len()];
         bounds[0] = Some([0.5; 3]);
-        let rows = summarize(&m, &shard.units, &bounds);
+        let rows = summarize(&m, &shard.units, &bounds, &shard.steps);
         assert_eq!(rows.len(), m.cells().len());
         for (c, r) in rows.iter().enumerate() {
             assert_eq!(r.cell, m.cells()[c]);

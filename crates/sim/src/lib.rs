@@ -38,8 +38,8 @@ pub mod stepinfo;
 pub use metrics::{ErrorStats, RunMetrics};
 pub use montecarlo::{monte_carlo, Summary};
 pub use run::{
-    derive_seed, ideal, plant_for, run, run_observed, ControlRow, FlightObserver, RunRecord,
-    Sample, AUTOPILOT_STREAM, PLANT_STREAM,
+    derive_seed, ideal, noise_free, plant_for, run, run_observed, ControlRow, FlightObserver,
+    RunRecord, Sample, AUTOPILOT_STREAM, PLANT_STREAM,
 };
 pub use scenario::{
     AutopilotSection, Initial, Overrides, ReferenceStep, Scenario, ScenarioError, SensorSection,

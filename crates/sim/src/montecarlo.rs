@@ -20,6 +20,8 @@ pub struct Summary {
     pub seeds: u32,
     /// Sensor rate, Hz.
     pub sensor_hz: u32,
+    /// Sensor set.
+    pub rates: tern_model::RateSensor,
     /// Observer used.
     pub estimator: EstimatorKind,
     /// Attitude law used.
@@ -56,6 +58,7 @@ impl Summary {
             seed,
             seeds: per_seed.len() as u32,
             sensor_hz: scn.sensor_hz,
+            rates: scn.sensor.rates,
             estimator: scn.autopilot.estimator,
             controller: scn.autopilot.controller,
             particles: scn.autopilot.pf.particles,

@@ -18,6 +18,10 @@ pub fn summary_json(s: &Summary) -> Value {
         "seed": s.seed,
         "seeds": s.seeds,
         "sensor_hz": s.sensor_hz,
+        "rates": match s.rates {
+            tern_model::RateSensor::Gyro => "gyro",
+            tern_model::RateSensor::None => "none",
+        },
         "estimator": s.estimator.as_str(),
         "controller": s.controller.as_str(),
         "particles": s.particles,
@@ -53,9 +57,13 @@ pub fn tables(s: &Summary) -> String {
     } else {
         format!("{est}; controller {}", s.controller.as_str())
     };
+    let sensors = match s.rates {
+        tern_model::RateSensor::Gyro => "angles and gyro",
+        tern_model::RateSensor::None => "angles only",
+    };
     let _ = writeln!(
         out,
-        "Scenario {} ({seeds}; sensor {} Hz; {est})",
+        "Scenario {} ({seeds}; sensor {} Hz, {sensors}; {est})",
         s.scenario, s.sensor_hz
     );
     type Pick = fn(&ErrorStats) -> [f64; 3];

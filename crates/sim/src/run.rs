@@ -98,6 +98,15 @@ pub fn ideal(scn: &Scenario) -> Scenario {
     s
 }
 
+/// The scenario without noise, flown with a noise-free full-state sensor and an exact
+/// model but *its own* controller and disturbance: that controller's own noise-free flight,
+/// against which its noise sensitivity is measured.
+pub fn noise_free(scn: &Scenario) -> Scenario {
+    let mut s = ideal(scn);
+    s.autopilot.controller = scn.autopilot.controller;
+    s
+}
+
 /// The scenario's plant, seeded with `seed`'s plant stream: its vehicle, noise, sensor set
 /// and disturbance.
 pub fn plant_for(scn: &Scenario, seed: u64) -> Result<Plant, FieldError> {

@@ -46,6 +46,8 @@ pub struct Overrides {
     /// Match the observers' noise models to the scenario's sensor noise
     /// ([`Scenario::match_observers_to_noise`]).
     pub matched: bool,
+    /// Sensor set: whether a gyro measures the rates.
+    pub rates: Option<RateSensor>,
 }
 
 /// The initial state.
@@ -201,6 +203,9 @@ impl Scenario {
         }
         if let Some(hz) = overrides.sensor_hz {
             scn.sensor_hz = hz;
+        }
+        if let Some(r) = overrides.rates {
+            scn.sensor.rates = r;
         }
         if let Some(e) = overrides.estimator {
             scn.autopilot.estimator = e;

@@ -32,7 +32,7 @@ fn sweep(
         matched: true,
     };
     let shard = run_shard(&m, &[scn], [0, 1], &|| {}).unwrap();
-    summarize(&m, &shard.units, &shard.bounds)
+    summarize(&m, &shard.units, &shard.bounds, &shard.steps)
 }
 
 fn est(rows: &[CellSummary], e: EstimatorKind) -> f64 {

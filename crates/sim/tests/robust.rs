@@ -28,7 +28,7 @@ fn sweep(scn: Scenario, noise: &[NoiseFamily], seeds: u32) -> Vec<CellSummary> {
         matched: false,
     };
     let shard = run_shard(&m, &[scn], [0, 1], &|| {}).unwrap();
-    summarize(&m, &shard.units, &shard.bounds)
+    summarize(&m, &shard.units, &shard.bounds, &shard.steps)
 }
 
 fn cell(rows: &[CellSummary], noise: NoiseFamily, e: EstimatorKind) -> &CellSummary {

@@ -4,6 +4,7 @@ use clap::ValueEnum;
 use std::path::PathBuf;
 use tern_autopilot::EstimatorKind;
 use tern_control::ControllerKind;
+use tern_model::RateSensor;
 use tern_sim::{Overrides, Scenario, ScenarioError};
 
 /// Time mode on the command line.
@@ -49,6 +50,27 @@ pub struct ScenarioArgs {
     /// scenario's sensor noise.
     #[arg(long)]
     pub matched: bool,
+    /// Sensor set: gyro (angles and body rates) or none (the chapter's three angles);
+    /// overrides the scenario's `[sensor] rates`.
+    #[arg(long, value_parser = rate_sensor)]
+    pub rates: Option<RateSensor>,
+}
+
+/// Parses a sensor set for clap (`gyro` or `none`).
+pub fn rate_sensor(s: &str) -> Result<RateSensor, String> {
+    match s {
+        "gyro" => Ok(RateSensor::Gyro),
+        "none" => Ok(RateSensor::None),
+        _ => Err(format!("unknown sensor set {s:?} (gyro, none)")),
+    }
+}
+
+/// The name of a sensor set as the command line and scenario files spell it.
+pub fn rate_sensor_name(r: RateSensor) -> &'static str {
+    match r {
+        RateSensor::Gyro => "gyro",
+        RateSensor::None => "none",
+    }
 }
 
 impl ScenarioArgs {
@@ -62,6 +84,7 @@ impl ScenarioArgs {
                 controller: self.controller,
                 particles: self.particles,
                 matched: self.matched,
+                rates: self.rates,
             },
         )
     }

@@ -60,6 +60,7 @@ pub async fn lockstep(
         controller: None,
         particles: Some(particles),
         matched: false,
+        rates: None,
     };
     let scn = a.load().map_err(|e| e.to_string())?;
     let mut best = f64::INFINITY;

@@ -24,6 +24,7 @@ fn args(name: &str, particles: usize, sensor_hz: u32) -> ScenarioArgs {
         controller: None,
         particles: Some(particles),
         matched: false,
+        rates: None,
     }
 }
 

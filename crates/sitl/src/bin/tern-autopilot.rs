@@ -109,6 +109,7 @@ async fn main() -> ExitCode {
                 controller: a.controller,
                 particles: a.particles,
                 matched: a.matched,
+                rates: None,
             };
             match sa.load() {
                 Ok(s) => (s.autopilot_config(), s.control_hz, sa.seed_or(&s)),
