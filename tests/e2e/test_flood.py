@@ -15,7 +15,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from conftest import BIN, SCENARIO, Daemon  # noqa: E402
-from mavhelpers import COMP, SYS, quat, recv, read_param  # noqa: E402
+from mavhelpers import COMP, SYS, arm, quat, recv, read_param  # noqa: E402
 from test_signing import KEY, PASSPHRASE, settle  # noqa: E402
 
 FLOOD_S = 30.0
@@ -95,11 +95,8 @@ def test_a_flood_changes_nothing(tmp_path):
     t = None
     try:
         assert recv(gcs, "HEARTBEAT", 5) is not None
-        for _ in range(20):
-            gcs.mav.command_long_send(SYS, COMP, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-            ack = recv(gcs, "COMMAND_ACK", 1)
-            if ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED:
-                break
+        # The vehicle refuses until its observer has started (two samples that agree).
+        assert arm(gcs)
         assert recv(gcs, "HEARTBEAT", 3, lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         misses0 = recv(gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "DL_MISS")
         assert misses0 is not None

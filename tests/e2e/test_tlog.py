@@ -50,7 +50,9 @@ def test_a_sitl_log_has_every_sample_and_reports_the_same_tables(tmp_path):
     c = counts(tlog)
     assert c[("ATTITUDE", PLANT_SYS)] == samples  # measurements
     assert c[("SIM_STATE", PLANT_SYS)] == samples  # ground truth
-    assert c[("ATTITUDE", SYS)] == samples  # estimates
+    # Estimates: from the observer's start on, which waits for two samples that agree (at
+    # most eight).
+    assert samples - 8 <= c[("ATTITUDE", SYS)] <= samples - 1
     assert c[("ATTITUDE_TARGET", SYS)] == samples
     assert c[("HEARTBEAT", SYS)] == seconds
     # mavlogdump.py, the tool people reach for, reads it too.

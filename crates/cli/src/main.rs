@@ -204,7 +204,7 @@ fn sim(args: SimArgs) -> ExitCode {
         b.finish_and_clear();
     }
     if args.csv.is_some() || args.plot.is_some() || args.tlog.is_some() {
-        let written = run(&scn, seed, args.csv.is_some())
+        let written = run(&scn, seed, args.csv.is_some() || args.tlog.is_some())
             .map_err(|e| e.to_string())
             .and_then(|rec| {
                 if let Some(path) = &args.csv {

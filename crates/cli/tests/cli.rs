@@ -206,15 +206,18 @@ fn compare_shards_merge_into_the_full_sweep_and_refuse_an_incomplete_one() {
         "{}",
         String::from_utf8_lossy(&full.stderr)
     );
-    let table = String::from_utf8(full.stdout).unwrap();
-    // 3 estimators × 2 controllers × 2 noise families, one row each.
-    assert_eq!(
-        table
-            .lines()
-            .filter(|l| l.starts_with("| paper-1 |"))
-            .count(),
-        12
-    );
+    let text = String::from_utf8(full.stdout).unwrap();
+    // 3 estimators × 2 controllers × 2 noise families, one row each; then, with more than
+    // one controller, the same cells against each controller's own noise-free flight.
+    let (table, own) = text
+        .split_once("Each controller against its own noise-free flight")
+        .expect("the controllers' table");
+    for t in [table, own] {
+        assert_eq!(
+            t.lines().filter(|l| l.starts_with("| paper-1 |")).count(),
+            12
+        );
+    }
     let mut shards = Vec::new();
     for k in 0..3 {
         let out = dir.join(format!("shard{k}.json"));
@@ -239,7 +242,7 @@ fn compare_shards_merge_into_the_full_sweep_and_refuse_an_incomplete_one() {
         String::from_utf8_lossy(&merged.stderr)
     );
     // The same numbers as the unsharded run: every flight is seeded by its cell and seed.
-    assert_eq!(String::from_utf8(merged.stdout).unwrap(), table);
+    assert_eq!(String::from_utf8(merged.stdout).unwrap(), text);
     assert_eq!(
         std::fs::read_to_string(&merged_json).unwrap(),
         std::fs::read_to_string(dir.join("full.json")).unwrap()

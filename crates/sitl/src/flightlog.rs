@@ -43,8 +43,30 @@ pub fn write_tlog(
     let mut seq = [0u8; 2];
     let mut next_heartbeat_s = 0.0;
     let io = |e: std::io::Error| format!("cannot write {}: {e}", path.display());
-    for s in &rec.samples {
-        let t_us = (s.t_s * 1e6).round() as u64;
+    // Every sample the plant took: from the rows where the flight kept them (the observer's
+    // first samples have no estimate yet), else from the scored samples.
+    let taken: Vec<(
+        f64,
+        &tern_model::Measurement,
+        &tern_model::State,
+        Option<&tern_model::State>,
+    )> = if rec.rows.is_empty() {
+        rec.samples
+            .iter()
+            .map(|s| (s.t_s, &s.measurement, &s.truth, Some(&s.estimate)))
+            .collect()
+    } else {
+        rec.rows
+            .iter()
+            .filter_map(|r| {
+                r.measurement
+                    .as_ref()
+                    .map(|m| (r.t_s, m, &r.truth, r.estimate.as_ref()))
+            })
+            .collect()
+    };
+    for (t_s, measurement, truth, estimate) in taken {
+        let t_us = (t_s * 1e6).round() as u64;
         let t_ms = (t_us / 1000) as u32;
         let stamp = start_unix_us + t_us;
         let mut put = |w: &mut TlogWriter<_>, sys: u8, msg: &MavMessage| {
@@ -53,27 +75,29 @@ pub fn write_tlog(
             seq[k] = seq[k].wrapping_add(1);
             w.frame(stamp, &frame)
         };
-        if s.t_s >= next_heartbeat_s {
+        if t_s >= next_heartbeat_s {
             put(&mut w, VEHICLE_SYSID, &vehicle_heartbeat()).map_err(io)?;
             next_heartbeat_s += 1.0;
         }
         put(
             &mut w,
             PLANT_SYSID,
-            &convert::attitude_from_measurement(&s.measurement),
+            &convert::attitude_from_measurement(measurement),
         )
         .map_err(io)?;
-        put(&mut w, PLANT_SYSID, &convert::sim_state(&s.truth)).map_err(io)?;
+        put(&mut w, PLANT_SYSID, &convert::sim_state(truth)).map_err(io)?;
+        if let Some(e) = estimate {
+            put(
+                &mut w,
+                VEHICLE_SYSID,
+                &convert::attitude(t_ms, e.euler_rad, e.rates_rad_s),
+            )
+            .map_err(io)?;
+        }
         put(
             &mut w,
             VEHICLE_SYSID,
-            &convert::attitude(t_ms, s.estimate.euler_rad, s.estimate.rates_rad_s),
-        )
-        .map_err(io)?;
-        put(
-            &mut w,
-            VEHICLE_SYSID,
-            &convert::attitude_target(t_ms, scn.reference_at(s.t_s)),
+            &convert::attitude_target(t_ms, scn.reference_at(t_s)),
         )
         .map_err(io)?;
     }
@@ -127,8 +151,17 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
     }
     let mut has_truth = !meas.is_empty();
     let mut samples = Vec::with_capacity(meas.len());
+    // A log written with the flight (`tern sitl`, `tern sim`) stamps each estimate with its
+    // sample's time: there a sample without one is a sample the observer had not started
+    // on, not one to pair with a later estimate.
+    let stamped = meas
+        .iter()
+        .any(|(_, m)| est.contains_key(&((m.time_us / 1000) as u32)));
     for (stamp, m) in meas {
         let exact = est.get(&((m.time_us / 1000) as u32)).copied();
+        if stamped && exact.is_none() {
+            continue;
+        }
         let after = || {
             let i = est_by_stamp.partition_point(|(t, _)| *t < stamp);
             est_by_stamp
