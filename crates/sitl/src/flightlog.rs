@@ -118,11 +118,13 @@ pub struct LogSamples {
 
 /// Rebuilds the samples of a log: each plant ATTITUDE is a measurement; the plant's
 /// SIM_STATE stamped at the same instant is its truth; the vehicle's ATTITUDE with the
-/// same `time_boot_ms` is the estimate after it (a `tern sitl` log), or else the first
-/// vehicle ATTITUDE logged within 100 ms after the sample (a daemon's log, where the
-/// vehicle streams on its own clock). Samples without an estimate are left out. A ground-station recording without SIM_STATE gives samples without truth
-/// (`has_truth` false; their truth is the estimate, so only measurement-vs-estimate
-/// figures mean anything).
+/// same `time_boot_ms` is the estimate after it (a `tern sitl` or `tern sim` log, which has
+/// the truth: a sample without such an estimate is one the observer had not started on),
+/// or else, in a log without truth, the first vehicle ATTITUDE logged within 100 ms after
+/// the sample (a daemon's log, where the vehicle streams on its own clock). Samples without
+/// an estimate are left out. A ground-station recording without SIM_STATE gives samples
+/// without truth (`has_truth` false; their truth is the estimate, so only
+/// measurement-vs-estimate figures mean anything).
 pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     let mut meas: Vec<(u64, Measurement)> = Vec::new();
@@ -151,12 +153,11 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
     }
     let mut has_truth = !meas.is_empty();
     let mut samples = Vec::with_capacity(meas.len());
-    // A log written with the flight (`tern sitl`, `tern sim`) stamps each estimate with its
-    // sample's time: there a sample without one is a sample the observer had not started
-    // on, not one to pair with a later estimate.
-    let stamped = meas
-        .iter()
-        .any(|(_, m)| est.contains_key(&((m.time_us / 1000) as u32)));
+    // A log written with the flight (`tern sitl`, `tern sim`: the ones with the plant's
+    // SIM_STATE) stamps each estimate with its sample's time: there a sample without one is
+    // a sample the observer had not started on, not one to pair with a later estimate. A
+    // daemon's log (no truth; the vehicle streams on its own clock) pairs within 100 ms.
+    let stamped = !truth.is_empty();
     for (stamp, m) in meas {
         let exact = est.get(&((m.time_us / 1000) as u32)).copied();
         if stamped && exact.is_none() {
