@@ -111,5 +111,11 @@ def test_setpoint_timeout_levels_the_vehicle_and_the_next_setpoint_recovers(vehi
     assert level is not None, "did not level after the setpoint stream stopped"
     # Recovery: the next setpoints fly it again, and it is no longer critical.
     assert fly_to(gcs, 20.0, 2.0, 6.0) is not None, "did not recover on new setpoints"
-    hb = recv(gcs, "HEARTBEAT", 2)
+    # Still streaming while waiting for the next heartbeat (1 Hz): a pause as long as
+    # SP_TIMEOUT_S would time the setpoint out again.
+    hb = None
+    deadline = time.monotonic() + 2.0
+    while hb is None and time.monotonic() < deadline:
+        send_setpoint(gcs, quat(math.radians(20.0), 0, 0))
+        hb = recv(gcs, "HEARTBEAT", 0.05)
     assert hb is not None and hb.system_status == mav.MAV_STATE_ACTIVE
