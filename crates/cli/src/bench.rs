@@ -80,11 +80,15 @@ impl PfTimer {
             ..Default::default()
         };
         let mut pf = ParticleFilter::new(VehicleParams::default(), cfg, 1).ok()?;
-        pf.update(&Measurement {
+        let m = Measurement {
             time_us: 0,
             euler_rad: [0.1, -0.2, 0.3],
             rates_rad_s: Some([0.0; 3]),
-        });
+        };
+        // Two samples that agree start it (a filter not started propagates nothing).
+        pf.update(&m);
+        pf.update(&m);
+        pf.estimate()?;
         pf.predict(PF_FORCES_N, 0.004); // warm-up (and the thread pool's start)
         Some(Self { pf, n })
     }

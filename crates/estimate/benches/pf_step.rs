@@ -23,7 +23,10 @@ fn pf_step(c: &mut Criterion) {
                 euler_rad: [0.1, -0.2, 0.3],
                 rates_rad_s: Some([0.0; 3]),
             };
+            // Two samples that agree start it (a filter not started propagates nothing).
             pf.update(&m);
+            pf.update(&m);
+            assert!(pf.estimate().is_some());
             g.throughput(Throughput::Elements(n as u64));
             g.bench_with_input(
                 BenchmarkId::new(format!("predict, {label}"), n),

@@ -559,30 +559,32 @@ impl tern_model::simd::Kernel for CloudCov<'_> {
     }
 }
 
-/// Adds the Gaussian log-likelihood of a measurement `m` (`[φ, θ, ψ, P, Q, R]`) to every
-/// particle's log weight, `inv_2v` being `1/(2σ²)` of the angles and of the rates; returns
-/// the largest log weight (NaN ones ignored). Four particles at a time.
-struct GaussianWeights<'a> {
-    x: [&'a [f64]; 6],
-    log_w: &'a mut [f64],
-    m: [f64; 6],
-    inv_2v: [f64; 2],
+/// New log weights of particles `i..i + L`, given their current ones: what one likelihood
+/// adds to a measurement update.
+trait Weigh {
+    /// Particles it can weigh (the shortest of its component slices).
+    fn len(&self) -> usize;
+    /// The new log weights of particles `i..i + L`, from `log_w`'s current ones.
+    fn lanes<const L: usize>(&self, log_w: &[f64], i: usize) -> Lanes<L>;
 }
 
-impl tern_model::simd::Kernel for GaussianWeights<'_> {
+/// Runs a [`Weigh`] over every particle, four at a time, writing the new log weights into
+/// `log_w`; returns the largest (NaN ones ignored). Compiled for AVX2 where the CPU has it.
+struct Weights<'a, W> {
+    weigh: W,
+    log_w: &'a mut [f64],
+}
+
+impl<W: Weigh> tern_model::simd::Kernel for Weights<'_, W> {
     type Output = f64;
     #[inline(always)]
     fn run(self) -> f64 {
-        let n = self
-            .x
-            .iter()
-            .map(|s| s.len())
-            .fold(self.log_w.len(), usize::min);
+        let n = self.weigh.len().min(self.log_w.len());
         let vectors = n - n % 4;
         let mut best = Lanes::<4>::splat(f64::NEG_INFINITY);
         for i in (0..vectors).step_by(4) {
             // `black_box`: one vector per component already; no vectorizing across.
-            let l = add_gaussian::<4>(&self, std::hint::black_box(i));
+            let l = self.weigh.lanes::<4>(self.log_w, std::hint::black_box(i));
             l.store(self.log_w, i);
             best = l.max(best);
         }
@@ -591,13 +593,43 @@ impl tern_model::simd::Kernel for GaussianWeights<'_> {
             .into_iter()
             .fold(f64::NEG_INFINITY, |a, b| if b > a { b } else { a });
         for i in vectors..n {
-            let l = add_gaussian::<1>(&self, i);
+            let l = self.weigh.lanes::<1>(self.log_w, i);
             l.store(self.log_w, i);
             if l.0[0] > max {
                 max = l.0[0];
             }
         }
         max
+    }
+}
+
+/// The Gaussian log-likelihood of a measurement `m` (`[φ, θ, ψ, P, Q, R]`), `inv_2v` being
+/// `1/(2σ²)` of the angles and of the rates.
+struct GaussianWeights<'a> {
+    x: [&'a [f64]; 6],
+    m: [f64; 6],
+    inv_2v: [f64; 2],
+}
+
+impl Weigh for GaussianWeights<'_> {
+    #[inline(always)]
+    fn len(&self) -> usize {
+        self.x.iter().map(|s| s.len()).fold(usize::MAX, usize::min)
+    }
+
+    #[inline(always)]
+    fn lanes<const L: usize>(&self, log_w: &[f64], i: usize) -> Lanes<L> {
+        let mut l = Lanes::<L>::load(log_w, i);
+        for k in 0..6 {
+            let d = Lanes::splat(self.m[k]) - Lanes::load(self.x[k], i);
+            let (e, s) = if k < 3 {
+                (wrap_lanes(d), self.inv_2v[0])
+            } else {
+                (d, self.inv_2v[1])
+            };
+            l = (e * Lanes::splat(-s)).mul_add(e, l);
+        }
+        l
     }
 }
 
@@ -631,87 +663,44 @@ impl Mixture {
     }
 }
 
-/// Adds the outlier mixture's log-likelihood of the measured angles (and the Gaussian one of
-/// the rates, `inv_2vr` being `1/(2σ²)`, 0 without rates) to every particle's log weight;
-/// returns the largest (NaN ones ignored). Four particles at a time: the three angles'
-/// densities are multiplied (each at least the floor, so the product stays normal) and one
-/// logarithm taken.
+/// The outlier mixture's log-likelihood of the measured angles (and the Gaussian one of the
+/// rates, `inv_2vr` being `1/(2σ²)`, 0 without rates): the three angles' densities are
+/// multiplied (each at least the floor, so the product stays normal) and one logarithm
+/// taken.
 struct MixtureWeights<'a> {
     x: [&'a [f64]; 6],
-    log_w: &'a mut [f64],
     m: [f64; 6],
     mix: Mixture,
     inv_2vr: f64,
 }
 
-impl tern_model::simd::Kernel for MixtureWeights<'_> {
-    type Output = f64;
+impl Weigh for MixtureWeights<'_> {
     #[inline(always)]
-    fn run(self) -> f64 {
-        let n = self
-            .x
-            .iter()
-            .map(|s| s.len())
-            .fold(self.log_w.len(), usize::min);
-        let vectors = n - n % 4;
-        let mut best = Lanes::<4>::splat(f64::NEG_INFINITY);
-        for i in (0..vectors).step_by(4) {
-            let l = add_mixture::<4>(&self, std::hint::black_box(i));
-            l.store(self.log_w, i);
-            best = l.max(best);
-        }
-        let mut max = best
-            .0
-            .into_iter()
-            .fold(f64::NEG_INFINITY, |a, b| if b > a { b } else { a });
-        for i in vectors..n {
-            let l = add_mixture::<1>(&self, i);
-            l.store(self.log_w, i);
-            if l.0[0] > max {
-                max = l.0[0];
-            }
-        }
-        max
+    fn len(&self) -> usize {
+        self.x.iter().map(|s| s.len()).fold(usize::MAX, usize::min)
     }
-}
 
-/// The new log weights of particles `i..i + L` under the mixture.
-#[inline(always)]
-fn add_mixture<const L: usize>(g: &MixtureWeights<'_>, i: usize) -> Lanes<L> {
-    let mix = g.mix;
-    let mut l = Lanes::<L>::load(g.log_w, i);
-    let mut product = Lanes::<L>::splat(1.0);
-    for k in 0..3 {
-        let d = Lanes::splat(g.m[k]) - Lanes::load(g.x[k], i);
-        let e = if k == 1 { d } else { wrap_lanes(d) };
-        let q = e * e * Lanes::splat(mix.inv_2v);
-        let inside = e.abs().le(Lanes::splat(mix.half_width));
-        let dens = Lanes::splat(mix.core).mul_add((-q).exp(), Lanes::splat(mix.floor));
-        product = product * Lanes::select(inside, dens, Lanes::splat(1.0));
-        // Beyond the floor's reach, the core alone (in logs, so it cannot underflow).
-        l = l + Lanes::select(inside, Lanes::splat(0.0), Lanes::splat(mix.ln_core) - q);
+    #[inline(always)]
+    fn lanes<const L: usize>(&self, log_w: &[f64], i: usize) -> Lanes<L> {
+        let mix = self.mix;
+        let mut l = Lanes::<L>::load(log_w, i);
+        let mut product = Lanes::<L>::splat(1.0);
+        for k in 0..3 {
+            let d = Lanes::splat(self.m[k]) - Lanes::load(self.x[k], i);
+            let e = if k == 1 { d } else { wrap_lanes(d) };
+            let q = e * e * Lanes::splat(mix.inv_2v);
+            let inside = e.abs().le(Lanes::splat(mix.half_width));
+            let dens = Lanes::splat(mix.core).mul_add((-q).exp(), Lanes::splat(mix.floor));
+            product = product * Lanes::select(inside, dens, Lanes::splat(1.0));
+            // Beyond the floor's reach, the core alone (in logs, so it cannot underflow).
+            l = l + Lanes::select(inside, Lanes::splat(0.0), Lanes::splat(mix.ln_core) - q);
+        }
+        for k in 3..6 {
+            let d = Lanes::splat(self.m[k]) - Lanes::load(self.x[k], i);
+            l = (d * Lanes::splat(-self.inv_2vr)).mul_add(d, l);
+        }
+        l + product.ln()
     }
-    for k in 3..6 {
-        let d = Lanes::splat(g.m[k]) - Lanes::load(g.x[k], i);
-        l = (d * Lanes::splat(-g.inv_2vr)).mul_add(d, l);
-    }
-    l + product.ln()
-}
-
-/// The new log weights of particles `i..i + L`.
-#[inline(always)]
-fn add_gaussian<const L: usize>(g: &GaussianWeights<'_>, i: usize) -> Lanes<L> {
-    let mut l = Lanes::<L>::load(g.log_w, i);
-    for k in 0..6 {
-        let d = Lanes::splat(g.m[k]) - Lanes::load(g.x[k], i);
-        let (e, s) = if k < 3 {
-            (wrap_lanes(d), g.inv_2v[0])
-        } else {
-            (d, g.inv_2v[1])
-        };
-        l = (e * Lanes::splat(-s)).mul_add(e, l);
-    }
-    l
 }
 
 /// Angles wrapped to ±π without branches.
@@ -910,23 +899,27 @@ impl Observer for ParticleFilter {
             let [x0, x1, x2, x3, x4, x5] = &self.x;
             let [a, b, c] = m.euler_rad;
             let [p, q, r] = rates;
-            tern_model::simd::dispatch(MixtureWeights {
-                x: [x0, x1, x2, x3, x4, x5],
+            tern_model::simd::dispatch(Weights {
+                weigh: MixtureWeights {
+                    x: [x0, x1, x2, x3, x4, x5],
+                    m: [a, b, c, p, q, r],
+                    mix: Mixture::new(variance, probability, half_width),
+                    inv_2vr,
+                },
                 log_w: &mut self.log_w,
-                m: [a, b, c, p, q, r],
-                mix: Mixture::new(variance, probability, half_width),
-                inv_2vr,
             })
         } else if let NoiseSpec::Gaussian { variance } = lik {
             // The usual case, vectorized: every term a square.
             let [x0, x1, x2, x3, x4, x5] = &self.x;
             let [a, b, c] = m.euler_rad;
             let [p, q, r] = rates;
-            tern_model::simd::dispatch(GaussianWeights {
-                x: [x0, x1, x2, x3, x4, x5],
+            tern_model::simd::dispatch(Weights {
+                weigh: GaussianWeights {
+                    x: [x0, x1, x2, x3, x4, x5],
+                    m: [a, b, c, p, q, r],
+                    inv_2v: [0.5 / variance, inv_2vr],
+                },
                 log_w: &mut self.log_w,
-                m: [a, b, c, p, q, r],
-                inv_2v: [0.5 / variance, inv_2vr],
             })
         } else {
             let mut max_lw = f64::NEG_INFINITY;
@@ -1127,11 +1120,13 @@ mod tests {
         let m = [-3.1, 0.05, 0.1, 0.02, -0.01, 0.0];
         let (va, vr) = (0.03, 1e-4);
         let [a, b, c, d, e, f] = &x;
-        let max = tern_model::simd::dispatch(GaussianWeights {
-            x: [a, b, c, d, e, f],
+        let max = tern_model::simd::dispatch(Weights {
+            weigh: GaussianWeights {
+                x: [a, b, c, d, e, f],
+                m,
+                inv_2v: [0.5 / va, 0.5 / vr],
+            },
             log_w: &mut log_w,
-            m,
-            inv_2v: [0.5 / va, 0.5 / vr],
         });
         let lik = NoiseSpec::gaussian(va);
         let mut want_max = f64::NEG_INFINITY;
@@ -1184,12 +1179,14 @@ mod tests {
             let mut log_w = start.clone();
             let m = [-3.1, 0.05, 0.1, 0.02, -0.01, 0.0];
             let [a, b, c, d, e, f] = &x;
-            let max = tern_model::simd::dispatch(MixtureWeights {
-                x: [a, b, c, d, e, f],
+            let max = tern_model::simd::dispatch(Weights {
+                weigh: MixtureWeights {
+                    x: [a, b, c, d, e, f],
+                    m,
+                    mix: Mixture::new(0.03, 0.05, std::f64::consts::PI),
+                    inv_2vr,
+                },
                 log_w: &mut log_w,
-                m,
-                mix: Mixture::new(0.03, 0.05, std::f64::consts::PI),
-                inv_2vr,
             });
             let mut want_max = f64::NEG_INFINITY;
             for i in 0..n {

@@ -34,9 +34,8 @@ use serde::{Deserialize, Serialize};
 use tern_autopilot::EstimatorKind;
 use tern_estimate::FIRST_ESTIMATE_SAMPLES;
 use tern_model::{
-    location_fisher_information, Dynamics, FieldError, NoiseFamily, NoiseSpec, RateSensor, State,
+    location_fisher_information, Dynamics, FieldError, NoiseFamily, RateSensor, State,
 };
-use tern_plant::SensorNoise;
 
 /// The bound for one scenario (at its sensor rate and noise).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -179,7 +178,7 @@ pub fn crlb(scn: &Scenario) -> Result<Bound, FieldError> {
     // The trajectory: no noise, the state known to the controller exactly (a noise-free
     // full-state sensor), everything else as the scenario flies.
     let mut path = scn.clone();
-    path.noise = silent(scn.noise);
+    path.noise = crate::run::silent(scn.noise);
     path.sensor.rates = RateSensor::Gyro;
     path.autopilot.estimator = EstimatorKind::Raw;
     path.autopilot.torque_bias.enabled = false;
@@ -223,23 +222,6 @@ pub fn first_scored_sample(scn: &Scenario) -> usize {
         FIRST_ESTIMATE_SAMPLES
     } else {
         1
-    }
-}
-
-/// The noise with every variance and outlier probability zero.
-fn silent(n: SensorNoise) -> SensorNoise {
-    let quiet = |s: NoiseSpec| match s {
-        NoiseSpec::Outliers { half_width, .. } => NoiseSpec::Outliers {
-            variance: 0.0,
-            probability: 0.0,
-            half_width,
-        },
-        other => other.with_variance(0.0),
-    };
-    SensorNoise {
-        internal: quiet(n.internal),
-        external: quiet(n.external),
-        gyro: quiet(n.gyro),
     }
 }
 

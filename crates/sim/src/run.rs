@@ -76,19 +76,7 @@ pub const AUTOPILOT_STREAM: u64 = 2;
 /// approximates).
 pub fn ideal(scn: &Scenario) -> Scenario {
     let mut s = scn.clone();
-    let silence = |n: NoiseSpec| match n {
-        NoiseSpec::Outliers { half_width, .. } => NoiseSpec::Outliers {
-            variance: 0.0,
-            probability: 0.0,
-            half_width,
-        },
-        other => other.with_variance(0.0),
-    };
-    s.noise = SensorNoise {
-        internal: silence(s.noise.internal),
-        external: silence(s.noise.external),
-        gyro: silence(s.noise.gyro),
-    };
+    s.noise = silent(s.noise);
     s.sensor.rates = RateSensor::Gyro;
     s.disturbance = Disturbance::default();
     s.autopilot.model = None;
@@ -96,6 +84,23 @@ pub fn ideal(scn: &Scenario) -> Scenario {
     s.autopilot.estimator = EstimatorKind::Raw;
     s.autopilot.controller = tern_control::ControllerKind::FlLqr;
     s
+}
+
+/// The noise with every variance and outlier probability zero (the families kept).
+pub(crate) fn silent(n: SensorNoise) -> SensorNoise {
+    let quiet = |s: NoiseSpec| match s {
+        NoiseSpec::Outliers { half_width, .. } => NoiseSpec::Outliers {
+            variance: 0.0,
+            probability: 0.0,
+            half_width,
+        },
+        other => other.with_variance(0.0),
+    };
+    SensorNoise {
+        internal: quiet(n.internal),
+        external: quiet(n.external),
+        gyro: quiet(n.gyro),
+    }
 }
 
 /// The scenario without noise, flown with a noise-free full-state sensor and an exact

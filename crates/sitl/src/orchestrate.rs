@@ -393,9 +393,14 @@ pub async fn fly(
             _ = tokio::time::sleep(stall) => return Err("SITL stalled: no truth for 30 s".into()),
         }
     }
-    // Estimates may trail the last row by a datagram: take the ones still on the way.
-    let samples = steps.div_ceil(scn.steps_per_sample()) as usize;
-    while estimates.len() < samples {
+    // Estimates may trail the last row by a datagram: take the ones still on the way, up to
+    // the last sample's (the first samples may have none: the observer starts on them).
+    let last_sample = rows
+        .iter()
+        .filter(|r| r.meas.is_some())
+        .map(|r| r.t_us)
+        .max();
+    while last_sample.is_some_and(|t| !estimates.contains_key(&t)) {
         let Ok(Ok((n, _))) =
             tokio::time::timeout(Duration::from_millis(500), record_sock.recv_from(&mut rbuf))
                 .await
