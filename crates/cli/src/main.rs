@@ -303,7 +303,7 @@ fn bound(args: BoundArgs) -> ExitCode {
         }
     };
     let first = tern_sim::bound::first_scored_sample(&scn);
-    let rates = tern_sitl::args::rate_sensor_name(scn.sensor.rates);
+    let rates = scn.sensor.rates.as_str();
     let text = if args.json {
         serde_json::json!({
             "scenario": scn.name,

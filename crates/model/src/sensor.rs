@@ -14,6 +14,16 @@ pub enum RateSensor {
     None,
 }
 
+impl RateSensor {
+    /// Its name, as scenario files and the command line spell it.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            RateSensor::Gyro => "gyro",
+            RateSensor::None => "none",
+        }
+    }
+}
+
 /// One attitude measurement as the autopilot receives it: noisy Euler angles and, where the
 /// vehicle has a gyro, noisy body rates, stamped with the (simulation) time the sample was
 /// taken.

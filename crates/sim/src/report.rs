@@ -18,10 +18,7 @@ pub fn summary_json(s: &Summary) -> Value {
         "seed": s.seed,
         "seeds": s.seeds,
         "sensor_hz": s.sensor_hz,
-        "rates": match s.rates {
-            tern_model::RateSensor::Gyro => "gyro",
-            tern_model::RateSensor::None => "none",
-        },
+        "rates": s.rates.as_str(),
         "estimator": s.estimator.as_str(),
         "controller": s.controller.as_str(),
         "particles": s.particles,

@@ -65,14 +65,6 @@ pub fn rate_sensor(s: &str) -> Result<RateSensor, String> {
     }
 }
 
-/// The name of a sensor set as the command line and scenario files spell it.
-pub fn rate_sensor_name(r: RateSensor) -> &'static str {
-    match r {
-        RateSensor::Gyro => "gyro",
-        RateSensor::None => "none",
-    }
-}
-
 impl ScenarioArgs {
     /// Loads the scenario with the overrides applied and validated.
     pub fn load(&self) -> Result<Scenario, ScenarioError> {

@@ -236,10 +236,7 @@ fn override_flags(args: &ScenarioArgs, with_sensor: bool) -> Vec<String> {
     }
     // The sensor set is the plant's; the autopilot reads it off each sample.
     if let (true, Some(r)) = (with_sensor, args.rates) {
-        v.extend([
-            "--rates".into(),
-            crate::args::rate_sensor_name(r).to_string(),
-        ]);
+        v.extend(["--rates".into(), r.as_str().to_string()]);
     }
     if let Some(n) = args.particles {
         v.extend(["--particles".into(), n.to_string()]);
