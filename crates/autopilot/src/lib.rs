@@ -216,7 +216,8 @@ impl AutopilotConfig {
 /// Counts of input the autopilot refused, per reason.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Rejections {
-    /// Measurements with NaN or infinite values.
+    /// Malformed measurements: a non-finite angle, or rates neither all finite nor all NaN
+    /// (NaN rates are a sensor without a gyro; see [`Measurement`]).
     pub measurement_non_finite: u64,
     /// Measurements older than the last one accepted.
     pub measurement_stale: u64,
