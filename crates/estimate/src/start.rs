@@ -328,8 +328,8 @@ mod tests {
         let far = sample([0.0, 1e300, 0.0]);
         for i in 0..MAX_WAIT {
             let p = s.offer(&far, &robust());
+            assert_eq!(p.is_some(), i + 1 == MAX_WAIT, "sample {i}");
             if let Some(p) = p {
-                assert_eq!(i + 1, MAX_WAIT);
                 assert_eq!(p[1].mean(), 1e300);
             }
         }

@@ -523,6 +523,11 @@ pub fn parse_family(s: &str) -> Result<NoiseFamily, String> {
     }
 }
 
+/// An interval in rad as Markdown shows it: mean ± 95 % half width, mrad.
+fn mrad(i: &Interval) -> String {
+    format!("{:.2} ± {:.2}", i.mean * 1e3, i.half_width * 1e3)
+}
+
 /// The comparison as a Markdown table (mean ± 95 % half width, mrad).
 pub fn markdown(matrix: &Matrix, rows: &[CellSummary]) -> String {
     let mut out = String::new();
@@ -544,7 +549,6 @@ pub fn markdown(matrix: &Matrix, rows: &[CellSummary]) -> String {
     );
     let _ = writeln!(out, "| --- | --- | --- | --- | ---: | ---: | ---: | ---: |");
     for r in rows {
-        let f = |i: &Interval| format!("{:.2} ± {:.2}", i.mean * 1e3, i.half_width * 1e3);
         let _ = writeln!(
             out,
             "| {} | {} | {} | {} | {} | {} | {} | {} |",
@@ -552,11 +556,11 @@ pub fn markdown(matrix: &Matrix, rows: &[CellSummary]) -> String {
             family_name(r.cell.noise),
             r.cell.estimator.as_str(),
             r.cell.controller.as_str(),
-            f(&r.estimate_rms_rad),
+            mrad(&r.estimate_rms_rad),
             r.bound_rms_rad
                 .map_or("-".into(), |b| format!("{:.2}", b * 1e3)),
             r.efficiency.map_or("-".into(), |e| format!("{e:.2}")),
-            f(&r.tracking_rms_rad)
+            mrad(&r.tracking_rms_rad)
         );
     }
     out
@@ -574,7 +578,6 @@ pub fn controller_markdown(rows: &[CellSummary]) -> String {
     let _ = writeln!(out, "| --- | --- | --- | --- | ---: | ---: | ---: | ---: |");
     let settle = |v: Option<f64>| v.map_or("-".to_string(), |t| format!("{t:.2}"));
     for r in rows {
-        let f = |i: &Interval| format!("{:.2} ± {:.2}", i.mean * 1e3, i.half_width * 1e3);
         let (os, st) = match r.step {
             Some(s) => (
                 s.overshoot_pct.map(|v| format!("{v:.1}")).join(" / "),
@@ -589,8 +592,8 @@ pub fn controller_markdown(rows: &[CellSummary]) -> String {
             family_name(r.cell.noise),
             r.cell.estimator.as_str(),
             r.cell.controller.as_str(),
-            f(&r.own_rms_rad),
-            f(&r.reference_rms_rad),
+            mrad(&r.own_rms_rad),
+            mrad(&r.reference_rms_rad),
         );
     }
     out
