@@ -116,16 +116,22 @@ impl HoverLqr {
 #[serde(deny_unknown_fields, default)]
 pub struct PidConfig {
     /// Attitude P gain, 1/s (PX4 `MC_ROLL_P` 6.5, `MC_PITCH_P` 6.5, `MC_YAW_P` 2.8).
+    #[serde(deserialize_with = "tern_model::exact_array")]
     pub angle_p: [f64; 3],
     /// Largest body-rate setpoint, rad/s (PX4 220 °/s roll and pitch, 200 °/s yaw).
+    #[serde(deserialize_with = "tern_model::exact_array")]
     pub rate_max_rad_s: [f64; 3],
     /// Rate P gain, 1/s.
+    #[serde(deserialize_with = "tern_model::exact_array")]
     pub rate_p: [f64; 3],
     /// Rate I gain, 1/s².
+    #[serde(deserialize_with = "tern_model::exact_array")]
     pub rate_i: [f64; 3],
     /// Rate D gain (on the measured rate), dimensionless.
+    #[serde(deserialize_with = "tern_model::exact_array")]
     pub rate_d: [f64; 3],
     /// Integrator limit, rad/s² of angular acceleration.
+    #[serde(deserialize_with = "tern_model::exact_array")]
     pub integrator_limit_rad_s2: [f64; 3],
 }
 

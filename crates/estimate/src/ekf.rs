@@ -104,7 +104,7 @@ impl EkfConfig {
         }
         require_non_negative("initial_bias_std_nm", self.initial_bias_std_nm)?;
         require_non_negative("bias_process_nm2_s", self.bias_process_nm2_s)?;
-        require_positive("max_step_s", self.max_step_s)
+        tern_model::require_step("max_step_s", self.max_step_s)
     }
 }
 

@@ -122,7 +122,7 @@ impl PfConfig {
                 format!("must be in (0, 1] (got {})", self.shrinkage),
             ));
         }
-        require_positive("max_step_s", self.max_step_s)?;
+        tern_model::require_step("max_step_s", self.max_step_s)?;
         require_non_negative("gate_sigma", self.gate_sigma)?;
         if self.gate_count == 0 {
             return Err(FieldError::new("gate_count", "must be >= 1"));

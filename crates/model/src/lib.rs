@@ -50,6 +50,12 @@ pub use dynamics::{
     Dynamics, State,
 };
 pub use motor::Motors;
-pub use noise::{location_fisher_information, NoiseFamily, NoiseSpec};
-pub use params::{require_non_negative, require_positive, FieldError, MotorParams, VehicleParams};
+pub use noise::{
+    location_fisher_information, NoiseFamily, NoiseSpec, MAX_DOF, MAX_HALF_WIDTH,
+    MAX_NOISE_VARIANCE,
+};
+pub use params::{
+    exact_array, require_in, require_non_negative, require_positive, require_step, FieldError,
+    MotorParams, VehicleParams, MAX_STEP_S, MIN_STEP_S,
+};
 pub use sensor::{Measurement, RateSensor};

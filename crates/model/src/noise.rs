@@ -1,6 +1,6 @@
 //! Zero-mean noise families, each parameterised by a variance.
 
-use crate::params::{require_non_negative, require_positive, FieldError};
+use crate::params::{require_in, FieldError};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal, StudentT};
 use serde::{Deserialize, Serialize};
@@ -18,6 +18,15 @@ pub enum NoiseFamily {
     /// Gaussian core with a fraction of uniform outliers.
     Outliers,
 }
+
+/// The largest variance a noise source may have (in its signal's squared unit).
+pub const MAX_NOISE_VARIANCE: f64 = 1e4;
+
+/// The largest half width of the outliers' uniform distribution.
+pub const MAX_HALF_WIDTH: f64 = 1e4;
+
+/// The largest Student-t degrees of freedom (beyond it, a Gaussian).
+pub const MAX_DOF: f64 = 1e6;
 
 /// A zero-mean noise source.
 ///
@@ -116,14 +125,19 @@ impl NoiseSpec {
         self
     }
 
-    /// Validates every field; the error names the field.
+    /// Validates every field; the error names the field. Variances and widths are bounded
+    /// by [`MAX_NOISE_VARIANCE`] and [`MAX_HALF_WIDTH`], degrees of freedom by
+    /// [`MAX_DOF`]: anything larger is not a sensor, and its square roots and products
+    /// would overflow.
     pub fn validate(&self) -> Result<(), FieldError> {
-        require_non_negative("variance", self.variance())?;
+        require_in("variance", self.variance(), 0.0, MAX_NOISE_VARIANCE)?;
         match *self {
             NoiseSpec::StudentT { dof, .. } => {
-                require_positive("dof", dof)?;
-                if dof <= 2.0 {
-                    return Err(FieldError::new("dof", format!("must be > 2 (got {dof})")));
+                if !(dof > 2.0 && dof <= MAX_DOF) {
+                    return Err(FieldError::new(
+                        "dof",
+                        format!("must be in (2, {MAX_DOF:e}] (got {dof})"),
+                    ));
                 }
             }
             NoiseSpec::Outliers {
@@ -131,13 +145,13 @@ impl NoiseSpec {
                 half_width,
                 ..
             } => {
-                if !(0.0..=1.0).contains(&probability) {
+                require_in("probability", probability, 0.0, 1.0)?;
+                if !(half_width > 0.0 && half_width <= MAX_HALF_WIDTH) {
                     return Err(FieldError::new(
-                        "probability",
-                        format!("must be in [0, 1] (got {probability})"),
+                        "half_width",
+                        format!("must be in (0, {MAX_HALF_WIDTH:e}] (got {half_width})"),
                     ));
                 }
-                require_positive("half_width", half_width)?;
             }
             NoiseSpec::Gaussian { .. } | NoiseSpec::Uniform { .. } => {}
         }
@@ -161,7 +175,7 @@ impl NoiseSpec {
             }
             NoiseSpec::Uniform { variance } => {
                 let a = (3.0 * variance).sqrt();
-                if a > 0.0 {
+                if a > 0.0 && a.is_finite() {
                     rng.random_range(-a..a)
                 } else {
                     0.0
@@ -172,7 +186,7 @@ impl NoiseSpec {
                 probability,
                 half_width,
             } => {
-                if rng.random::<f64>() < probability {
+                if rng.random::<f64>() < probability && half_width.is_finite() && half_width > 0.0 {
                     rng.random_range(-half_width..half_width)
                 } else {
                     let z: f64 = StandardNormal.sample(rng);
@@ -256,11 +270,17 @@ pub fn location_fisher_information(parts: &[NoiseSpec], on_circle: bool) -> f64 
     if spreads.is_empty() || narrowest == 0.0 || !narrowest.is_finite() {
         return f64::INFINITY;
     }
-    let steps_per_turn = ((TAU / (narrowest / 40.0)).ceil() as usize).clamp(2_000, 200_000);
-    let h = TAU / steps_per_turn as f64;
-    let mut density: Vec<f64> = vec![1.0];
-    for part in parts.iter().filter(|n| spread(n).is_some()) {
-        let reach = match *part {
+    // The sum is at least as smooth as its widest smooth part: no finer grid than that
+    // part's spread needs (a hair-thin outlier core beside a Gaussian would otherwise ask
+    // for a grid whose convolutions take minutes).
+    let smoothest = parts
+        .iter()
+        .filter(|n| matches!(n, NoiseSpec::Gaussian { .. } | NoiseSpec::StudentT { .. }))
+        .map(|n| n.variance().sqrt())
+        .fold(0.0, f64::max);
+    let resolution = narrowest.max(smoothest / 10.0);
+    let reach_of = |part: &NoiseSpec| -> f64 {
+        match *part {
             NoiseSpec::Gaussian { variance } => 12.0 * variance.sqrt(),
             NoiseSpec::StudentT { variance, .. } => 60.0 * variance.sqrt(),
             NoiseSpec::Uniform { variance } => (3.0 * variance).sqrt(),
@@ -270,7 +290,29 @@ pub fn location_fisher_information(parts: &[NoiseSpec], on_circle: bool) -> f64 
                 ..
             } => half_width.max(12.0 * variance.sqrt()),
         }
-        .min(4.0 * PI);
+        .min(4.0 * PI)
+    };
+    let mut steps_per_turn = ((TAU / (resolution / 40.0)).ceil() as usize).clamp(2_000, 200_000);
+    // Bounded work whatever the parts: coarser until the convolutions cost at most
+    // CONVOLUTION_BUDGET multiply-adds.
+    const CONVOLUTION_BUDGET: f64 = 4e8;
+    loop {
+        let h = TAU / steps_per_turn as f64;
+        let (mut len, mut cost) = (1.0, 0.0);
+        for part in parts.iter().filter(|n| spread(n).is_some()) {
+            let k = 2.0 * (reach_of(part) / h).ceil() + 1.0;
+            cost += len * k;
+            len += k - 1.0;
+        }
+        if cost <= CONVOLUTION_BUDGET || steps_per_turn <= 2_000 {
+            break;
+        }
+        steps_per_turn = (steps_per_turn / 2).max(2_000);
+    }
+    let h = TAU / steps_per_turn as f64;
+    let mut density: Vec<f64> = vec![1.0];
+    for part in parts.iter().filter(|n| spread(n).is_some()) {
+        let reach = reach_of(part);
         let half = (reach / h).ceil() as i64;
         let kernel: Vec<f64> = (-half..=half)
             .map(|j| {

@@ -69,6 +69,46 @@ pub fn require_non_negative(field: &str, value: f64) -> Result<(), FieldError> {
     Ok(())
 }
 
+/// Deserializes a fixed-size array that must have exactly `N` elements (serde's own
+/// arrays ignore extra ones: `euler_rad = [0, 0, 0, 99]` would fly). For
+/// `#[serde(deserialize_with = "tern_model::exact_array")]`.
+pub fn exact_array<'de, D, T, const N: usize>(d: D) -> Result<[T; N], D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    let v: Vec<T> = Vec::deserialize(d)?;
+    let len = v.len();
+    v.try_into().map_err(|_| {
+        serde::de::Error::invalid_length(len, &format!("an array of length {N}").as_str())
+    })
+}
+
+/// Checks that `value` is finite and within `[min, max]`; the error names `field`. For
+/// fields whose extremes the code cannot compute with (a step of 1e-12 s, a variance of
+/// 1e308), not just the ones that are meaningless.
+pub fn require_in(field: &str, value: f64, min: f64, max: f64) -> Result<(), FieldError> {
+    if !(value.is_finite() && value >= min && value <= max) {
+        return Err(FieldError::new(
+            field,
+            format!("must be in [{min:e}, {max:e}] (got {value})"),
+        ));
+    }
+    Ok(())
+}
+
+/// The shortest integration step any observer or model may be configured with, s (a
+/// control period of 4 ms is then at most 400 steps).
+pub const MIN_STEP_S: f64 = 1e-5;
+
+/// The longest, s.
+pub const MAX_STEP_S: f64 = 1.0;
+
+/// Checks an integration step against [`MIN_STEP_S`] and [`MAX_STEP_S`].
+pub fn require_step(field: &str, value: f64) -> Result<(), FieldError> {
+    require_in(field, value, MIN_STEP_S, MAX_STEP_S)
+}
+
 /// Motor limits (section 8.3.2 and the flowchart of Fig. 8.4).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -109,6 +149,7 @@ pub struct VehicleParams {
     /// Gravity g, m/s².
     pub gravity_m_s2: f64,
     /// Principal moments of inertia `[Ix, Iy, Iz]`, kg·m².
+    #[serde(deserialize_with = "exact_array")]
     pub inertia_kg_m2: [f64; 3],
     /// Distance l from the centre of gravity to each rotor, m.
     pub arm_length_m: f64,

@@ -80,6 +80,7 @@ impl SensorNoise {
 #[serde(deny_unknown_fields, default)]
 pub struct Disturbance {
     /// Roll, pitch and yaw torque, N·m (body frame).
+    #[serde(deserialize_with = "tern_model::exact_array")]
     pub torque_nm: [f64; 3],
     /// When it starts, s from the start of the run.
     pub from_s: f64,

@@ -55,9 +55,10 @@ pub struct Overrides {
 #[serde(deny_unknown_fields)]
 pub struct Initial {
     /// `[φ, θ, ψ]`, rad.
+    #[serde(deserialize_with = "tern_model::exact_array")]
     pub euler_rad: [f64; 3],
     /// `[P, Q, R]`, rad/s (default: at rest).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "tern_model::exact_array")]
     pub rates_rad_s: [f64; 3],
 }
 
@@ -68,6 +69,7 @@ pub struct ReferenceStep {
     /// When it takes effect, s from the start.
     pub t_s: f64,
     /// `[φ, θ, ψ]`, rad.
+    #[serde(deserialize_with = "tern_model::exact_array")]
     pub euler_rad: [f64; 3],
 }
 
