@@ -208,7 +208,7 @@ fn dedup<T: PartialEq>(v: Vec<T>) -> Vec<T> {
 fn merge(m: MergeArgs) -> ExitCode {
     let mut shards: Vec<ShardFile> = Vec::new();
     for p in &m.files {
-        let text = match std::fs::read_to_string(p) {
+        let text = match tern_sim::files::read_text(p) {
             Ok(t) => t,
             Err(e) => {
                 eprintln!("error: {}: {e}", p.display());

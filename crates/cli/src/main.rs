@@ -347,7 +347,7 @@ fn bound(args: BoundArgs) -> ExitCode {
 }
 
 fn report(args: ReportArgs) -> ExitCode {
-    let bytes = match std::fs::read(&args.file) {
+    let bytes = match tern_sim::files::read_capped(&args.file, tern_sim::files::MAX_LOG_BYTES) {
         Ok(b) => b,
         Err(e) => {
             eprintln!("error: {}: {e}", args.file.display());

@@ -372,3 +372,63 @@ fn bound_prints_the_bound_the_tables_and_json_carry() {
         "{t}"
     );
 }
+
+/// Every file argument is read with a bound: an endless file is refused with exit 2 and a
+/// message, not read until memory runs out.
+#[test]
+fn endless_files_are_refused_with_exit_2() {
+    for args in [
+        &["sim", "--scenario", "/dev/zero"][..],
+        &["bound", "--scenario", "/dev/zero"],
+        &["report", "/dev/zero"],
+        &["step", "--steps", "/dev/zero"],
+        &["compare", "merge", "/dev/zero"],
+    ] {
+        let out = tern(args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("larger than"), "{args:?}: {err}");
+    }
+}
+
+/// `tern step` refuses a schedule it could not fly as written, before it connects to
+/// anything (exit 2, the reason named).
+#[test]
+fn step_refuses_bad_schedules_before_connecting() {
+    let dir = scratch("step");
+    let file = |name: &str, body: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, body).unwrap();
+        p.display().to_string()
+    };
+    let nan = file("nan.toml", "[[step]]\nt_s = nan\nroll_deg = 10\n");
+    let back = file(
+        "back.toml",
+        "[[step]]\nt_s = 2\nroll_deg = 10\n[[step]]\nt_s = 1\nroll_deg = 5\n",
+    );
+    let neg = file("neg.toml", "[[step]]\nt_s = -1\nroll_deg = 10\n");
+    let inf = file("inf.toml", "[[step]]\nt_s = 1\nroll_deg = inf\n");
+    // A port nothing listens on: a refusal must come before any attempt to reach it.
+    let connect = "udpout:127.0.0.1:9";
+    for (args, why) in [
+        (vec!["--steps", &nan], "step time"),
+        (vec!["--steps", &back], "increase"),
+        (vec!["--steps", &neg], "step time"),
+        (vec!["--steps", &inf], "roll"),
+        (vec!["--at", "1:roll=10", "--duration", "nan"], "--duration"),
+        (vec!["--at", "3:roll=10", "--duration", "2"], "--duration"),
+        (vec!["--at", "1:roll=10", "--rate-hz", "1"], "--rate-hz"),
+        (vec!["--at", "2:roll=10", "--at", "1:roll=5"], "increase"),
+    ] {
+        let mut a = vec!["step", "--connect", connect];
+        a.extend(args.iter().copied());
+        let out = tern(&a);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{a:?}: {err}");
+        assert!(err.contains(why), "{a:?}: {err}");
+    }
+    // clap refuses an out-of-range --at itself (exit 2).
+    let out = tern(&["step", "--connect", connect, "--at", "1:roll=1e6"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("roll must be in"));
+}

@@ -22,11 +22,14 @@
 //! - [`report`]: the tables in the paper's layout beside the paper's numbers
 //!   ([`paper::paper_row`]), the JSON summary and the CSV time series.
 //!
-//! Boundaries: no network, no clock; the only I/O is reading a scenario file and writing
-//! to a caller-provided writer. Same scenario and seed, same bytes out.
+//! - [`files`]: reading what a user names, bounded in size.
+//!
+//! Boundaries: no network, no clock; the only I/O is reading a scenario file (and, through
+//! [`files`], the shells' other inputs) and writing to a caller-provided writer. Same scenario and seed, same bytes out.
 
 pub mod bound;
 pub mod compare;
+pub mod files;
 mod metrics;
 mod montecarlo;
 pub mod paper;

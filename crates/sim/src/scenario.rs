@@ -189,7 +189,7 @@ impl Scenario {
     /// Reads and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+        let text = crate::files::read_text(path).map_err(|e| ScenarioError {
             file: file.clone(),
             field: None,
             message: format!("cannot read: {e}"),

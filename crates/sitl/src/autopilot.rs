@@ -4,6 +4,7 @@ use crate::orchestrate::signing_now;
 use crate::plant::Mode;
 use crate::spin::{self, SpinSocket};
 use crate::truth::{TruthMsg, ROWS_PER_BATCH};
+use crate::DaemonError;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::net::SocketAddr;
@@ -90,7 +91,7 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 /// that are unknown or refused are skipped with a warning, as a real autopilot does with a
 /// stale parameter file.
 pub fn load_params(v: &mut Vehicle, path: &Path) -> Result<usize, String> {
-    let text = match std::fs::read_to_string(path) {
+    let text = match tern_sim::files::read_text(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
         Err(e) => return Err(format!("{}: {e}", path.display())),
@@ -357,11 +358,11 @@ impl Shell {
 }
 
 /// Runs the daemon until Ctrl-C / SIGTERM (then exits cleanly). Prints the ready line.
-pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
-    let mut vehicle =
-        Vehicle::new(opts.config, opts.settings, opts.seed).map_err(|e| e.to_string())?;
+pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
+    let mut vehicle = Vehicle::new(opts.config, opts.settings, opts.seed)
+        .map_err(|e| DaemonError::Input(e.to_string()))?;
     if let Some(path) = &opts.params_file {
-        let n = load_params(&mut vehicle, path)?;
+        let n = load_params(&mut vehicle, path).map_err(DaemonError::Input)?;
         tracing::info!(n, "parameters loaded from {}", path.display());
     }
     let params_saved = vehicle.param_generation();
@@ -369,13 +370,15 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         Some(so) => {
             let mut st = SigningState::new(so.key.clone(), so.link_id);
             if let Some(path) = &so.state_file {
-                match std::fs::read(path) {
+                match tern_sim::files::read_capped(path, tern_sim::files::MAX_INPUT_BYTES) {
                     Ok(b) => match serde_json::from_slice::<SigningSnapshot>(&b) {
                         Ok(snap) => st.restore(&snap, SIGNING_RESTORE_MARGIN),
-                        Err(e) => return Err(format!("{}: {e}", path.display())),
+                        Err(e) => {
+                            return Err(DaemonError::Input(format!("{}: {e}", path.display())))
+                        }
                     },
                     Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                    Err(e) => return Err(format!("{}: {e}", path.display())),
+                    Err(e) => return Err(DaemonError::Input(format!("{}: {e}", path.display()))),
                 }
             }
             Some((st, so.state_file.clone()))
@@ -383,23 +386,28 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         None => None,
     };
     let plant_link = SpinSocket::bind(opts.plant_bind)
-        .map_err(|e| format!("bind plant link {}: {e}", opts.plant_bind))?;
+        .map_err(|e| DaemonError::System(format!("bind plant link {}: {e}", opts.plant_bind)))?;
     let plant_sock = plant_link.tokio();
     let gcs_link = SpinSocket::bind(opts.gcs_bind)
-        .map_err(|e| format!("bind GCS link {}: {e}", opts.gcs_bind))?;
+        .map_err(|e| DaemonError::System(format!("bind GCS link {}: {e}", opts.gcs_bind)))?;
     let record_sock = match opts.record {
         Some(to) => Some((
             UdpSocket::bind("127.0.0.1:0")
                 .await
-                .map_err(|e| e.to_string())?,
+                .map_err(|e| DaemonError::System(e.to_string()))?,
             to,
         )),
         None => None,
     };
     println!(
         "tern-autopilot ready plant={} gcs={}",
-        plant_sock.local_addr().map_err(|e| e.to_string())?,
-        gcs_link.tokio().local_addr().map_err(|e| e.to_string())?
+        plant_sock
+            .local_addr()
+            .map_err(|e| DaemonError::System(e.to_string()))?,
+        gcs_link
+            .tokio()
+            .local_addr()
+            .map_err(|e| DaemonError::System(e.to_string()))?
     );
     let autopilot_type = if opts.px4_compat {
         mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4
@@ -424,7 +432,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), String> {
         signing_saved_at: 0,
         sign_reject_logged_at: 0,
         tlog: match &opts.tlog {
-            Some(p) => Some(crate::flightlog::DaemonLog::create(p)?),
+            Some(p) => Some(crate::flightlog::DaemonLog::create(p).map_err(DaemonError::Input)?),
             None => None,
         },
     };

@@ -35,6 +35,36 @@ pub mod spin;
 pub mod step;
 pub mod truth;
 
+/// Why a daemon could not run: something the user gave it (exit code 2, as a bad scenario
+/// is), or the machine (exit code 1: a port taken, a socket error).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DaemonError {
+    /// A file or setting the user gave: a parameter file, a signing state, a model.
+    Input(String),
+    /// The machine: binding a socket, the runtime.
+    System(String),
+}
+
+impl DaemonError {
+    /// The process exit code for this error.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            DaemonError::Input(_) => 2,
+            DaemonError::System(_) => 1,
+        }
+    }
+}
+
+impl std::fmt::Display for DaemonError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DaemonError::Input(e) | DaemonError::System(e) => f.write_str(e),
+        }
+    }
+}
+
+impl std::error::Error for DaemonError {}
+
 /// Microseconds of a monotonic clock since `start`.
 pub fn elapsed_us(start: std::time::Instant) -> u64 {
     start.elapsed().as_micros() as u64

@@ -99,13 +99,78 @@ pub fn parse_at(s: &str) -> Result<Step, String> {
             other => return Err(format!("unknown axis {other:?} (roll, pitch, yaw)")),
         }
     }
-    let finite = [st.roll_deg, st.pitch_deg, st.yaw_deg]
-        .iter()
-        .all(|v| v.is_finite());
-    if !(st.t_s.is_finite() && st.t_s >= 0.0 && finite) {
-        return Err("time and angles must be finite, time >= 0".into());
-    }
+    st.validate()?;
     Ok(st)
+}
+
+/// The longest schedule, s (a day, as a scenario's `duration_s`).
+pub const MAX_SCHEDULE_S: f64 = 86_400.0;
+
+/// The largest pitch a step may command, deg (inside the Euler angles' singularity at 90°;
+/// the vehicle clamps further to its own gimbal guard).
+pub const MAX_STEP_PITCH_DEG: f64 = 89.0;
+
+impl Step {
+    /// Checks one step: a time in `[0, MAX_SCHEDULE_S]`, roll and yaw in `[−180°, 180°]`,
+    /// pitch within `±MAX_STEP_PITCH_DEG` (an angle out of range is refused, not wrapped
+    /// into another one).
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.t_s.is_finite() && (0.0..=MAX_SCHEDULE_S).contains(&self.t_s)) {
+            return Err(format!(
+                "step time must be in [0, {MAX_SCHEDULE_S}] s (got {})",
+                self.t_s
+            ));
+        }
+        for (name, v, limit) in [
+            ("roll", self.roll_deg, 180.0),
+            ("pitch", self.pitch_deg, MAX_STEP_PITCH_DEG),
+            ("yaw", self.yaw_deg, 180.0),
+        ] {
+            if !(v.is_finite() && v.abs() <= limit) {
+                return Err(format!(
+                    "step at {} s: {name} must be in [-{limit}, {limit}] deg (got {v})",
+                    self.t_s
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Checks a whole schedule as given (the `--at` steps, then the file's): every step valid,
+/// times strictly increasing, a duration (if given) finite, positive, at most
+/// [`MAX_SCHEDULE_S`] and not before the last step, and a stream rate in 10..=1000 Hz.
+pub fn validate_schedule(
+    steps: &[Step],
+    duration_s: Option<f64>,
+    rate_hz: f64,
+) -> Result<(), String> {
+    if steps.is_empty() {
+        return Err("no steps: give --at T:roll=DEG,... or --steps FILE".into());
+    }
+    for s in steps {
+        s.validate()?;
+    }
+    for w in steps.windows(2) {
+        if w[1].t_s <= w[0].t_s {
+            return Err(format!(
+                "step times must increase: {} s after {} s",
+                w[1].t_s, w[0].t_s
+            ));
+        }
+    }
+    if let Some(d) = duration_s {
+        let last = steps[steps.len() - 1].t_s;
+        if !(d.is_finite() && d > 0.0 && d <= MAX_SCHEDULE_S && d >= last) {
+            return Err(format!(
+                "--duration must be in ({last}, {MAX_SCHEDULE_S}] s, after the last step (got {d})"
+            ));
+        }
+    }
+    if !(rate_hz.is_finite() && (10.0..=1000.0).contains(&rate_hz)) {
+        return Err(format!("--rate-hz must be in [10, 1000] (got {rate_hz})"));
+    }
+    Ok(())
 }
 
 /// The figures of one step.
@@ -220,7 +285,7 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
     }
-    let period = Duration::from_secs_f64(1.0 / a.rate_hz.max(10.0));
+    let period = Duration::from_secs_f64(1.0 / a.rate_hz);
     let mut tick = tokio::time::interval(period);
     let start = Instant::now();
     let mut log = Vec::new();
@@ -291,7 +356,7 @@ fn fmt_opt(v: Option<f64>, unit: &str) -> String {
 pub fn main(a: StepArgs) -> ExitCode {
     let mut steps = a.at.clone();
     if let Some(p) = &a.steps {
-        match std::fs::read_to_string(p)
+        match tern_sim::files::read_text(p)
             .map_err(|e| e.to_string())
             .and_then(|t| toml::from_str::<StepFile>(&t).map_err(|e| e.to_string()))
         {
@@ -302,11 +367,10 @@ pub fn main(a: StepArgs) -> ExitCode {
             }
         }
     }
-    if steps.is_empty() {
-        eprintln!("error: no steps: give --at T:roll=DEG,... or --steps FILE");
+    if let Err(e) = validate_schedule(&steps, a.duration, a.rate_hz) {
+        eprintln!("error: {e}");
         return ExitCode::from(2);
     }
-    steps.sort_by(|x, y| x.t_s.total_cmp(&y.t_s));
     let rt = match crate::runtime() {
         Ok(rt) => rt,
         Err(code) => return code,
@@ -362,6 +426,72 @@ mod tests {
         assert!(parse_at("x:roll=1").is_err());
         assert!(parse_at("1:bank=1").is_err());
         assert!(parse_at("1:roll=nan").is_err());
+        assert!(
+            parse_at("1:roll=1e6").is_err(),
+            "wrapped into another angle"
+        );
+        assert!(parse_at("1:pitch=90").is_err());
+        assert!(parse_at("-1:roll=1").is_err());
+        assert!(parse_at("inf:roll=1").is_err());
+        assert!(parse_at("1:roll=180,pitch=-89,yaw=-180").is_ok());
+    }
+
+    #[test]
+    fn schedules_are_refused_out_of_order_or_with_a_bad_duration() {
+        let st = |t: f64| Step {
+            t_s: t,
+            roll_deg: 10.0,
+            pitch_deg: 0.0,
+            yaw_deg: 0.0,
+        };
+        assert!(validate_schedule(&[st(1.0), st(2.0)], None, 20.0).is_ok());
+        assert!(validate_schedule(&[st(1.0), st(2.0)], Some(2.0), 20.0).is_ok());
+        assert!(validate_schedule(&[], None, 20.0).is_err());
+        assert!(validate_schedule(&[st(2.0), st(1.0)], None, 20.0).is_err());
+        assert!(validate_schedule(&[st(1.0), st(1.0)], None, 20.0).is_err());
+        assert!(validate_schedule(&[st(f64::NAN)], None, 20.0).is_err());
+        for d in [f64::NAN, 0.0, -1.0, 0.5, f64::INFINITY, 1e9] {
+            assert!(validate_schedule(&[st(1.0)], Some(d), 20.0).is_err(), "{d}");
+        }
+        for r in [f64::NAN, 5.0, 1e6] {
+            assert!(validate_schedule(&[st(1.0)], None, r).is_err(), "{r}");
+        }
+        let mut bad = st(1.0);
+        bad.yaw_deg = f64::INFINITY;
+        assert!(validate_schedule(&[bad], None, 20.0).is_err());
+    }
+
+    proptest::proptest! {
+        /// Whatever the text, `--at` parses or is refused without a panic, and what is
+        /// accepted is a step Tern can command as given.
+        #[test]
+        fn any_at_spec_is_refused_or_in_range(t in proptest::prelude::any::<f64>(),
+                                               v in proptest::prelude::any::<f64>(),
+                                               axis in 0usize..3,
+                                               junk in "[ -~]{0,12}") {
+            let name = ["roll", "pitch", "yaw"][axis];
+            for spec in [format!("{t}:{name}={v}"), format!("{t}:{junk}"), junk.clone()] {
+                if let Ok(st) = parse_at(&spec) {
+                    proptest::prop_assert!(st.t_s.is_finite() && st.t_s >= 0.0);
+                    proptest::prop_assert!(st.roll_deg.abs() <= 180.0 && st.yaw_deg.abs() <= 180.0);
+                    proptest::prop_assert!(st.pitch_deg.abs() <= MAX_STEP_PITCH_DEG);
+                }
+            }
+        }
+
+        /// Any schedule is refused or strictly increasing, in range, with its duration
+        /// after its last step.
+        #[test]
+        fn any_schedule_is_refused_or_sound(times in proptest::collection::vec(proptest::prelude::any::<f64>(), 0..5),
+                                            d in proptest::option::of(proptest::prelude::any::<f64>()),
+                                            rate in proptest::prelude::any::<f64>()) {
+            let steps: Vec<Step> = times.iter().map(|&t| Step { t_s: t, roll_deg: 5.0, pitch_deg: 0.0, yaw_deg: 0.0 }).collect();
+            if validate_schedule(&steps, d, rate).is_ok() {
+                proptest::prop_assert!(steps.windows(2).all(|w| w[0].t_s < w[1].t_s));
+                proptest::prop_assert!(d.is_none_or(|d| d >= steps[steps.len() - 1].t_s && d <= MAX_SCHEDULE_S));
+                proptest::prop_assert!((10.0..=1000.0).contains(&rate));
+            }
+        }
     }
 
     #[test]

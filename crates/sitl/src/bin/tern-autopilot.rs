@@ -168,7 +168,7 @@ async fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::from(1)
+            ExitCode::from(e.exit_code())
         }
     }
 }
@@ -205,7 +205,8 @@ fn signing_key(a: &Args) -> Result<Option<tern_link::signing::SigningKey>, Strin
     }
     match &a.signing_key {
         Some(path) => {
-            let b = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+            let b = tern_sim::files::read_capped(path, tern_sim::files::MAX_INPUT_BYTES)
+                .map_err(|e| format!("{}: {e}", path.display()))?;
             SigningKey::from_file_contents(&b)
                 .map(Some)
                 .map_err(|e| format!("{}: {e}", path.display()))
