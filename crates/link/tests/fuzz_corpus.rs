@@ -35,3 +35,14 @@ fn plant_datagram_corpus_replays_clean() {
         fuzz::plant_input(data);
     }
 }
+
+#[test]
+fn tlog_corpus_replays_clean() {
+    let inputs = corpus("tlog");
+    assert!(inputs.len() >= 8, "corpus too small: {}", inputs.len());
+    let mut entries = 0;
+    for data in &inputs {
+        entries += tern_link::tlog::read(data).len();
+    }
+    assert!(entries > 0, "the corpus holds real log entries");
+}

@@ -22,7 +22,8 @@
 //! - [`report`]: the tables in the paper's layout beside the paper's numbers
 //!   ([`paper::paper_row`]), the JSON summary and the CSV time series.
 //!
-//! - [`files`]: reading what a user names, bounded in size.
+//! - [`files`]: reading what a user names, bounded in size; [`mod@fuzz`]: the scenario fuzz
+//!   target's entry point.
 //!
 //! Boundaries: no network, no clock; the only I/O is reading a scenario file (and, through
 //! [`files`], the shells' other inputs) and writing to a caller-provided writer. Same scenario and seed, same bytes out.
@@ -30,6 +31,7 @@
 pub mod bound;
 pub mod compare;
 pub mod files;
+pub mod fuzz;
 mod metrics;
 mod montecarlo;
 pub mod paper;

@@ -335,3 +335,17 @@ fn every_array_of_the_wrong_length_is_refused() {
     }
     assert!(checked >= 4 * 2 * 5, "{checked} arrays");
 }
+
+/// The scenario fuzz target's corpus (`fuzz/corpus/scenario`, the shipped scenarios and
+/// hostile edits of them), replayed through its entry point.
+#[test]
+fn scenario_corpus_replays_clean() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/scenario");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        tern_sim::fuzz::scenario_input(&std::fs::read(&p).unwrap());
+        n += 1;
+    }
+    assert!(n >= 14, "{n} inputs");
+}
