@@ -465,6 +465,20 @@ impl Autopilot {
         self.history.clear();
     }
 
+    /// The sensor started again (a plant restarted: another vehicle state, another
+    /// clock): forgets its clock and everything estimated from it. The observer starts
+    /// again from the next samples as at power-up (robustly, from a settled posterior); in
+    /// between, an armed vehicle holds hover thrust.
+    pub fn sensor_restarted(&mut self) {
+        self.reset_sensor_clock();
+        self.observer.reset();
+        if let Some(c) = self.companion.as_mut() {
+            c.reset();
+        }
+        self.bias_on = [false; 3];
+        self.pid.reset();
+    }
+
     /// Counts of refused input.
     pub fn rejections(&self) -> Rejections {
         self.rejections
@@ -802,6 +816,52 @@ mod tests {
         m.euler_rad[0] = 0.5;
         let out = on_time.step(67_000, Some(&m));
         assert_eq!(out.estimate.unwrap().euler_rad[0], 0.5);
+    }
+
+    /// A plant that restarts in another attitude: the default PF, told of the restart,
+    /// is near the new attitude within a few samples; without being told it would carry
+    /// its old estimate (the samples of the old clock's future are refused as stale until
+    /// the clock is reset, and then weighed against a confident wrong cloud).
+    #[test]
+    fn a_restarted_sensor_restarts_the_estimate() {
+        let mut ap = Autopilot::new(AutopilotConfig::default(), 3).unwrap();
+        let sample = |t_us: u64, euler_rad: [f64; 3]| Measurement {
+            time_us: t_us,
+            euler_rad,
+            rates_rad_s: None,
+        };
+        let a = [0.4, -0.3, 1.0];
+        let b = [-0.2, 0.25, -2.0];
+        // 3 s at rest in attitude a, a sample every 0.1 s (noise-free: the truth exact).
+        for k in 0..750u64 {
+            let t = k * 4_000;
+            let m = (k % 25 == 0).then(|| sample(t, a));
+            ap.step(t, m.as_ref());
+        }
+        let before = ap.estimate().unwrap().euler_rad;
+        assert!(
+            (0..3).all(|i| (before[i] - a[i]).abs() < 0.05),
+            "{before:?}"
+        );
+        ap.sensor_restarted();
+        assert!(
+            ap.estimate().is_none(),
+            "nothing estimated from the old plant"
+        );
+        // The new plant, its clock from zero, in attitude b.
+        let t0 = 750 * 4_000;
+        for k in 0..100u64 {
+            let m = (k % 25 == 0).then(|| sample(k * 4_000, b));
+            ap.step(t0 + k * 4_000, m.as_ref());
+        }
+        let after = ap.estimate().expect("estimating again");
+        for i in 0..3 {
+            let e = tern_model::wrap_pi(after.euler_rad[i] - b[i]);
+            assert!(
+                e.abs() < 3f64.to_radians(),
+                "axis {i}: {after:?} against {b:?}"
+            );
+        }
     }
 
     #[test]

@@ -83,6 +83,7 @@ pub struct Vehicle {
     param_generation: u64,
     last_gcs_heartbeat_us: Option<u64>,
     observer_reinits: u64,
+    max_particles: usize,
 }
 
 impl Vehicle {
@@ -104,7 +105,20 @@ impl Vehicle {
             param_generation: 0,
             last_gcs_heartbeat_us: None,
             observer_reinits: 0,
+            max_particles: tern_estimate::MAX_PARTICLES,
         })
+    }
+
+    /// The most particles a `PF_PARTICLES` write may ask for: what the control period
+    /// allows on this machine, as the daemon measured it at start (the core reads no
+    /// clock). Defaults to the filter's own bound.
+    pub fn set_max_particles(&mut self, n: usize) {
+        self.max_particles = n.clamp(1, tern_estimate::MAX_PARTICLES);
+    }
+
+    /// The bound set by [`Vehicle::set_max_particles`].
+    pub fn max_particles(&self) -> usize {
+        self.max_particles
     }
 
     /// The pipeline inside.
@@ -322,12 +336,35 @@ impl Vehicle {
     }
 
     /// Sets parameter `name`; returns its index and the value now in force. Range-checked
-    /// and validated as a whole configuration; on error nothing changes.
+    /// and validated as a whole configuration; on error nothing changes. Writing the value
+    /// in force changes nothing (no reconfiguration, no new generation to persist). What
+    /// would restart the observer (its kind, its settings, the model it propagates) is
+    /// refused while armed: a filter rebuilt in flight loses the attitude for a few
+    /// samples. `PF_PARTICLES` is bounded by [`Vehicle::max_particles`].
     pub fn set_param(&mut self, name: &str, value: f32) -> Result<(usize, f32), ParamError> {
         let index = params::param_index(name).ok_or_else(|| ParamError::Unknown(name.into()))?;
         let mut cfg = *self.ap.config();
         let mut settings = self.settings;
         let v = params::set(&mut cfg, &mut settings, index, value)?;
+        if self.param(index).is_some_and(|(_, now)| now == v) {
+            return Ok((index, v));
+        }
+        if cfg.pf.particles > self.max_particles {
+            return Err(ParamError::Rejected(format!(
+                "PF_PARTICLES: at most {} particles fit the control period on this machine",
+                self.max_particles
+            )));
+        }
+        let old = self.ap.config();
+        let restarts_observer = cfg.estimator != old.estimator
+            || cfg.pf != old.pf
+            || cfg.ekf != old.ekf
+            || cfg.model != old.model;
+        if restarts_observer && self.ap.armed() {
+            return Err(ParamError::Rejected(format!(
+                "{name}: changes the observer; only while disarmed"
+            )));
+        }
         self.ap
             .reconfigure(cfg)
             .map_err(|e| ParamError::Rejected(e.to_string()))?;
@@ -348,10 +385,11 @@ impl Vehicle {
             .collect()
     }
 
-    /// The sensor (plant) started again with its clock back at zero: forget the last
-    /// sample's time so that its samples are not refused as stale, and say so.
+    /// The sensor (plant) started again, its clock back at zero and the vehicle in another
+    /// state: forget its clock and the estimate ([`crate::Autopilot::sensor_restarted`]),
+    /// and say so.
     pub fn sensor_restarted(&mut self) {
-        self.ap.reset_sensor_clock();
+        self.ap.sensor_restarted();
         self.emit(Severity::Warning, "Attitude sensor restarted");
     }
 }
@@ -450,6 +488,39 @@ mod tests {
         let texts: Vec<String> = v.drain_events().into_iter().map(|e| e.text).collect();
         assert!(texts.iter().any(|t| t.contains("GCS heartbeat lost")));
         assert!(texts.iter().any(|t| t.contains("regained")));
+    }
+
+    #[test]
+    fn observer_params_wait_for_disarm_and_unchanged_values_change_nothing() {
+        let mut v = flying();
+        let g = v.param_generation();
+        // The value in force: nothing to reconfigure, nothing new to persist.
+        let (_, q) = v.param(params::param_index("LQR_Q_ANG").unwrap()).unwrap();
+        v.set_param("LQR_Q_ANG", q).unwrap();
+        assert_eq!(v.param_generation(), g);
+        // A controller weight applies in flight; the observer's settings do not.
+        v.set_param("LQR_Q_ANG", q * 2.0).unwrap();
+        assert_eq!(v.param_generation(), g + 1);
+        for (name, value) in [
+            ("EST_TYPE", 0.0),
+            ("PF_PARTICLES", 500.0),
+            ("PF_ANG_VAR", 0.05),
+            ("MOT_FMAX_N", 6.0),
+        ] {
+            let e = v.set_param(name, value).unwrap_err();
+            assert!(
+                matches!(e, ParamError::Rejected(ref w) if w.contains("disarmed")),
+                "{name}: {e}"
+            );
+        }
+        assert_eq!(v.param_generation(), g + 1, "refusals change nothing");
+        v.disarm();
+        v.set_param("PF_ANG_VAR", 0.05).unwrap();
+        // The particle bound the daemon measured.
+        v.set_max_particles(2000);
+        assert!(v.set_param("PF_PARTICLES", 2000.0).is_ok());
+        let e = v.set_param("PF_PARTICLES", 2001.0).unwrap_err();
+        assert!(e.to_string().contains("at most 2000"), "{e}");
     }
 
     #[test]

@@ -58,7 +58,7 @@ mod passthrough;
 mod start;
 
 pub use ekf::{Ekf, EkfConfig, DEFAULT_BIAS_PROCESS_NM2_S, DEFAULT_BIAS_STD_NM};
-pub use particle::{ParticleFilter, PfConfig};
+pub use particle::{ParticleFilter, PfConfig, MAX_PARTICLES};
 pub use passthrough::PassThrough;
 pub use start::{AnglePosterior, FIRST_ESTIMATE_SAMPLES};
 pub use tern_model::Measurement;

@@ -42,6 +42,18 @@ pub struct Decoded {
     pub sign_rejects: [u32; 4],
 }
 
+impl Decoded {
+    /// The refusals of a datagram of `len` bytes that are not signing's: undecodable and
+    /// excess frames, or the whole datagram when not one frame was found in its bytes.
+    pub fn malformed(&self, len: usize) -> u32 {
+        let found = !self.frames.is_empty()
+            || self.undecodable > 0
+            || self.excess > 0
+            || self.sign_rejects.iter().any(|&n| n > 0);
+        self.undecodable + self.excess + u32::from(!found && len > 0)
+    }
+}
+
 /// Decodes every MAVLink (1 or 2) frame of a datagram; bytes that are no frame are
 /// skipped. Never panics, whatever the bytes.
 pub fn decode(datagram: &[u8]) -> Decoded {
@@ -257,6 +269,28 @@ mod tests {
         assert_eq!(&b[18..20], &[255, 190]);
         let crc = mavlink::calculate_crc(&b[1..10 + len], MavMessage::extra_crc(77));
         assert_eq!(u16::from_le_bytes([b[10 + len], b[11 + len]]), crc);
+    }
+
+    #[test]
+    fn garbage_undecodable_and_excess_frames_are_malformed() {
+        let hb = encode(255, 190, 0, &crate::convert::gcs_heartbeat());
+        assert_eq!(decode(&hb).malformed(hb.len()), 0);
+        let junk = [0x11u8; 40];
+        assert_eq!(
+            decode(&junk).malformed(junk.len()),
+            1,
+            "a datagram of no frame"
+        );
+        assert_eq!(decode(&[]).malformed(0), 0);
+        let mut many = Vec::new();
+        for _ in 0..MAX_FRAMES_PER_DATAGRAM + 3 {
+            many.extend_from_slice(&hb);
+        }
+        let d = decode(&many);
+        assert_eq!(
+            (d.frames.len(), d.malformed(many.len())),
+            (MAX_FRAMES_PER_DATAGRAM, 3)
+        );
     }
 
     proptest! {

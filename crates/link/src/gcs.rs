@@ -46,6 +46,31 @@ pub struct GcsStats {
     pub ignored: u64,
     /// Frames refused by signing (unsigned, bad signature, replay, stale stream).
     pub sign_rejected: u64,
+    /// On either link: CRC-valid frames that do not decode (an unknown message, a bad enum
+    /// value), frames beyond the per-datagram bound, and datagrams with no frame at all.
+    pub malformed: u64,
+    /// On the plant link: samples and ticks refused (another sender than the plant link's
+    /// peer, another system id, older than the last sample); see
+    /// [`crate::plantlink`].
+    pub plant_rejected: u64,
+    /// Refusals the core counted (non-finite or stale measurements, non-finite
+    /// references), as of the last telemetry.
+    pub core_rejected: u64,
+}
+
+impl GcsStats {
+    /// Every refusal, of every kind and on both links: what SYS_STATUS `errors_comm` and
+    /// the `RX_REJECT` NAMED_VALUE_FLOAT report (the one counter to watch).
+    pub fn refused(&self) -> u64 {
+        self.wrong_target
+            + self.setpoint_rejected
+            + self.setpoint_stale
+            + self.param_rejected
+            + self.sign_rejected
+            + self.malformed
+            + self.plant_rejected
+            + self.core_rejected
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -198,6 +223,16 @@ impl GcsEndpoint {
     /// Counts frames the link layer refused by signing.
     pub fn note_sign_rejects(&mut self, n: u64) {
         self.stats.sign_rejected += n;
+    }
+
+    /// Counts malformed input on either link ([`crate::codec::Decoded::malformed`]).
+    pub fn note_malformed(&mut self, n: u64) {
+        self.stats.malformed += n;
+    }
+
+    /// Counts samples or ticks the plant link refused.
+    pub fn note_plant_rejected(&mut self, n: u64) {
+        self.stats.plant_rejected += n;
     }
 
     /// Counters.
@@ -620,11 +655,7 @@ impl GcsEndpoint {
                     current_battery: -1,
                     battery_remaining: -1,
                     drop_rate_comm: 0,
-                    errors_comm: (st.wrong_target
-                        + st.setpoint_rejected
-                        + st.param_rejected
-                        + st.sign_rejected)
-                        .min(u64::from(u16::MAX)) as u16,
+                    errors_comm: st.refused().min(u64::from(u16::MAX)) as u16,
                     ..Default::default()
                 })
             }
@@ -679,11 +710,7 @@ impl GcsEndpoint {
             .sum::<f64>()
             .sqrt();
         let t = (now_us / 1000) as u32;
-        let rejected = (self.stats.wrong_target
-            + self.stats.setpoint_rejected
-            + self.stats.param_rejected
-            + self.stats.setpoint_stale
-            + self.stats.sign_rejected) as f64;
+        let rejected = self.stats.refused() as f64;
         [
             ("PF_ESS", o.health.ess_fraction),
             ("PF_INNOV", innov),
@@ -704,6 +731,9 @@ impl GcsEndpoint {
     /// Telemetry due at `now_us`, queued parameters, and the vehicle's events as
     /// STATUSTEXT.
     pub fn poll(&mut self, v: &mut Vehicle, now_us: u64) -> Vec<MavMessage> {
+        let core = v.autopilot().rejections();
+        self.stats.core_rejected =
+            core.measurement_non_finite + core.measurement_stale + core.time_backwards;
         let mut out = Vec::new();
         for (i, s) in STREAMS.into_iter().enumerate() {
             let Some(iv) = Self::interval_us(v, s) else {
@@ -793,6 +823,51 @@ mod tests {
                 ..Default::default()
             }),
         )
+    }
+
+    /// Every kind of refusal lands in the one counter, and SYS_STATUS and RX_REJECT
+    /// report the same number.
+    #[test]
+    fn every_refusal_is_in_the_one_counter_both_reports_carry() {
+        let mut g =
+            GcsEndpoint::new(mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_GENERIC);
+        let mut v = vehicle();
+        g.note_sign_rejects(2);
+        g.note_malformed(3);
+        g.note_plant_rejected(5);
+        // A non-finite sample the core refuses.
+        let out = v.step(
+            4_000,
+            Some(&Measurement {
+                time_us: 4_000,
+                euler_rad: [f64::NAN, 0.0, 0.0],
+                rates_rad_s: None,
+            }),
+        );
+        g.observe(&out);
+        let mut sys = None;
+        let mut rx = None;
+        for k in 0..300u64 {
+            for m in g.poll(&mut v, k * 10_000) {
+                match m {
+                    MavMessage::SYS_STATUS(s) => sys = Some(s.errors_comm),
+                    MavMessage::NAMED_VALUE_FLOAT(n)
+                        if n.name.to_str().unwrap_or("") == "RX_REJECT" =>
+                    {
+                        rx = Some(n.value)
+                    }
+                    _ => {}
+                }
+            }
+            if sys.is_some() && rx.is_some() {
+                break;
+            }
+        }
+        let total = g.stats().refused();
+        assert_eq!(total, 2 + 3 + 5 + 1);
+        assert_eq!(sys, Some(total as u16));
+        let rx = rx.expect("RX_REJECT streamed");
+        assert_eq!(rx, total as f32);
     }
 
     fn result_of(out: &[MavMessage]) -> Option<MavResult> {

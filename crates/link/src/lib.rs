@@ -12,6 +12,8 @@
 //!   SET_ATTITUDE_TARGET → a validated attitude reference, and the lockstep tick
 //!   (SYSTEM_TIME carrying simulation time).
 //! - [`peers`]: the bounded, expiring table of ground stations that sent valid MAVLink.
+//! - [`plantlink`]: the plant link's one peer, its clock and its restarts: samples from
+//!   anyone else refused while the peer talks.
 //! - [`addr`]: `udpin:HOST:PORT` / `udpout:HOST:PORT` endpoint strings.
 //! - [`gcs`]: the vehicle as a ground station sees it ([`gcs::GcsEndpoint`]): HEARTBEAT,
 //!   SYS_STATUS, AUTOPILOT_VERSION, the parameter protocol, COMMAND_LONG with a
@@ -26,6 +28,7 @@ pub mod convert;
 pub mod fuzz;
 pub mod gcs;
 pub mod peers;
+pub mod plantlink;
 pub mod signing;
 pub mod tlog;
 

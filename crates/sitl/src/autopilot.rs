@@ -13,7 +13,8 @@ use std::time::{Duration, Instant};
 use tern_autopilot::{AutopilotConfig, StepOutput, Vehicle, VehicleSettings};
 use tern_link::codec::{self, Frame};
 use tern_link::gcs::GcsEndpoint;
-use tern_link::peers::PeerTable;
+use tern_link::peers::{PeerKind, PeerTable};
+use tern_link::plantlink::{PlantLink, SampleVerdict};
 use tern_link::signing::{SigningKey, SigningSnapshot, SigningState};
 use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
 use tern_model::Measurement;
@@ -30,6 +31,9 @@ pub struct AutopilotOptions {
     pub seed: u64,
     /// Plant link: where to listen for the plant.
     pub plant_bind: SocketAddr,
+    /// Plant link: the only address samples are taken from (default: the first plant that
+    /// sends, replaced only after it falls silent; [`tern_link::plantlink`]).
+    pub plant_peer: Option<SocketAddr>,
     /// GCS link: where to listen for ground stations.
     pub gcs_bind: SocketAddr,
     /// Ground stations to stream to even before they speak (e.g. 127.0.0.1:14550).
@@ -108,19 +112,166 @@ pub fn load_params(v: &mut Vehicle, path: &Path) -> Result<usize, String> {
     Ok(applied)
 }
 
-/// Writes every parameter to `path` atomically: a temporary file in the same folder,
-/// flushed to disk, then renamed over the old one (a crash leaves the old or the new file,
-/// never half of one).
-pub fn save_params(v: &Vehicle, path: &Path) -> std::io::Result<()> {
+/// The parameter file's text for the vehicle's parameters now.
+pub fn params_text(v: &Vehicle) -> String {
     let mut text = String::from("# Tern autopilot parameters (written by tern-autopilot)\n");
     for (name, value) in v.params() {
         text.push_str(&format!("{name} = {value:?}\n"));
     }
-    write_atomically(path, text.as_bytes())
+    text
 }
 
-/// A sample this far (µs) behind the last one means the plant started again.
-pub const PLANT_RESTART_US: u64 = 1_000_000;
+/// Writes every parameter to `path` atomically: a temporary file in the same folder,
+/// flushed to disk, then renamed over the old one (a crash leaves the old or the new file,
+/// never half of one).
+pub fn save_params(v: &Vehicle, path: &Path) -> std::io::Result<()> {
+    write_atomically(path, params_text(v).as_bytes())
+}
+
+/// The share of the control period a control step's particle filter may take.
+pub const PF_BUDGET_SHARE: f64 = 0.5;
+
+/// Particles the filter is timed with at start.
+const PF_PROBE_PARTICLES: usize = 1000;
+
+/// The most particles whose predict and update fit [`PF_BUDGET_SHARE`] of the control
+/// period on this machine: the filter timed at start over a few control periods (a clock
+/// read is the shell's job; the core takes the bound, [`Vehicle::set_max_particles`]).
+pub fn measure_particle_limit(cfg: &AutopilotConfig, control_period: Duration) -> usize {
+    use tern_estimate::{Observer, ParticleFilter, PfConfig};
+    let pf_cfg = PfConfig {
+        particles: PF_PROBE_PARTICLES,
+        ..cfg.pf
+    };
+    let Ok(mut pf) = ParticleFilter::new(cfg.model, pf_cfg, 1) else {
+        return tern_estimate::MAX_PARTICLES;
+    };
+    let dt = control_period.as_secs_f64();
+    let hover = [cfg.model.hover_thrust_n() / 4.0; 4];
+    let sample = |k: u64| Measurement {
+        time_us: k * 100_000,
+        euler_rad: [0.01 * k as f64, 0.0, 0.0],
+        rates_rad_s: None,
+    };
+    for k in 0..3 {
+        pf.update(&sample(k));
+        pf.predict(hover, dt);
+    }
+    let cycles = 20u32;
+    let t0 = Instant::now();
+    for k in 0..u64::from(cycles) {
+        pf.predict(hover, dt);
+        pf.update(&sample(3 + k));
+    }
+    let per_particle_s = t0.elapsed().as_secs_f64() / f64::from(cycles) / PF_PROBE_PARTICLES as f64;
+    if per_particle_s.is_nan() || per_particle_s <= 0.0 {
+        return tern_estimate::MAX_PARTICLES;
+    }
+    ((PF_BUDGET_SHARE * dt / per_particle_s) as usize).clamp(100, tern_estimate::MAX_PARTICLES)
+}
+
+/// The shortest time between two writes of the parameter file.
+pub const PARAMS_WRITE_PERIOD: Duration = Duration::from_millis(500);
+
+/// Persists the parameter file off the control path: a thread of its own writes the
+/// latest table it was handed (older ones still waiting are dropped), at most once per
+/// [`PARAMS_WRITE_PERIOD`], so a PARAM_SET flood costs the event loop a string, not an
+/// fsync each. Dropping it writes what is still pending and waits for that write.
+pub struct ParamsWriter {
+    pending: std::sync::Arc<(std::sync::Mutex<WriterState>, std::sync::Condvar)>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+#[derive(Default)]
+struct WriterState {
+    text: Option<String>,
+    closing: bool,
+    written: u64,
+}
+
+impl ParamsWriter {
+    /// A writer of `path`.
+    pub fn new(path: PathBuf) -> Self {
+        let pending = std::sync::Arc::new((
+            std::sync::Mutex::new(WriterState::default()),
+            std::sync::Condvar::new(),
+        ));
+        let shared = pending.clone();
+        let thread = std::thread::Builder::new()
+            .name("params-writer".into())
+            .spawn(move || Self::serve(&shared, &path))
+            .ok();
+        Self { pending, thread }
+    }
+
+    fn serve(shared: &(std::sync::Mutex<WriterState>, std::sync::Condvar), path: &Path) {
+        let (lock, ready) = shared;
+        let mut last_write: Option<Instant> = None;
+        loop {
+            let text = {
+                let Ok(mut st) = lock.lock() else { return };
+                while st.text.is_none() && !st.closing {
+                    st = match ready.wait(st) {
+                        Ok(s) => s,
+                        Err(_) => return,
+                    };
+                }
+                // Rate limit: wait out the period since the last write (a close cuts it
+                // short), taking whatever newer table arrives meanwhile.
+                while let Some(t) = last_write {
+                    let left = PARAMS_WRITE_PERIOD.saturating_sub(t.elapsed());
+                    if left.is_zero() || st.closing {
+                        break;
+                    }
+                    st = match ready.wait_timeout(st, left) {
+                        Ok((s, _)) => s,
+                        Err(_) => return,
+                    };
+                }
+                match st.text.take() {
+                    Some(t) => t,
+                    None => return, // closing with nothing left to write
+                }
+            };
+            match write_atomically(path, text.as_bytes()) {
+                Ok(()) => {
+                    if let Ok(mut st) = lock.lock() {
+                        st.written += 1;
+                    }
+                }
+                Err(e) => tracing::error!(%e, "cannot write {}", path.display()),
+            }
+            last_write = Some(Instant::now());
+        }
+    }
+
+    /// Hands over the table to write (replacing one not written yet).
+    pub fn submit(&self, text: String) {
+        let (lock, ready) = &*self.pending;
+        if let Ok(mut st) = lock.lock() {
+            st.text = Some(text);
+            ready.notify_one();
+        }
+    }
+
+    /// Writes done so far.
+    pub fn written(&self) -> u64 {
+        self.pending.0.lock().map_or(0, |st| st.written)
+    }
+}
+
+impl Drop for ParamsWriter {
+    fn drop(&mut self) {
+        let (lock, ready) = &*self.pending;
+        if let Ok(mut st) = lock.lock() {
+            st.closing = true;
+            ready.notify_one();
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
 
 /// Most learned ground stations.
 pub const MAX_PEERS: usize = 16;
@@ -178,7 +329,7 @@ struct Shell {
     /// Batch the estimates to the recorder (lockstep) or send each (real time).
     record_batched: bool,
     arm_on_start: bool,
-    params_file: Option<PathBuf>,
+    params_writer: Option<ParamsWriter>,
     params_saved: u64,
     signing: Option<(SigningState, Option<PathBuf>)>,
     signing_saved: Option<SigningSnapshot>,
@@ -235,10 +386,19 @@ impl Shell {
 
     async fn on_gcs_datagram(&mut self, bytes: &[u8], from: SocketAddr) {
         self.log(bytes);
+        let streams_before = self.signing.as_ref().map_or(0, |(st, _)| st.stream_count());
         let decoded = match &mut self.signing {
             Some((st, _)) => codec::decode_with(bytes, Some(st), signing_now()),
             None => codec::decode(bytes),
         };
+        // A new signed stream: its timestamp reaches the disk before anything it sent is
+        // acted on, so a crash right after cannot let it be replayed (the periodic save
+        // covers the streams already known, with the restore margin).
+        if self.signing.as_ref().map_or(0, |(st, _)| st.stream_count()) > streams_before {
+            self.persist_signing(true);
+        }
+        self.gcs
+            .note_malformed(u64::from(decoded.malformed(bytes.len())));
         let rejected: u32 = decoded.sign_rejects.iter().sum();
         if rejected > 0 {
             self.gcs.note_sign_rejects(u64::from(rejected));
@@ -261,12 +421,11 @@ impl Shell {
             return;
         }
         let now = self.now_us();
-        self.peers.heard(from, now);
+        self.peers.heard(from, PeerKind::of(&decoded.frames), now);
         let mut replies = Vec::new();
         for f in &decoded.frames {
             replies.extend(self.gcs.handle(&mut self.vehicle, f, now));
         }
-        self.persist_params();
         for ack in self.gcs.take_unsupported_acks() {
             let d =
                 codec::encode_unsupported_ack(VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, &ack);
@@ -277,13 +436,13 @@ impl Shell {
         self.send_gcs(replies).await;
     }
 
+    /// Hands a changed parameter table to the writer (which writes it off the event loop,
+    /// coalesced).
     fn persist_params(&mut self) {
-        if let Some(path) = &self.params_file {
+        if let Some(w) = &self.params_writer {
             if self.vehicle.param_generation() != self.params_saved {
-                match save_params(&self.vehicle, path) {
-                    Ok(()) => self.params_saved = self.vehicle.param_generation(),
-                    Err(e) => tracing::error!(%e, "cannot write {}", path.display()),
-                }
+                w.submit(params_text(&self.vehicle));
+                self.params_saved = self.vehicle.param_generation();
             }
         }
     }
@@ -309,6 +468,7 @@ impl Shell {
     }
 
     async fn poll_telemetry(&mut self) {
+        self.persist_params();
         self.persist_signing(false);
         let now = self.now_us();
         self.peers.expire(now);
@@ -365,6 +525,9 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         let n = load_params(&mut vehicle, path).map_err(DaemonError::Input)?;
         tracing::info!(n, "parameters loaded from {}", path.display());
     }
+    let max_particles = measure_particle_limit(&opts.config, opts.control_period);
+    vehicle.set_max_particles(max_particles);
+    tracing::info!(max_particles, "particles that fit the control period");
     let params_saved = vehicle.param_generation();
     let signing = match &opts.signing {
         Some(so) => {
@@ -425,7 +588,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         record_pending: Vec::new(),
         record_batched: opts.mode == Mode::Lockstep,
         arm_on_start: opts.arm_on_start,
-        params_file: opts.params_file.clone(),
+        params_writer: opts.params_file.clone().map(ParamsWriter::new),
         params_saved,
         signing,
         signing_saved: None,
@@ -442,11 +605,10 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
     control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut plant_buf = vec![0u8; 2048];
     let mut gcs_buf = vec![0u8; 2048];
-    let mut plant_peer: Option<SocketAddr> = None;
+    let mut plant_from = PlantLink::new(opts.plant_peer);
     let mut pending: Option<Measurement> = None;
     // Lockstep: the last tick answered and its answer, re-sent on a duplicate tick.
     let mut last_tick: Option<(u64, Vec<u8>)> = None;
-    let mut last_measurement_us: Option<u64> = None;
     let mut plant_seq = 0u8;
     // Real time: the last stamp sent to the plant (they only ever increase).
     let mut last_stamp = 0u64;
@@ -475,24 +637,28 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                 let Ok((n, from)) = r else { continue };
                 shell.log(&plant_buf[..n]);
                 let decoded = codec::decode(&plant_buf[..n]);
+                shell.gcs.note_malformed(u64::from(decoded.malformed(n)));
                 for f in decoded.frames {
-                    let Frame::Message(_, msg) = f else { continue };
+                    let Frame::Message(h, msg) = f else { continue };
                     match msg {
                         MavMessage::ATTITUDE(a) => {
-                            plant_peer = Some(from);
                             let m = convert::measurement_from_attitude(&a);
-                            // A clock far behind the last sample's: the plant restarted.
-                            if last_measurement_us.is_some_and(|t| m.time_us + PLANT_RESTART_US < t) {
-                                tracing::warn!("plant clock went back: plant restarted");
-                                last_measurement_us = None;
-                                last_tick = None;
-                                shell.vehicle.sensor_restarted();
+                            // Only the plant link's one peer; reordered samples dropped
+                            // here (NaN is counted by the core).
+                            match plant_from.offer_sample(from, h.system_id, m.time_us, shell.now_us()) {
+                                SampleVerdict::Foreign | SampleVerdict::Stale => {
+                                    shell.gcs.note_plant_rejected(1);
+                                    continue;
+                                }
+                                SampleVerdict::Accept { restarted: true } => {
+                                    tracing::warn!(%from, "plant restarted");
+                                    last_tick = None;
+                                    last_stamp = 0;
+                                    pending = None;
+                                    shell.vehicle.sensor_restarted();
+                                }
+                                SampleVerdict::Accept { restarted: false } => {}
                             }
-                            // Out-of-order samples are dropped here; NaN is counted by the core.
-                            if last_measurement_us.is_some_and(|t| m.time_us <= t) {
-                                continue;
-                            }
-                            last_measurement_us = Some(m.time_us);
                             if opts.mode == Mode::Lockstep {
                                 pending = Some(m);
                                 continue;
@@ -514,7 +680,10 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                             control.reset_at(tokio::time::Instant::now() + opts.control_period / 2);
                         }
                         MavMessage::SYSTEM_TIME(t) if opts.mode == Mode::Lockstep => {
-                            plant_peer = Some(from);
+                            if !plant_from.offer_tick(from, h.system_id, shell.now_us()) {
+                                shell.gcs.note_plant_rejected(1);
+                                continue;
+                            }
                             let t_us = t.time_unix_usec;
                             if let Some((last, answer)) = &last_tick {
                                 if *last == t_us {
@@ -547,7 +716,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                 }
                 let now = shell.now_us();
                 let out = shell.step(now, None).await;
-                if let Some(to) = plant_peer {
+                if let Some(to) = plant_from.peer() {
                     let stamp = plant_stamp(&shell, now, &mut last_stamp);
                     let d = actuator_datagram(&mut plant_seq, stamp, &out, false);
                     shell.log(&d);
@@ -562,7 +731,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         }
     }
     // Clean shutdown: motors to 0 on the plant link, a last word to the ground stations.
-    if let Some(to) = plant_peer {
+    if let Some(to) = plant_from.peer() {
         let d = codec::encode(
             VEHICLE_SYSID,
             AUTOPILOT_COMPID,
@@ -626,6 +795,51 @@ pub async fn shutdown_signal() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_flood_of_tables_is_written_a_few_times_ending_with_the_last() {
+        let dir = std::env::temp_dir().join(format!("tern-params-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("params.toml");
+        let w = ParamsWriter::new(path.clone());
+        // As fast as the event loop can hand them over: no wait on the disk here.
+        for k in 0..5000 {
+            w.submit(format!("K = {k}\n"));
+        }
+        drop(w); // closes: what is pending is written before it returns
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "K = 4999\n");
+        let w = ParamsWriter::new(path.clone());
+        w.submit("A = 1\n".into());
+        w.submit("A = 2\n".into());
+        drop(w);
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "A = 2\n");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_writer_waits_out_its_period_between_writes() {
+        let dir = std::env::temp_dir().join(format!("tern-params-p-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let w = ParamsWriter::new(dir.join("p.toml"));
+        let t0 = Instant::now();
+        let mut submitted = 0u32;
+        // Submit for 1.2 s (a bounded loop on the test's own clock, checking the writer's
+        // count, not waiting on it).
+        while t0.elapsed() < Duration::from_millis(1200) {
+            w.submit(format!("K = {submitted}\n"));
+            submitted += 1;
+            std::thread::yield_now();
+        }
+        let written = w.written();
+        assert!(submitted > 1000, "{submitted}");
+        // The first write at once, then at most one per period: 1.2 s / 0.5 s -> 3.
+        assert!(
+            (1..=3).contains(&written),
+            "{written} writes of {submitted} tables"
+        );
+        drop(w);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn handling_times_are_reported_over_the_last_window() {

@@ -6,11 +6,35 @@ use std::net::SocketAddr;
 use std::time::Duration;
 use tern_link::codec::{self, Frame};
 use tern_link::convert;
-use tern_link::{MavMessage, PLANT_SYSID};
+use tern_link::{MavHeader, MavMessage, PLANT_SYSID, VEHICLE_SYSID};
 use tern_model::Measurement;
 use tern_plant::{Plant, Truth};
 use tern_sim::Scenario;
 use tokio::net::UdpSocket;
+
+/// A command this far (µs) behind the last one taken comes from an autopilot that
+/// started again (its clock elsewhere): it is taken, and ordering starts from it.
+pub const COMMAND_RESTART_US: u64 = 1_000_000;
+
+/// Whether a frame from `from` with `header` speaks for the autopilot: its address (the
+/// one the plant sends to) and the vehicle's system id. Anyone else is refused.
+pub fn from_autopilot(from: SocketAddr, header: &MavHeader, autopilot: SocketAddr) -> bool {
+    from == autopilot && header.system_id == u32::from(VEHICLE_SYSID)
+}
+
+/// Whether to apply a real-time command stamped `stamp_us`, given the stamp of the last
+/// one applied: newer ones are; reordered or duplicated ones are not (they would roll the
+/// motors back); one far older ([`COMMAND_RESTART_US`]) is a restarted autopilot's and is.
+pub fn accept_command(last_us: &mut Option<u64>, stamp_us: u64) -> bool {
+    let take = match *last_us {
+        None => true,
+        Some(t) => stamp_us > t || stamp_us.saturating_add(COMMAND_RESTART_US) < t,
+    };
+    if take {
+        *last_us = Some(stamp_us);
+    }
+    take
+}
 
 /// How time advances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -184,9 +208,12 @@ async fn lockstep(
                 match tokio::time::timeout_at(deadline, answer).await {
                     Err(_) => break,
                     Ok(Err(_)) => continue,
-                    Ok(Ok((n, _))) => {
+                    Ok(Ok((n, from))) => {
                         for f in codec::decode(&buf[..n]).frames {
-                            if let Frame::Message(_, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
+                            if let Frame::Message(hd, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
+                                if !from_autopilot(from, &hd, opts.autopilot) {
+                                    continue;
+                                }
                                 if h.time_usec == t_us {
                                     break 'answer convert::controls_from_actuators(&h);
                                 }
@@ -255,6 +282,7 @@ async fn realtime(
     let hover = (scn.plant.hover_thrust_n() / 4.0 / scn.plant.motor.max_force_n) as f32;
     controls.fill(hover);
     let mut last_cmd_time: Option<u64> = None;
+    let mut refused = 0u64;
     let mut seq = 0u8;
     let mut buf = vec![0u8; 2048];
     let mut tick = tokio::time::interval(Duration::from_micros(dt_us));
@@ -280,12 +308,17 @@ async fn realtime(
                 k += 1;
             }
             r = sock.recv_from(&mut buf) => {
-                let Ok((n, _)) = r else { continue };
+                let Ok((n, from)) = r else { continue };
                 for f in codec::decode(&buf[..n]).frames {
-                    if let Frame::Message(_, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
-                        // Reordered or duplicated answers never roll the command back.
-                        if last_cmd_time.is_none_or(|t| h.time_usec > t) {
-                            last_cmd_time = Some(h.time_usec);
+                    if let Frame::Message(hd, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
+                        if !from_autopilot(from, &hd, opts.autopilot) {
+                            refused += 1;
+                            if refused.is_power_of_two() {
+                                tracing::warn!(%from, refused, "actuator commands from a stranger refused");
+                            }
+                            continue;
+                        }
+                        if accept_command(&mut last_cmd_time, h.time_usec) {
                             controls = convert::controls_from_actuators(&h);
                         }
                     }
@@ -303,4 +336,36 @@ async fn realtime(
         steps: k,
         retries: 0,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commands_run_forward_but_a_restarted_autopilot_is_followed() {
+        let mut last = None;
+        assert!(accept_command(&mut last, 5_000_000));
+        assert!(!accept_command(&mut last, 4_990_000), "reordered");
+        assert!(!accept_command(&mut last, 5_000_000), "duplicated");
+        assert!(accept_command(&mut last, 5_004_000));
+        // A new autopilot whose stamps start over: followed, then ordered from there.
+        assert!(accept_command(&mut last, 1_000));
+        assert!(!accept_command(&mut last, 900));
+        assert!(accept_command(&mut last, 5_000));
+    }
+
+    #[test]
+    fn only_the_autopilot_commands_the_plant() {
+        let ap = SocketAddr::from(([127, 0, 0, 1], 14560));
+        let other = SocketAddr::from(([127, 0, 0, 1], 40000));
+        let h = |system_id| MavHeader {
+            system_id,
+            component_id: 1,
+            sequence: 0,
+        };
+        assert!(from_autopilot(ap, &h(u32::from(VEHICLE_SYSID)), ap));
+        assert!(!from_autopilot(other, &h(u32::from(VEHICLE_SYSID)), ap));
+        assert!(!from_autopilot(ap, &h(255), ap));
+    }
 }

@@ -32,9 +32,14 @@ struct Args {
     /// Particle count (overrides the scenario's).
     #[arg(long)]
     particles: Option<usize>,
-    /// Plant link: where the plant reaches us.
-    #[arg(long, value_parser = endpoint, default_value = "udpin:0.0.0.0:14560")]
+    /// Plant link: where the plant reaches us (loopback by default: a plant on another
+    /// host needs `udpin:0.0.0.0:14560`).
+    #[arg(long, value_parser = endpoint, default_value = "udpin:127.0.0.1:14560")]
     plant: Endpoint,
+    /// Plant link: take samples only from this address (default: from the first plant
+    /// that sends, and from another only after that one has been silent for 0.5 s).
+    #[arg(long, value_parser = endpoint)]
+    plant_peer: Option<Endpoint>,
     /// GCS link: where ground stations reach us.
     #[arg(long, value_parser = endpoint, default_value = "udpin:0.0.0.0:18570")]
     gcs: Endpoint,
@@ -142,6 +147,7 @@ async fn main() -> ExitCode {
         settings: VehicleSettings::default(),
         seed: tern_sim::derive_seed(seed, tern_sim::AUTOPILOT_STREAM),
         plant_bind: a.plant.addr(),
+        plant_peer: a.plant_peer.map(|e| e.addr()),
         gcs_bind: a.gcs.addr(),
         gcs_peers: a.gcs_peers.iter().map(|e| e.addr()).collect(),
         mode: a.mode.into(),

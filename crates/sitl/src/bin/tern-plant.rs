@@ -16,8 +16,9 @@ struct Args {
     /// The autopilot's plant link (udpout:HOST:PORT).
     #[arg(long, value_parser = endpoint, default_value = "udpout:127.0.0.1:14560")]
     autopilot: Endpoint,
-    /// Our socket (udpin:HOST:PORT; port 0 picks one).
-    #[arg(long, value_parser = endpoint, default_value = "udpin:0.0.0.0:0")]
+    /// Our socket (udpin:HOST:PORT; port 0 picks one; loopback by default: an autopilot on
+    /// another host needs udpin:0.0.0.0:0). Only the `--autopilot` address commands us.
+    #[arg(long, value_parser = endpoint, default_value = "udpin:127.0.0.1:0")]
     bind: Endpoint,
     /// Where ground truth goes (JSON datagrams), e.g. udpout:127.0.0.1:9000.
     #[arg(long, value_parser = endpoint)]
