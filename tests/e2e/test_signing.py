@@ -144,3 +144,29 @@ def test_a_restart_cannot_be_replayed_into(signed):
     finally:
         ap2.stop()
         gcs2.close()
+
+
+def test_a_kill_within_the_first_second_cannot_be_replayed_into(signed):
+    """kill -9 right after a new stream's first frame was applied (before any periodic save
+    of the signing state): the frame's timestamp was on disk before it was acted on, so its
+    replay into the restarted process is refused."""
+    gcs, ap = signed["gcs"], signed["ap"]
+    host, port = ap.addr("gcs")
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    assert recv(gcs, "HEARTBEAT", 5) is not None
+    pkt = crafted(14, link_id=33)
+    raw.sendto(pkt, (host, port))
+    assert settle(gcs, 14.0)
+    ap.proc.kill()  # SIGKILL: nothing is written on the way out
+    ap.proc.wait(timeout=5)
+    gcs.close()
+    gcs2, port2 = signed_client()
+    ap2 = start_autopilot(signed["state"], port2)
+    try:
+        h2, p2 = ap2.addr("gcs")
+        assert recv(gcs2, "HEARTBEAT", 5) is not None
+        raw.sendto(pkt, (h2, p2))
+        assert not settle(gcs2, 14.0, 1.0), "a frame applied before the kill was replayed"
+    finally:
+        ap2.stop()
+        gcs2.close()
