@@ -209,7 +209,14 @@ impl AutopilotConfig {
             .validate()
             .map_err(|e| e.within("torque_bias"))?;
         tern_model::require_positive("control_period_s", self.control_period_s)?;
-        tern_model::require_positive("motor_model_step_s", self.motor_model_step_s)
+        tern_model::require_step("motor_model_step_s", self.motor_model_step_s)?;
+        // The gains must exist for these weights (and, for the hover LQR, this model).
+        BrunovskyLqr::design(&self.lqr, self.control_period_s)
+            .map_err(|e| FieldError::new("lqr", format!("no LQR gain: {e}")))?;
+        HoverLqr::design(&self.lqr, &self.model, self.control_period_s).map_err(|e| {
+            FieldError::new("lqr", format!("no hover LQR gain for this model: {e}"))
+        })?;
+        Ok(())
     }
 }
 

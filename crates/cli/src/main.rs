@@ -356,6 +356,13 @@ fn report(args: ReportArgs) -> ExitCode {
     };
     let entries = tern_link::tlog::read(&bytes);
     let log = tern_sitl::flightlog::record_from_tlog(&entries);
+    if log.non_finite > 0 {
+        eprintln!(
+            "note: {}: {} messages with a non-finite angle left out",
+            args.file.display(),
+            log.non_finite
+        );
+    }
     if log.record.samples.is_empty() {
         // A ground station's recording: no plant samples, but the vehicle's estimate and
         // reference, which is what a GCS can judge.

@@ -432,3 +432,74 @@ fn step_refuses_bad_schedules_before_connecting() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("roll must be in"));
 }
+
+/// Smaller refusals that must name what is wrong: a table without its `family`, a flight
+/// too short to hold two samples (its value written as given, not as 300 zeros).
+#[test]
+fn refusals_name_the_table_and_field() {
+    let dir = scratch("names");
+    type Edit = fn(String) -> String;
+    let cases: [(&str, Edit, &str); 2] = [
+        (
+            "family",
+            |t| {
+                t.replace(
+                    "[noise.external]\nfamily = \"gaussian\"\n",
+                    "[noise.external]\n",
+                )
+            },
+            "noise.external.family",
+        ),
+        (
+            "duration",
+            |t| t.replace("duration_s = 2.0", "duration_s = 1e-300"),
+            "duration_s",
+        ),
+    ];
+    for (what, edit, field) in cases {
+        let p = short_scenario(&dir, edit);
+        let out = tern(&["sim", "--scenario", p.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{what}: {err}");
+        assert!(err.contains(&format!("field `{field}`")), "{what}: {err}");
+        assert!(
+            !err.contains("0.000000000"),
+            "{what}: a number written out in full: {err}"
+        );
+    }
+}
+
+/// A log with non-finite angles: they are left out and said so, and no NaN reaches the
+/// report.
+#[test]
+fn report_leaves_out_non_finite_samples() {
+    use tern_link::{codec, convert, tlog::TlogWriter, PLANT_SYSID};
+    let dir = scratch("non-finite");
+    let scn = short_scenario(&dir, |t| t);
+    let log = dir.join("f.tlog");
+    let out = tern(&[
+        "sim",
+        "--scenario",
+        scn.to_str().unwrap(),
+        "--tlog",
+        log.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let mut bytes = std::fs::read(&log).unwrap();
+    let mut w = TlogWriter::new(&mut bytes);
+    for k in 0..5u32 {
+        let m = convert::attitude(3_000 + k * 100, [f64::NAN, 0.1, f64::INFINITY], [0.0; 3]);
+        w.frame(u64::from(k), &codec::encode(PLANT_SYSID, 1, k as u8, &m))
+            .unwrap();
+    }
+    std::fs::write(&log, &bytes).unwrap();
+    let out = tern(&["report", log.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("5 messages with a non-finite angle left out"),
+        "{stderr}"
+    );
+    assert!(!stdout.to_lowercase().contains("nan"), "{stdout}");
+}

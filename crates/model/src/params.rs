@@ -43,11 +43,14 @@ pub fn require_positive(field: &str, value: f64) -> Result<(), FieldError> {
     if !value.is_finite() {
         return Err(FieldError::new(
             field,
-            format!("must be finite (got {value})"),
+            format!("must be finite (got {value:?})"),
         ));
     }
     if value <= 0.0 {
-        return Err(FieldError::new(field, format!("must be > 0 (got {value})")));
+        return Err(FieldError::new(
+            field,
+            format!("must be > 0 (got {value:?})"),
+        ));
     }
     Ok(())
 }
@@ -57,13 +60,13 @@ pub fn require_non_negative(field: &str, value: f64) -> Result<(), FieldError> {
     if !value.is_finite() {
         return Err(FieldError::new(
             field,
-            format!("must be finite (got {value})"),
+            format!("must be finite (got {value:?})"),
         ));
     }
     if value < 0.0 {
         return Err(FieldError::new(
             field,
-            format!("must be >= 0 (got {value})"),
+            format!("must be >= 0 (got {value:?})"),
         ));
     }
     Ok(())
@@ -91,7 +94,7 @@ pub fn require_in(field: &str, value: f64, min: f64, max: f64) -> Result<(), Fie
     if !(value.is_finite() && value >= min && value <= max) {
         return Err(FieldError::new(
             field,
-            format!("must be in [{min:e}, {max:e}] (got {value})"),
+            format!("must be in [{min:e}, {max:e}] (got {value:?})"),
         ));
     }
     Ok(())

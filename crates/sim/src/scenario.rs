@@ -233,9 +233,23 @@ impl Scenario {
     pub fn parse(text: &str, file: &str) -> Result<Self, ScenarioError> {
         let scn: Scenario = toml::from_str(text).map_err(|e| {
             let at = e.span().map(|s| s.start.min(text.len()));
+            // A missing field is reported at its table: name the table and the field.
+            let missing = e
+                .message()
+                .strip_prefix("missing field `")
+                .and_then(|m| m.split('`').next())
+                .map(str::to_string);
+            let field = match (&missing, at) {
+                (Some(f), Some(a)) => Some(match table_at(text, a) {
+                    Some(t) => format!("{t}.{f}"),
+                    None => f.clone(),
+                }),
+                (Some(f), None) => Some(f.clone()),
+                (None, _) => at.and_then(|a| key_path_at(text, a)),
+            };
             ScenarioError {
                 file: file.to_string(),
-                field: at.and_then(|a| key_path_at(text, a)),
+                field,
                 message: match at {
                     Some(a) => format!(
                         "{} (line {})",
@@ -259,7 +273,7 @@ impl Scenario {
         if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 86_400.0) {
             return Err(FieldError::new(
                 "duration_s",
-                format!("must be in (0, 86400] (got {})", self.duration_s),
+                format!("must be in (0, 86400] (got {:?})", self.duration_s),
             ));
         }
         if self.physics_hz == 0 || 1_000_000 % self.physics_hz != 0 {
@@ -298,6 +312,15 @@ impl Scenario {
                 format!(
                     "must divide control_hz = {} (got {})",
                     self.control_hz, self.sensor_hz
+                ),
+            ));
+        }
+        if self.duration_s * f64::from(self.sensor_hz) < 2.0 {
+            return Err(FieldError::new(
+                "duration_s",
+                format!(
+                    "must hold at least two samples at sensor_hz = {} (got {:?} s)",
+                    self.sensor_hz, self.duration_s
                 ),
             ));
         }
@@ -450,6 +473,18 @@ impl Scenario {
 
 /// The dotted path of the key whose line starts at or contains byte `at`: the nearest
 /// `[table]` header above it, then the key (best effort, for error messages).
+/// The table whose header is at or before byte `at` (`noise.external` for
+/// `[noise.external]`, `reference` for `[[reference]]`).
+fn table_at(text: &str, at: usize) -> Option<String> {
+    let line_end = text[at..].find('\n').map_or(text.len(), |i| at + i);
+    text[..line_end]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string())
+}
+
 fn key_path_at(text: &str, at: usize) -> Option<String> {
     let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
     let line = text[line_start..].lines().next()?.trim();

@@ -114,6 +114,9 @@ pub struct LogSamples {
     pub has_truth: bool,
     /// Messages read, by name.
     pub counts: BTreeMap<String, u64>,
+    /// Plant samples, estimates and truths left out for a non-finite angle (what the
+    /// autopilot itself refuses), which no figure can be made of.
+    pub non_finite: u64,
 }
 
 /// Rebuilds the samples of a log: each plant ATTITUDE is a measurement; the plant's
@@ -131,6 +134,8 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
     let mut truth: BTreeMap<u64, State> = BTreeMap::new();
     let mut est: BTreeMap<u32, State> = BTreeMap::new();
     let mut est_by_stamp: Vec<(u64, State)> = Vec::new();
+    let mut non_finite = 0u64;
+    let finite = |a: &[f64; 3]| a.iter().all(|v| v.is_finite());
     for e in entries {
         *counts
             .entry(e.message.message_name().to_string())
@@ -138,13 +143,27 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
         let sys = e.header.system_id;
         match &e.message {
             MavMessage::ATTITUDE(a) if sys == u32::from(PLANT_SYSID) => {
-                meas.push((e.time_us, convert::measurement_from_attitude(a)));
+                let m = convert::measurement_from_attitude(a);
+                if !finite(&m.euler_rad) {
+                    non_finite += 1;
+                    continue;
+                }
+                meas.push((e.time_us, m));
             }
             MavMessage::SIM_STATE(s) if sys == u32::from(PLANT_SYSID) => {
-                truth.insert(e.time_us, convert::state_from_sim_state(s));
+                let t = convert::state_from_sim_state(s);
+                if !finite(&t.euler_rad) {
+                    non_finite += 1;
+                    continue;
+                }
+                truth.insert(e.time_us, t);
             }
             MavMessage::ATTITUDE(a) if sys == u32::from(VEHICLE_SYSID) => {
                 let m = convert::measurement_from_attitude(a);
+                if !finite(&m.euler_rad) {
+                    non_finite += 1;
+                    continue;
+                }
                 est.insert(a.time_boot_ms, State::new(m.euler_rad, m.wire_rates()));
                 est_by_stamp.push((e.time_us, State::new(m.euler_rad, m.wire_rates())));
             }
@@ -196,6 +215,7 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
         },
         has_truth,
         counts,
+        non_finite,
     }
 }
 
@@ -289,8 +309,9 @@ pub fn reference_tracking(entries: &[TlogEntry]) -> Option<ReferenceTracking> {
                 reference = Some(r);
             }
             MavMessage::ATTITUDE(a) => {
-                if let Some(r) = reference {
-                    attitudes.push((e.time_us, [a.roll, a.pitch, a.yaw].map(f64::from), r));
+                let x = [a.roll, a.pitch, a.yaw].map(f64::from);
+                if let (Some(r), true) = (reference, x.iter().all(|v| v.is_finite())) {
+                    attitudes.push((e.time_us, x, r));
                 }
             }
             _ => {}
