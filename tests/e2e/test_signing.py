@@ -131,16 +131,26 @@ def test_a_restart_cannot_be_replayed_into(signed):
     ap.stop()  # SIGTERM: the signing state is written on the way out
     assert signed["state"].exists()
     gcs.close()
-    gcs2, port2 = signed_client()
-    ap2 = start_autopilot(signed["state"], port2)
-    try:
-        h2, p2 = ap2.addr("gcs")
-        assert recv(gcs2, "HEARTBEAT", 5) is not None
-        raw.sendto(pkt, (h2, p2))
-        assert not settle(gcs2, 12.0, 1.0), "a pre-restart frame was replayed into the new process"
+
+    def after(gcs2, addr):
         # Frames of that stream newer than the restore margin (2 s) are accepted.
-        raw.sendto(crafted(-7, link_id=21, timestamp=now_stamp() + 300_000), (h2, p2))
+        raw.sendto(crafted(-7, link_id=21, timestamp=now_stamp() + 300_000), addr)
         assert settle(gcs2, -7.0)
+
+    replay_into_a_restart(signed["state"], raw, pkt, 12.0, after)
+
+
+def replay_into_a_restart(state, raw, pkt, roll_deg, then=lambda gcs, addr: None):
+    """Starts the autopilot again on `state`, replays `pkt` (a setpoint of `roll_deg`) into
+    it and checks it is refused; `then(gcs, addr)` checks more on the new process."""
+    gcs2, port2 = signed_client()
+    ap2 = start_autopilot(state, port2)
+    try:
+        addr = ap2.addr("gcs")
+        assert recv(gcs2, "HEARTBEAT", 5) is not None
+        raw.sendto(pkt, addr)
+        assert not settle(gcs2, roll_deg, 1.0), "a frame applied before the restart was replayed"
+        then(gcs2, addr)
     finally:
         ap2.stop()
         gcs2.close()
@@ -160,13 +170,4 @@ def test_a_kill_within_the_first_second_cannot_be_replayed_into(signed):
     ap.proc.kill()  # SIGKILL: nothing is written on the way out
     ap.proc.wait(timeout=5)
     gcs.close()
-    gcs2, port2 = signed_client()
-    ap2 = start_autopilot(signed["state"], port2)
-    try:
-        h2, p2 = ap2.addr("gcs")
-        assert recv(gcs2, "HEARTBEAT", 5) is not None
-        raw.sendto(pkt, (h2, p2))
-        assert not settle(gcs2, 14.0, 1.0), "a frame applied before the kill was replayed"
-    finally:
-        ap2.stop()
-        gcs2.close()
+    replay_into_a_restart(signed["state"], raw, pkt, 14.0)

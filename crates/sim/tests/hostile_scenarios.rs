@@ -58,13 +58,14 @@ fn bases() -> Vec<toml::Table> {
         .collect()
 }
 
-/// The dotted paths of every number in `v` (array elements as `key[i]`).
-fn numeric_leaves(v: &toml::Value, path: &str, out: &mut Vec<String>) {
+/// Calls `visit` with the dotted path (array elements as `key[i]`) of every value in `v`,
+/// containers before what they hold.
+fn walk(v: &toml::Value, path: &str, visit: &mut dyn FnMut(&str, &toml::Value)) {
+    visit(path, v);
     match v {
-        toml::Value::Integer(_) | toml::Value::Float(_) => out.push(path.to_string()),
         toml::Value::Array(a) => {
             for (i, e) in a.iter().enumerate() {
-                numeric_leaves(e, &format!("{path}[{i}]"), out);
+                walk(e, &format!("{path}[{i}]"), visit);
             }
         }
         toml::Value::Table(t) => {
@@ -74,11 +75,20 @@ fn numeric_leaves(v: &toml::Value, path: &str, out: &mut Vec<String>) {
                 } else {
                     format!("{path}.{k}")
                 };
-                numeric_leaves(e, &p, out);
+                walk(e, &p, visit);
             }
         }
         _ => {}
     }
+}
+
+/// The dotted paths of every number in `v`.
+fn numeric_leaves(v: &toml::Value, path: &str, out: &mut Vec<String>) {
+    walk(v, path, &mut |p, e| {
+        if e.is_integer() || e.is_float() {
+            out.push(p.to_string());
+        }
+    });
 }
 
 /// The value at a path written by [`numeric_leaves`].
@@ -282,27 +292,13 @@ fn every_extreme(
 
 /// The paths of every array of numbers in `v`.
 fn numeric_arrays(v: &toml::Value, path: &str, out: &mut Vec<String>) {
-    match v {
-        toml::Value::Array(a) if a.iter().all(|e| e.is_integer() || e.is_float()) => {
-            out.push(path.to_string())
-        }
-        toml::Value::Array(a) => {
-            for (i, e) in a.iter().enumerate() {
-                numeric_arrays(e, &format!("{path}[{i}]"), out);
+    walk(v, path, &mut |p, e| {
+        if let toml::Value::Array(a) = e {
+            if a.iter().all(|x| x.is_integer() || x.is_float()) {
+                out.push(p.to_string());
             }
         }
-        toml::Value::Table(t) => {
-            for (k, e) in t {
-                let p = if path.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{path}.{k}")
-                };
-                numeric_arrays(e, &p, out);
-            }
-        }
-        _ => {}
-    }
+    });
 }
 
 /// An array of numbers one element longer or shorter than its field is refused, the
