@@ -1,7 +1,8 @@
-//! Datagram → autopilot core: the GCS link and the plant link, from raw bytes and from
-//! CRC-valid frames with arbitrary payloads (see `tern_link::fuzz::autopilot_input`).
+//! Datagram → the autopilot daemon's own per-datagram code on both links
+//! (`tern_sitl::node::fuzz_input`: real `AutopilotNode`s, lockstep and real time), from raw
+//! bytes and from CRC-valid frames with arbitrary payloads.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| tern_link::fuzz::autopilot_input(data));
+fuzz_target!(|data: &[u8]| tern_sitl::node::fuzz_input(data));

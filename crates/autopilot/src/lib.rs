@@ -232,7 +232,16 @@ pub struct Rejections {
     pub reference_non_finite: u64,
     /// Steps whose time went backwards.
     pub time_backwards: u64,
+    /// Steps more than [`MAX_STEP_GAP_S`] after the last one (a pause, a clock jump): the
+    /// observer and the motor model were carried over that much only.
+    pub time_jumps: u64,
 }
+
+/// The longest interval one control step propagates the observer and the motor model over,
+/// s: a longer gap (the process paused, a tick from a clock that jumped) would cost work in
+/// proportion to it and predict from forces that no longer hold; the next samples correct
+/// what it leaves.
+pub const MAX_STEP_GAP_S: f64 = 1.0;
 
 /// What a reference update did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -538,6 +547,10 @@ impl Autopilot {
             }
             Some(last) => {
                 dt_s = (now_us - last) as f64 * 1e-6;
+                if dt_s > MAX_STEP_GAP_S {
+                    self.rejections.time_jumps += 1;
+                    dt_s = MAX_STEP_GAP_S;
+                }
                 let forces = self.propagate_motors(dt_s);
                 self.observer.predict(forces, dt_s);
                 if let Some(c) = self.companion.as_mut() {
@@ -823,6 +836,30 @@ mod tests {
         m.euler_rad[0] = 0.5;
         let out = on_time.step(67_000, Some(&m));
         assert_eq!(out.estimate.unwrap().euler_rad[0], 0.5);
+    }
+
+    /// A step far after the last (a paused process, a tick from a clock that jumped) costs
+    /// one gap's work, not work in proportion to the jump, and is counted.
+    #[test]
+    fn a_clock_jump_is_carried_over_one_gap_only() {
+        let mut ap = Autopilot::new(AutopilotConfig::default(), 1).unwrap();
+        let m = Measurement {
+            time_us: 0,
+            euler_rad: [0.1, 0.0, 0.0],
+            rates_rad_s: None,
+        };
+        ap.step(0, Some(&m));
+        ap.step(
+            100_000,
+            Some(&Measurement {
+                time_us: 100_000,
+                ..m
+            }),
+        );
+        // 31 years later: without the bound, 1e12 motor-model steps.
+        let out = ap.step(1_000_000_000_000_000, None);
+        assert_eq!(ap.rejections().time_jumps, 1);
+        assert!(out.motor_cmd_n.iter().all(|f| f.is_finite()));
     }
 
     /// A plant that restarts in another attitude: the default PF, told of the restart,

@@ -252,9 +252,13 @@ fn sitl(args: SimArgs) -> ExitCode {
             // Ctrl-C drops the flight, and with it the daemons (killed on drop).
             let flight = tokio::select! {
                 f = tern_sitl::orchestrate::fly(&daemons, &args.scenario, &scn, seed + i) => f?,
-                _ = tern_sitl::autopilot::shutdown_signal() => return Err("interrupted".to_string()),
+                _ = tern_sitl::shutdown_signal() => return Err("interrupted".to_string()),
             };
-            tracing::info!(wall_s = flight.wall_s, retries = flight.retries, "SITL flight done");
+            tracing::info!(
+                wall_s = flight.wall_s,
+                retries = flight.retries,
+                "SITL flight done"
+            );
             if i == 0 {
                 if let Some(path) = &args.csv {
                     write_csv(path, &flight.record)?;

@@ -1,5 +1,7 @@
 //! Entry points for fuzzing the datagram → core paths (used by `fuzz/` with cargo-fuzz,
-//! and by the corpus-replay and property tests, so every build exercises them).
+//! and by the corpus-replay and property tests, so every build exercises them). The
+//! autopilot daemon's own per-datagram code is fuzzed through `tern_sitl::node::fuzz_input`,
+//! which builds its structured inputs with [`frame`] and [`INTERESTING_IDS`].
 //!
 //! Each entry panics if an invariant breaks: that is what a fuzzer reports.
 
@@ -97,24 +99,6 @@ pub fn autopilot_plant_datagram(v: &mut Vehicle, bytes: &[u8], now_us: u64) {
                 .iter()
                 .all(|c| c.is_finite() && (0.0..=1.0).contains(c)));
         }
-    }
-}
-
-/// One `autopilot_datagram` fuzz input: the bytes as a GCS datagram and as a plant-link
-/// datagram, then (the first two bytes picking the message id and whether the vehicle is
-/// armed) the rest as the payload of CRC-valid frames. The fuzz target and the corpus
-/// replay test both call this, so the replay checks exactly what was fuzzed.
-pub fn autopilot_input(data: &[u8]) {
-    let (mut v, mut g) = vehicle();
-    gcs_datagram(&mut v, &mut g, data, 1000);
-    autopilot_plant_datagram(&mut v, data, 2000);
-    if data.len() >= 2 {
-        if data[1] & 1 == 1 {
-            let _ = v.arm(true);
-        }
-        let id = INTERESTING_IDS[data[0] as usize % INTERESTING_IDS.len()];
-        gcs_datagram(&mut v, &mut g, &frame(id, data[1], &data[2..]), 5000);
-        autopilot_plant_datagram(&mut v, &frame(30, data[1], &data[2..]), 9000);
     }
 }
 

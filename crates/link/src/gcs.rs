@@ -732,8 +732,10 @@ impl GcsEndpoint {
     /// STATUSTEXT.
     pub fn poll(&mut self, v: &mut Vehicle, now_us: u64) -> Vec<MavMessage> {
         let core = v.autopilot().rejections();
-        self.stats.core_rejected =
-            core.measurement_non_finite + core.measurement_stale + core.time_backwards;
+        self.stats.core_rejected = core.measurement_non_finite
+            + core.measurement_stale
+            + core.time_backwards
+            + core.time_jumps;
         let mut out = Vec::new();
         for (i, s) in STREAMS.into_iter().enumerate() {
             let Some(iv) = Self::interval_us(v, s) else {

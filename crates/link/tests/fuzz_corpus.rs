@@ -1,6 +1,7 @@
 //! Replays the fuzzing corpora (`fuzz/corpus/*`, grown by `cargo fuzz run`) through the
 //! same entry points the fuzz targets call, so every CI run re-checks what the fuzzer found
-//! interesting, on the stable toolchain.
+//! interesting, on the stable toolchain (`autopilot_datagram`'s replay is in tern-sitl,
+//! whose node that target drives).
 
 use std::path::PathBuf;
 use tern_link::fuzz;
@@ -16,15 +17,6 @@ fn corpus(name: &str) -> Vec<Vec<u8>> {
         .collect();
     files.sort();
     files.iter().map(|p| std::fs::read(p).unwrap()).collect()
-}
-
-#[test]
-fn autopilot_datagram_corpus_replays_clean() {
-    let inputs = corpus("autopilot_datagram");
-    assert!(inputs.len() >= 50, "corpus too small: {}", inputs.len());
-    for data in &inputs {
-        fuzz::autopilot_input(data);
-    }
 }
 
 #[test]

@@ -1,22 +1,17 @@
 //! The `tern-autopilot` daemon.
 
+use crate::node::{AutopilotNode, Event, Link, NodeOptions, Target};
 use crate::orchestrate::signing_now;
 use crate::plant::Mode;
 use crate::spin::{self, SpinSocket};
-use crate::truth::{TruthMsg, ROWS_PER_BATCH};
 use crate::DaemonError;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use tern_autopilot::{AutopilotConfig, StepOutput, Vehicle, VehicleSettings};
-use tern_link::codec::{self, Frame};
-use tern_link::gcs::GcsEndpoint;
-use tern_link::peers::{PeerKind, PeerTable};
-use tern_link::plantlink::{PlantLink, SampleVerdict};
+use tern_autopilot::{AutopilotConfig, Vehicle, VehicleSettings};
 use tern_link::signing::{SigningKey, SigningSnapshot, SigningState};
-use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
 use tern_model::Measurement;
 use tokio::net::UdpSocket;
 
@@ -273,11 +268,6 @@ impl Drop for ParamsWriter {
     }
 }
 
-/// Most learned ground stations.
-pub const MAX_PEERS: usize = 16;
-/// A learned ground station is forgotten after this long without a valid message.
-pub const PEER_EXPIRY_US: u64 = 10_000_000;
-
 /// Real-time samples over which the daemon's own handling time is reported.
 pub const WORK_WINDOW: usize = 512;
 
@@ -316,207 +306,6 @@ impl WorkTimes {
     }
 }
 
-struct Shell {
-    vehicle: Vehicle,
-    gcs: GcsEndpoint,
-    peers: PeerTable,
-    gcs_sock: SpinSocket,
-    gcs_seq: u8,
-    start: Instant,
-    record_sock: Option<(UdpSocket, SocketAddr)>,
-    /// Lockstep: estimates not sent to the recorder yet ([`Shell::flush_record`]).
-    record_pending: Vec<(u64, [f64; 6])>,
-    /// Batch the estimates to the recorder (lockstep) or send each (real time).
-    record_batched: bool,
-    arm_on_start: bool,
-    params_writer: Option<ParamsWriter>,
-    params_saved: u64,
-    signing: Option<(SigningState, Option<PathBuf>)>,
-    signing_saved: Option<SigningSnapshot>,
-    signing_saved_at: u64,
-    sign_reject_logged_at: u64,
-    tlog: Option<crate::flightlog::DaemonLog>,
-}
-
-impl Shell {
-    fn now_us(&self) -> u64 {
-        crate::elapsed_us(self.start)
-    }
-
-    /// Logs a datagram's frames, when a telemetry log is open.
-    fn log(&mut self, bytes: &[u8]) {
-        if let Some(l) = &mut self.tlog {
-            l.datagram(bytes);
-        }
-    }
-
-    async fn send_gcs(&mut self, msgs: Vec<MavMessage>) {
-        if msgs.is_empty() {
-            return;
-        }
-        let mut d = Vec::with_capacity(msgs.len() * 40);
-        let now = signing_now();
-        for (i, m) in msgs.iter().enumerate() {
-            match &mut self.signing {
-                Some((st, _)) => {
-                    let h = mavlink::MavHeader {
-                        system_id: u32::from(VEHICLE_SYSID),
-                        component_id: AUTOPILOT_COMPID,
-                        sequence: self.gcs_seq,
-                    };
-                    st.sign_into(&mut d, h, m, now);
-                }
-                None => {
-                    codec::encode_into(&mut d, VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, m)
-                }
-            }
-            self.gcs_seq = self.gcs_seq.wrapping_add(1);
-            // Keep datagrams well under a typical MTU.
-            if d.len() > 1200 || i + 1 == msgs.len() {
-                if let Some(l) = &mut self.tlog {
-                    l.datagram(&d);
-                }
-                for to in self.peers.targets().collect::<Vec<_>>() {
-                    let _ = self.gcs_sock.tokio().send_to(&d, to).await;
-                }
-                d.clear();
-            }
-        }
-    }
-
-    async fn on_gcs_datagram(&mut self, bytes: &[u8], from: SocketAddr) {
-        self.log(bytes);
-        let streams_before = self.signing.as_ref().map_or(0, |(st, _)| st.stream_count());
-        let decoded = match &mut self.signing {
-            Some((st, _)) => codec::decode_with(bytes, Some(st), signing_now()),
-            None => codec::decode(bytes),
-        };
-        // A new signed stream: its timestamp reaches the disk before anything it sent is
-        // acted on, so a crash right after cannot let it be replayed (the periodic save
-        // covers the streams already known, with the restore margin).
-        if self.signing.as_ref().map_or(0, |(st, _)| st.stream_count()) > streams_before {
-            self.persist_signing(true);
-        }
-        self.gcs
-            .note_malformed(u64::from(decoded.malformed(bytes.len())));
-        let rejected: u32 = decoded.sign_rejects.iter().sum();
-        if rejected > 0 {
-            self.gcs.note_sign_rejects(u64::from(rejected));
-            let total = self.gcs.stats().sign_rejected;
-            // At most one line a second, so a flood cannot flood the log (or block on it).
-            let now = self.now_us();
-            if now.saturating_sub(self.sign_reject_logged_at) >= 1_000_000 {
-                tracing::warn!(
-                    unsigned = decoded.sign_rejects[0],
-                    bad_signature = decoded.sign_rejects[1],
-                    replay = decoded.sign_rejects[2],
-                    stale_stream = decoded.sign_rejects[3],
-                    total,
-                    "GCS frames refused by signing"
-                );
-                self.sign_reject_logged_at = now;
-            }
-        }
-        if decoded.frames.is_empty() {
-            return;
-        }
-        let now = self.now_us();
-        self.peers.heard(from, PeerKind::of(&decoded.frames), now);
-        let mut replies = Vec::new();
-        for f in &decoded.frames {
-            replies.extend(self.gcs.handle(&mut self.vehicle, f, now));
-        }
-        for ack in self.gcs.take_unsupported_acks() {
-            let d =
-                codec::encode_unsupported_ack(VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, &ack);
-            self.gcs_seq = self.gcs_seq.wrapping_add(1);
-            self.log(&d);
-            let _ = self.gcs_sock.tokio().send_to(&d, from).await;
-        }
-        self.send_gcs(replies).await;
-    }
-
-    /// Hands a changed parameter table to the writer (which writes it off the event loop,
-    /// coalesced).
-    fn persist_params(&mut self) {
-        if let Some(w) = &self.params_writer {
-            if self.vehicle.param_generation() != self.params_saved {
-                w.submit(params_text(&self.vehicle));
-                self.params_saved = self.vehicle.param_generation();
-            }
-        }
-    }
-
-    fn persist_signing(&mut self, force: bool) {
-        let now = self.now_us();
-        let Some((st, Some(path))) = &self.signing else {
-            return;
-        };
-        if !force && now.saturating_sub(self.signing_saved_at) < 1_000_000 {
-            return;
-        }
-        self.signing_saved_at = now;
-        let snap = st.snapshot();
-        if self.signing_saved.as_ref() == Some(&snap) {
-            return;
-        }
-        let bytes = serde_json::to_vec(&snap).unwrap_or_default();
-        match write_atomically(path, &bytes) {
-            Ok(()) => self.signing_saved = Some(snap),
-            Err(e) => tracing::error!(%e, "cannot write {}", path.display()),
-        }
-    }
-
-    async fn poll_telemetry(&mut self) {
-        self.persist_params();
-        self.persist_signing(false);
-        let now = self.now_us();
-        self.peers.expire(now);
-        let msgs = self.gcs.poll(&mut self.vehicle, now);
-        self.send_gcs(msgs).await;
-    }
-
-    async fn step(&mut self, now_us: u64, m: Option<&Measurement>) -> StepOutput {
-        if self.arm_on_start
-            && self.vehicle.autopilot().estimate().is_some()
-            && self.vehicle.arm(false).is_ok()
-        {
-            self.arm_on_start = false;
-        }
-        let out = self.vehicle.step(now_us, m);
-        self.gcs.observe(&out);
-        if let (Some((s, to)), Some(_), Some(e)) = (&self.record_sock, m, out.estimate) {
-            if self.record_batched {
-                self.record_pending.push((now_us, e.to_array()));
-                if self.record_pending.len() >= ROWS_PER_BATCH {
-                    self.flush_record().await;
-                }
-            } else {
-                let msg = TruthMsg::Estimate {
-                    t_us: now_us,
-                    estimate: e.to_array(),
-                };
-                let _ = s.send_to(&msg.to_bytes(), *to).await;
-            }
-        }
-        out
-    }
-
-    /// Sends the estimates kept for the recorder, if any.
-    async fn flush_record(&mut self) {
-        if let Some((s, to)) = &self.record_sock {
-            if !self.record_pending.is_empty() {
-                // A fresh batch keeps its capacity: no regrowth within the next batch.
-                let batch = Vec::with_capacity(ROWS_PER_BATCH);
-                let msg = TruthMsg::Estimates {
-                    estimates: std::mem::replace(&mut self.record_pending, batch),
-                };
-                let _ = s.send_to(&msg.to_bytes(), *to).await;
-            }
-        }
-    }
-}
-
 /// Runs the daemon until Ctrl-C / SIGTERM (then exits cleanly). Prints the ready line.
 pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
     let mut vehicle = Vehicle::new(opts.config, opts.settings, opts.seed)
@@ -528,8 +317,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
     let max_particles = measure_particle_limit(&opts.config, opts.control_period);
     vehicle.set_max_particles(max_particles);
     tracing::info!(max_particles, "particles that fit the control period");
-    let params_saved = vehicle.param_generation();
-    let signing = match &opts.signing {
+    let (signing, signing_file) = match &opts.signing {
         Some(so) => {
             let mut st = SigningState::new(so.key.clone(), so.link_id);
             if let Some(path) = &so.state_file {
@@ -544,15 +332,16 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                     Err(e) => return Err(DaemonError::Input(format!("{}: {e}", path.display()))),
                 }
             }
-            Some((st, so.state_file.clone()))
+            (Some(st), so.state_file.clone())
         }
-        None => None,
+        None => (None, None),
     };
     let plant_link = SpinSocket::bind(opts.plant_bind)
         .map_err(|e| DaemonError::System(format!("bind plant link {}: {e}", opts.plant_bind)))?;
     let plant_sock = plant_link.tokio();
     let gcs_link = SpinSocket::bind(opts.gcs_bind)
         .map_err(|e| DaemonError::System(format!("bind GCS link {}: {e}", opts.gcs_bind)))?;
+    let gcs_sock = gcs_link.tokio();
     let record_sock = match opts.record {
         Some(to) => Some((
             UdpSocket::bind("127.0.0.1:0")
@@ -562,69 +351,58 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         )),
         None => None,
     };
+    let mut tlog = match &opts.tlog {
+        Some(p) => Some(crate::flightlog::DaemonLog::create(p).map_err(DaemonError::Input)?),
+        None => None,
+    };
     println!(
         "tern-autopilot ready plant={} gcs={}",
         plant_sock
             .local_addr()
             .map_err(|e| DaemonError::System(e.to_string()))?,
-        gcs_link
-            .tokio()
+        gcs_sock
             .local_addr()
             .map_err(|e| DaemonError::System(e.to_string()))?
     );
-    let autopilot_type = if opts.px4_compat {
-        mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4
-    } else {
-        mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_GENERIC
-    };
-    let mut shell = Shell {
+    let mut node = AutopilotNode::new(
         vehicle,
-        gcs: GcsEndpoint::new(autopilot_type),
-        peers: PeerTable::new(opts.gcs_peers.clone(), MAX_PEERS, PEER_EXPIRY_US),
-        gcs_sock: gcs_link,
-        gcs_seq: 0,
-        start: Instant::now(),
-        record_sock,
-        record_pending: Vec::new(),
-        record_batched: opts.mode == Mode::Lockstep,
-        arm_on_start: opts.arm_on_start,
-        params_writer: opts.params_file.clone().map(ParamsWriter::new),
-        params_saved,
-        signing,
-        signing_saved: None,
-        signing_saved_at: 0,
-        sign_reject_logged_at: 0,
-        tlog: match &opts.tlog {
-            Some(p) => Some(crate::flightlog::DaemonLog::create(p).map_err(DaemonError::Input)?),
-            None => None,
+        NodeOptions {
+            mode: opts.mode,
+            gcs_peers: opts.gcs_peers.clone(),
+            plant_peer: opts.plant_peer,
+            px4_compat: opts.px4_compat,
+            arm_on_start: opts.arm_on_start,
+            record: record_sock.is_some(),
+            persist_signing: signing_file.is_some(),
+            signing,
         },
+    );
+    let mut pump = Pump {
+        plant: plant_sock,
+        gcs: gcs_sock,
+        record: record_sock,
+        tlog: tlog.as_mut(),
+        params: opts.params_file.clone().map(ParamsWriter::new),
+        signing_file,
     };
+    let start = Instant::now();
+    let now_us = || crate::elapsed_us(start);
     let mut telemetry = tokio::time::interval(Duration::from_millis(10));
     telemetry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut control = tokio::time::interval(opts.control_period);
     control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut plant_buf = vec![0u8; 2048];
     let mut gcs_buf = vec![0u8; 2048];
-    let mut plant_from = PlantLink::new(opts.plant_peer);
-    let mut pending: Option<Measurement> = None;
-    // Lockstep: the last tick answered and its answer, re-sent on a duplicate tick.
-    let mut last_tick: Option<(u64, Vec<u8>)> = None;
-    let mut plant_seq = 0u8;
-    // Real time: the last stamp sent to the plant (they only ever increase).
-    let mut last_stamp = 0u64;
-    let mut deadline_misses = 0u64;
-    shell.gcs.set_value("DL_MISS", 0.0);
     let mut work = WorkTimes::default();
-    let shutdown = shutdown_signal();
+    let shutdown = crate::shutdown_signal();
     tokio::pin!(shutdown);
     loop {
         // Lockstep: poll both links a while before sleeping (the next tick, or the
         // harness's setpoint at a horizon, is usually microseconds away). With nothing
         // within the poll (a pause, the end; or polling off) the recorder gets what we have.
-        if opts.mode == Mode::Lockstep
-            && !spin::wait_any(&[&plant_link, &shell.gcs_sock], opts.spin)
-        {
-            shell.flush_record().await;
+        if opts.mode == Mode::Lockstep && !spin::wait_any(&[&plant_link, &gcs_link], opts.spin) {
+            node.flush_record();
+            pump.drain(&mut node, now_us()).await;
         }
         tokio::select! {
             // Priorities: samples, then the control step, then telemetry, then ground
@@ -635,160 +413,114 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
             r = plant_sock.recv_from(&mut plant_buf) => {
                 let received = Instant::now();
                 let Ok((n, from)) = r else { continue };
-                shell.log(&plant_buf[..n]);
-                let decoded = codec::decode(&plant_buf[..n]);
-                shell.gcs.note_malformed(u64::from(decoded.malformed(n)));
-                for f in decoded.frames {
-                    let Frame::Message(h, msg) = f else { continue };
-                    match msg {
-                        MavMessage::ATTITUDE(a) => {
-                            let m = convert::measurement_from_attitude(&a);
-                            // Only the plant link's one peer; reordered samples dropped
-                            // here (NaN is counted by the core).
-                            match plant_from.offer_sample(from, h.system_id, m.time_us, shell.now_us()) {
-                                SampleVerdict::Foreign | SampleVerdict::Stale => {
-                                    shell.gcs.note_plant_rejected(1);
-                                    continue;
-                                }
-                                SampleVerdict::Accept { restarted: true } => {
-                                    tracing::warn!(%from, "plant restarted");
-                                    last_tick = None;
-                                    last_stamp = 0;
-                                    pending = None;
-                                    shell.vehicle.sensor_restarted();
-                                }
-                                SampleVerdict::Accept { restarted: false } => {}
-                            }
-                            if opts.mode == Mode::Lockstep {
-                                pending = Some(m);
-                                continue;
-                            }
-                            // Real time: answer the sample at once and restart the control
-                            // period half a period from here: a sensor whose period is a
-                            // multiple of the control period then never finds a control
-                            // step just begun ahead of its sample.
-                            let now = shell.now_us();
-                            let out = shell.step(now, Some(&m)).await;
-                            let stamp = plant_stamp(&shell, now, &mut last_stamp);
-                            let d = actuator_datagram(&mut plant_seq, stamp, &out, false);
-                            shell.log(&d);
-                            let _ = plant_sock.send_to(&d, from).await;
-                            if let Some((p50, p99)) = work.push(received.elapsed().as_secs_f64() * 1e6) {
-                                shell.gcs.set_value("WORK_P50", p50);
-                                shell.gcs.set_value("WORK_P99", p99);
-                            }
-                            control.reset_at(tokio::time::Instant::now() + opts.control_period / 2);
-                        }
-                        MavMessage::SYSTEM_TIME(t) if opts.mode == Mode::Lockstep => {
-                            if !plant_from.offer_tick(from, h.system_id, shell.now_us()) {
-                                shell.gcs.note_plant_rejected(1);
-                                continue;
-                            }
-                            let t_us = t.time_unix_usec;
-                            if let Some((last, answer)) = &last_tick {
-                                if *last == t_us {
-                                    // A re-request: same answer, no second step.
-                                    pending = None;
-                                    shell.log(answer);
-                                    let _ = plant_sock.send_to(answer, from).await;
-                                    continue;
-                                }
-                                if t_us < *last {
-                                    pending = None;
-                                    continue;
-                                }
-                            }
-                            let out = shell.step(t_us, pending.take().as_ref()).await;
-                            let answer = actuator_datagram(&mut plant_seq, t_us, &out, true);
-                            shell.log(&answer);
-                            let _ = plant_sock.send_to(&answer, from).await;
-                            last_tick = Some((t_us, answer));
-                        }
-                        _ => {}
+                pump.log(&plant_buf[..n]);
+                let outcome = node.handle_plant(&plant_buf[..n], from, now_us());
+                pump.drain(&mut node, now_us()).await;
+                if outcome.answered_sample {
+                    if let Some((p50, p99)) = work.push(received.elapsed().as_secs_f64() * 1e6) {
+                        node.report_work(p50, p99);
                     }
+                    // Restart the control period half a period from here: a sensor whose
+                    // period is a multiple of the control period then never finds a
+                    // control step just begun ahead of its sample.
+                    control.reset_at(tokio::time::Instant::now() + opts.control_period / 2);
                 }
             }
             scheduled = control.tick(), if opts.mode == Mode::Realtime => {
                 // A step that starts more than one period late missed its deadline.
                 if scheduled.elapsed() > opts.control_period {
-                    deadline_misses += 1;
-                    shell.gcs.set_value("DL_MISS", deadline_misses as f64);
+                    node.note_deadline_miss();
                 }
-                let now = shell.now_us();
-                let out = shell.step(now, None).await;
-                if let Some(to) = plant_from.peer() {
-                    let stamp = plant_stamp(&shell, now, &mut last_stamp);
-                    let d = actuator_datagram(&mut plant_seq, stamp, &out, false);
-                    shell.log(&d);
-                    let _ = plant_sock.send_to(&d, to).await;
-                }
+                node.control_tick(now_us());
+                pump.drain(&mut node, now_us()).await;
             }
-            _ = telemetry.tick() => shell.poll_telemetry().await,
-            r = shell.gcs_sock.tokio().recv_from(&mut gcs_buf) => {
+            _ = telemetry.tick() => {
+                node.poll_telemetry(now_us(), signing_now());
+                pump.drain(&mut node, now_us()).await;
+            }
+            r = gcs_sock.recv_from(&mut gcs_buf) => {
                 let Ok((n, from)) = r else { continue };
-                shell.on_gcs_datagram(&gcs_buf[..n], from).await;
+                pump.log(&gcs_buf[..n]);
+                node.handle_gcs(&gcs_buf[..n], from, now_us(), signing_now());
+                pump.drain(&mut node, now_us()).await;
             }
         }
     }
-    // Clean shutdown: motors to 0 on the plant link, a last word to the ground stations.
-    if let Some(to) = plant_from.peer() {
-        let d = codec::encode(
-            VEHICLE_SYSID,
-            AUTOPILOT_COMPID,
-            plant_seq,
-            &convert::actuator_controls(u64::MAX, [0.0; 4], false, false),
-        );
-        shell.log(&d);
-        let _ = plant_sock.send_to(&d, to).await;
-    }
-    shell.vehicle.disarm();
-    shell.poll_telemetry().await;
-    shell.persist_signing(true);
+    node.shutdown(now_us(), signing_now());
+    pump.drain(&mut node, now_us()).await;
     Ok(())
 }
 
-/// HIL_ACTUATOR_CONTROLS for one step's output, stamped `stamp` (µs), as one datagram.
-fn actuator_datagram(seq: &mut u8, stamp: u64, out: &StepOutput, lockstep: bool) -> Vec<u8> {
-    let msg = convert::actuator_controls(stamp, out.controls, out.armed, lockstep);
-    let d = codec::encode(VEHICLE_SYSID, AUTOPILOT_COMPID, *seq, &msg);
-    *seq = seq.wrapping_add(1);
-    d
+/// The daemon's I/O: the sockets, the telemetry log and the files a node asks to have
+/// written.
+struct Pump<'a> {
+    plant: &'a UdpSocket,
+    gcs: &'a UdpSocket,
+    record: Option<(UdpSocket, SocketAddr)>,
+    tlog: Option<&'a mut crate::flightlog::DaemonLog>,
+    params: Option<ParamsWriter>,
+    signing_file: Option<PathBuf>,
 }
 
-/// The time stamp of an actuator output in real time: now in the plant's clock (our clock
-/// minus the offset the core measured over the fastest sample), never below a stamp
-/// already sent, so that the plant's ordering check never drops a fresh command because a
-/// sample happened to arrive late.
-fn plant_stamp(shell: &Shell, now: u64, last: &mut u64) -> u64 {
-    let mapped = match shell.vehicle.autopilot().sensor_clock_offset_us() {
-        Some(off) => (now as i128 - off).max(0) as u64,
-        None => now,
-    };
-    let stamp = mapped.max(*last + 1);
-    *last = stamp;
-    stamp
-}
-
-/// Resolves on Ctrl-C or SIGTERM.
-pub async fn shutdown_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
-                }
-            }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
+impl Pump<'_> {
+    /// Logs a datagram's frames, when a telemetry log is open.
+    fn log(&mut self, bytes: &[u8]) {
+        if let Some(l) = self.tlog.as_deref_mut() {
+            l.datagram(bytes);
         }
     }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
+
+    /// Sends what the node has to send and persists what it asks for (a signing state that
+    /// frames wait for is written before they are acted on).
+    async fn drain(&mut self, node: &mut AutopilotNode, now_us: u64) {
+        loop {
+            while let Some(ev) = node.poll_event() {
+                match ev {
+                    Event::ParamsChanged(text) => {
+                        if let Some(w) = &self.params {
+                            w.submit(text);
+                        }
+                    }
+                    Event::SaveSigning {
+                        snapshot,
+                        before_acting,
+                    } => {
+                        if let Some(path) = &self.signing_file {
+                            let bytes = serde_json::to_vec(&snapshot).unwrap_or_default();
+                            if let Err(e) = write_atomically(path, &bytes) {
+                                tracing::error!(%e, "cannot write {}", path.display());
+                            }
+                        }
+                        if before_acting {
+                            node.resume_gcs(now_us, signing_now());
+                        }
+                    }
+                }
+            }
+            let Some(t) = node.poll_transmit() else { break };
+            if t.link != Link::Record {
+                self.log(&t.bytes);
+            }
+            match (t.link, t.to) {
+                (Link::Plant, Target::One(to)) => {
+                    let _ = self.plant.send_to(&t.bytes, to).await;
+                }
+                (Link::Gcs, Target::One(to)) => {
+                    let _ = self.gcs.send_to(&t.bytes, to).await;
+                }
+                (Link::Gcs, Target::Peers) => {
+                    for to in node.gcs_peers().collect::<Vec<_>>() {
+                        let _ = self.gcs.send_to(&t.bytes, to).await;
+                    }
+                }
+                (Link::Record, _) => {
+                    if let Some((s, to)) = &self.record {
+                        let _ = s.send_to(&t.bytes, *to).await;
+                    }
+                }
+                _ => {}
+            }
+        }
     }
 }
 

@@ -7,9 +7,10 @@
 //!   tick before integrating; a lost answer is re-requested after a timeout), or paces
 //!   itself by the wall clock in real time. Ground truth leaves on a separate JSON channel
 //!   ([`truth`]) for scoring, never towards the autopilot.
-//! - [`autopilot`]: the `tern-autopilot` daemon: the [`tern_autopilot::Vehicle`] between a
-//!   plant link (ATTITUDE in, HIL_ACTUATOR_CONTROLS out) and a GCS link (a ground station's
-//!   view, [`tern_link::gcs::GcsEndpoint`]).
+//! - [`autopilot`]: the `tern-autopilot` daemon, a pump of sockets and timers around
+//!   [`node::AutopilotNode`]: the [`tern_autopilot::Vehicle`] between a plant link (ATTITUDE
+//!   in, HIL_ACTUATOR_CONTROLS out) and a GCS link (a ground station's view,
+//!   [`tern_link::gcs::GcsEndpoint`]), every datagram's handling without I/O.
 //! - [`orchestrate`]: `tern sitl`, which starts both daemons as child processes, flies a
 //!   scenario through them in lockstep as a ground station would, and scores it with the
 //!   same metrics as `tern sim`; and `tern step`, which scripts attitude steps against any
@@ -21,6 +22,9 @@
 //!   reference) and back to samples for `tern report`; the daemon's own `--tlog` of both
 //!   links.
 //!
+//! Shared by the daemons and the CLI: [`runtime`], [`init_logging`], [`shutdown_signal`] and
+//! [`DaemonError`] (which exit code an error is).
+//!
 //! Both daemons print one line `tern-<name> ready KEY=ADDR ...` on stdout once their
 //! sockets are bound (they bind port 0 when asked), which is how the harness and the tests
 //! find them and know they are up: no sleeps.
@@ -29,6 +33,7 @@ pub mod args;
 pub mod autopilot;
 pub mod bench;
 pub mod flightlog;
+pub mod node;
 pub mod orchestrate;
 pub mod plant;
 pub mod spin;
@@ -92,4 +97,27 @@ pub fn init_logging() {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
         )
         .try_init();
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
 }

@@ -76,6 +76,6 @@ async fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         },
-        _ = tern_sitl::autopilot::shutdown_signal() => ExitCode::SUCCESS,
+        _ = tern_sitl::shutdown_signal() => ExitCode::SUCCESS,
     }
 }
