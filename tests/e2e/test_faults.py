@@ -20,6 +20,8 @@ import statistics
 import threading
 import time
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
@@ -159,6 +161,22 @@ def fly_up(pair):
     assert tr is not None and abs(math.degrees(tr[0]) - ROLL_DEG) < 4.0, f"not at the setpoint: {tr}"
 
 
+def deadline_misses(pair):
+    """The vehicle's deadline-miss count (DL_MISS), as it streams it."""
+    m = recv(pair.gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "DL_MISS")
+    assert m is not None, "no DL_MISS streamed"
+    return m.value
+
+
+def assert_no_misses_after(pair, seconds, what):
+    """Holds the setpoint for `seconds`: no control step may miss its deadline meanwhile
+    (the fault's own window is over)."""
+    before = deadline_misses(pair)
+    hold(pair, seconds)
+    after = deadline_misses(pair)
+    assert after - before <= 1, f"{what}: {after - before:.0f} deadline misses in {seconds} s"
+
+
 def assert_tracking(errs, what):
     assert len(errs) > 20, f"{what}: too few estimates ({len(errs)})"
     for axis, name in enumerate(["roll", "pitch"]):
@@ -254,9 +272,10 @@ def test_a_stranger_on_the_plant_link_is_refused_and_changes_nothing(tmp_path):
 def test_a_param_set_flood_with_a_parameter_file_keeps_control(tmp_path):
     """3000 PARAM_SET/s for 5 s (the value in force and a new one, alternating) while the
     vehicle holds its setpoint with --params: the file is written a few times a second at
-    most (not once per write), the vehicle stays on its setpoint, and the file ends with
-    the last value set. (Deadline misses and the telemetry rate are printed, not asserted:
-    they depend on the machine's load; `tern bench` measures the loop.)"""
+    most (not once per write), the vehicle stays on its setpoint, no deadline is missed
+    once the flood is over, and the file ends with the last value set. (Deadline misses
+    during the flood and the telemetry rate are printed, not asserted: they depend on the
+    machine's load; `tern bench` measures the loop.)"""
     params = tmp_path / "params.toml"
     pair = Pair(quiet_scenario(tmp_path), params=params)
     stop = threading.Event()
@@ -277,8 +296,7 @@ def test_a_param_set_flood_with_a_parameter_file_keeps_control(tmp_path):
 
     try:
         fly_up(pair)
-        miss0 = recv(pair.gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "DL_MISS")
-        assert miss0 is not None
+        miss0 = deadline_misses(pair)
         writes = set()
         flood_thread = threading.Thread(target=flood, daemon=True)
         flood_thread.start()
@@ -295,15 +313,17 @@ def test_a_param_set_flood_with_a_parameter_file_keeps_control(tmp_path):
         elapsed = time.monotonic() - t_flood
         assert sent[0] > 10_000, f"flood too slow: {sent[0]} in {elapsed:.1f} s"
         rate = len([t for t in atts if t > 1.0]) / 4.0
-        miss = recv(pair.gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "DL_MISS")
+        miss = deadline_misses(pair)
         print(f"\n{sent[0]} PARAM_SET in {elapsed:.1f} s: ATTITUDE {rate:.0f}/s, "
-              f"DL_MISS +{miss.value - miss0.value:.0f}, {len(writes)} file writes seen")
+              f"DL_MISS +{miss - miss0:.0f}, {len(writes)} file writes seen")
         assert len(writes) <= 2 * 5 + 2, f"the file was rewritten {len(writes)} times in 5 s"
         tr = pair.truth.latest
         assert abs(math.degrees(tr[0]) - ROLL_DEG) < 4.0, f"lost the setpoint under the flood: {tr}"
+        flood_thread.join(timeout=5)
+        hold(pair, 1.0)
+        assert_no_misses_after(pair, 3.0, "after the flood")
         # The last value set is the one on disk once the writer has caught up: the flood
         # over (its thread joined), one more write of a value of its own.
-        flood_thread.join(timeout=5)
         gcs = pair.gcs
         gcs.mav.param_set_send(SYS, COMP, b"LQR_Q_ANG", 111.0, mav.MAV_PARAM_TYPE_REAL32)
         pv = recv(gcs, "PARAM_VALUE", 3, lambda m: m.param_id == "LQR_Q_ANG" and m.param_value == 111.0)
@@ -365,21 +385,25 @@ def test_chatty_sockets_cannot_starve_a_station_that_connected_by_talking(tmp_pa
         pair.close()
 
 
-def test_the_plant_stopped_for_a_second_and_continued(tmp_path):
-    """SIGSTOP then SIGCONT of the plant, one second: the estimate back on the truth (median
-    error over the 3 s from 2 s after) and the vehicle on its setpoint. (The autopilot
-    paused the same way is not yet recovered from within 2 s.)"""
+@pytest.mark.parametrize("which", ["plant", "autopilot"])
+def test_either_daemon_stopped_for_a_second_and_continued(tmp_path, which):
+    """SIGSTOP then SIGCONT of the plant or of the autopilot, one second: the estimate back
+    on the truth (median error over the 3 s from 2 s after) and the vehicle on its
+    setpoint. A paused autopilot finds a second of samples queued and a vehicle that flew
+    on without it: it refuses the backlog and starts its estimate again."""
     pair = Pair(quiet_scenario(tmp_path))
     try:
         fly_up(pair)
-        pair.plant.proc.send_signal(signal.SIGSTOP)
+        daemon = pair.plant if which == "plant" else pair.ap
+        daemon.proc.send_signal(signal.SIGSTOP)
         hold(pair, 1.0)
-        pair.plant.proc.send_signal(signal.SIGCONT)
+        daemon.proc.send_signal(signal.SIGCONT)
         errs = estimate_errors_deg(pair, 2.0, 3.0)
-        assert_tracking(errs, "after the plant was stopped for 1 s")
-        hold(pair, 4.0)
+        assert_tracking(errs, f"after the {which} was stopped for 1 s")
+        assert_no_misses_after(pair, 3.0, f"after the {which} was stopped")
+        hold(pair, 1.0)
         tr = pair.truth.latest
         assert abs(math.degrees(tr[0]) - ROLL_DEG) < 4.0, f"off the setpoint: {tr}"
-        assert pair.plant.alive()
+        assert pair.plant.alive() and pair.ap.alive()
     finally:
         pair.close()

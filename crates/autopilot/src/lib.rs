@@ -194,6 +194,12 @@ impl Default for AutopilotConfig {
 impl AutopilotConfig {
     /// Validates every field; the error names the field.
     pub fn validate(&self) -> Result<(), FieldError> {
+        self.design().map(|_| ())
+    }
+
+    /// Validates every field and designs the two LQR gains these weights (and, for the
+    /// hover LQR, this model) give: one Riccati solve each, done once per configuration.
+    fn design(&self) -> Result<(BrunovskyLqr, HoverLqr), FieldError> {
         self.model.validate().map_err(|e| e.within("model"))?;
         self.lqr.validate().map_err(|e| e.within("lqr"))?;
         self.pf.validate().map_err(|e| e.within("pf"))?;
@@ -211,12 +217,13 @@ impl AutopilotConfig {
         tern_model::require_positive("control_period_s", self.control_period_s)?;
         tern_model::require_step("motor_model_step_s", self.motor_model_step_s)?;
         // The gains must exist for these weights (and, for the hover LQR, this model).
-        BrunovskyLqr::design(&self.lqr, self.control_period_s)
+        let lqr = BrunovskyLqr::design(&self.lqr, self.control_period_s)
             .map_err(|e| FieldError::new("lqr", format!("no LQR gain: {e}")))?;
-        HoverLqr::design(&self.lqr, &self.model, self.control_period_s).map_err(|e| {
-            FieldError::new("lqr", format!("no hover LQR gain for this model: {e}"))
-        })?;
-        Ok(())
+        let hover =
+            HoverLqr::design(&self.lqr, &self.model, self.control_period_s).map_err(|e| {
+                FieldError::new("lqr", format!("no hover LQR gain for this model: {e}"))
+            })?;
+        Ok((lqr, hover))
     }
 }
 
@@ -228,20 +235,32 @@ pub struct Rejections {
     pub measurement_non_finite: u64,
     /// Measurements older than the last one accepted.
     pub measurement_stale: u64,
+    /// Measurements that arrived more than [`MAX_SAMPLE_AGE_S`] after they were taken (the
+    /// backlog a paused autopilot finds queued): they describe a past the vehicle has left.
+    pub measurement_late: u64,
     /// References with NaN or infinite angles.
     pub reference_non_finite: u64,
     /// Steps whose time went backwards.
     pub time_backwards: u64,
     /// Steps more than [`MAX_STEP_GAP_S`] after the last one (a pause, a clock jump): the
-    /// observer and the motor model were carried over that much only.
+    /// estimate started again from the next samples.
     pub time_jumps: u64,
 }
 
-/// The longest interval one control step propagates the observer and the motor model over,
-/// s: a longer gap (the process paused, a tick from a clock that jumped) would cost work in
-/// proportion to it and predict from forces that no longer hold; the next samples correct
-/// what it leaves.
-pub const MAX_STEP_GAP_S: f64 = 1.0;
+/// The longest interval between two control steps that the observer is carried over, s. A
+/// longer gap means the autopilot was not running (the process paused, a tick from a clock
+/// that jumped): what it believes the motors did meanwhile is void, and predicting over the
+/// gap would cost work in proportion to it. The estimate then starts again from the next
+/// samples, as on a sensor restart, with the sensor's clock kept. Far above any control
+/// period or sample interval the scenarios allow.
+pub const MAX_STEP_GAP_S: f64 = 0.25;
+
+/// The oldest a measurement may be on arrival, s, its age measured against the fastest
+/// transport seen (see [`Autopilot::sensor_clock_offset_us`]). Older samples (the queue a
+/// paused autopilot finds) are refused and counted in [`Rejections::measurement_late`]. A
+/// backlog drains in a burst; samples that are all late for longer than this (a transport
+/// that became slower for good) re-base the offset instead, and are used again.
+pub const MAX_SAMPLE_AGE_S: f64 = 0.25;
 
 /// What a reference update did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -295,6 +314,8 @@ pub struct Autopilot {
     rejections: Rejections,
     /// Smallest (our clock − sample clock) seen, µs: the clocks' offset.
     clock_offset_us: Option<i128>,
+    /// Our time of the first of an unbroken run of late samples.
+    late_since_us: Option<u64>,
     /// The estimate at each recent step, `(our time µs, estimate)`, newest last: what
     /// a late sample is compared against.
     history: std::collections::VecDeque<(u64, State)>,
@@ -351,11 +372,7 @@ fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
 impl Autopilot {
     /// An autopilot, disarmed, reference level, observer seeded with `seed`.
     pub fn new(cfg: AutopilotConfig, seed: u64) -> Result<Self, FieldError> {
-        cfg.validate()?;
-        let lqr = BrunovskyLqr::design(&cfg.lqr, cfg.control_period_s)
-            .map_err(|e| FieldError::new("lqr", format!("no LQR gain: {e}")))?;
-        let hover_lqr = HoverLqr::design(&cfg.lqr, &cfg.model, cfg.control_period_s)
-            .map_err(|e| FieldError::new("lqr", format!("no hover LQR gain: {e}")))?;
+        let (lqr, hover_lqr) = cfg.design()?;
         Ok(Self {
             observer: build_observer(&cfg, seed)?,
             companion: build_companion(&cfg)?,
@@ -375,6 +392,7 @@ impl Autopilot {
             last_cmd_n: [cfg.model.hover_thrust_n() / 4.0; 4],
             rejections: Rejections::default(),
             clock_offset_us: None,
+            late_since_us: None,
             history: std::collections::VecDeque::with_capacity(HISTORY_LEN),
             cfg,
             seed,
@@ -389,11 +407,7 @@ impl Autopilot {
     /// Applies a new configuration. Everything is validated first; on error nothing
     /// changes. The observer keeps its state unless its kind or settings changed.
     pub fn reconfigure(&mut self, cfg: AutopilotConfig) -> Result<(), FieldError> {
-        cfg.validate()?;
-        let lqr = BrunovskyLqr::design(&cfg.lqr, cfg.control_period_s)
-            .map_err(|e| FieldError::new("lqr", format!("no LQR gain: {e}")))?;
-        let hover_lqr = HoverLqr::design(&cfg.lqr, &cfg.model, cfg.control_period_s)
-            .map_err(|e| FieldError::new("lqr", format!("no hover LQR gain: {e}")))?;
+        let (lqr, hover_lqr) = cfg.design()?;
         if cfg.estimator != self.cfg.estimator
             || cfg.pf != self.cfg.pf
             || cfg.ekf != self.cfg.ekf
@@ -478,6 +492,7 @@ impl Autopilot {
     pub fn reset_sensor_clock(&mut self) {
         self.last_measurement_us = None;
         self.clock_offset_us = None;
+        self.late_since_us = None;
         self.history.clear();
     }
 
@@ -487,6 +502,13 @@ impl Autopilot {
     /// between, an armed vehicle holds hover thrust.
     pub fn sensor_restarted(&mut self) {
         self.reset_sensor_clock();
+        self.restart_estimate();
+    }
+
+    /// Forgets the estimate and everything learnt with it (the companion's torque bias, the
+    /// PID's integral, the estimate history), keeping the sensor's clock.
+    fn restart_estimate(&mut self) {
+        self.history.clear();
         self.observer.reset();
         if let Some(c) = self.companion.as_mut() {
             c.reset();
@@ -545,12 +567,15 @@ impl Autopilot {
             Some(last) if now_us < last => {
                 self.rejections.time_backwards += 1;
             }
+            Some(last) if (now_us - last) as f64 * 1e-6 > MAX_STEP_GAP_S => {
+                self.rejections.time_jumps += 1;
+                self.restart_estimate();
+                // The motors ran on the last command all along.
+                let _ = self.propagate_motors(MAX_STEP_GAP_S);
+                self.last_step_us = Some(now_us);
+            }
             Some(last) => {
                 dt_s = (now_us - last) as f64 * 1e-6;
-                if dt_s > MAX_STEP_GAP_S {
-                    self.rejections.time_jumps += 1;
-                    dt_s = MAX_STEP_GAP_S;
-                }
                 let forces = self.propagate_motors(dt_s);
                 self.observer.predict(forces, dt_s);
                 if let Some(c) = self.companion.as_mut() {
@@ -565,6 +590,8 @@ impl Autopilot {
                 self.rejections.measurement_non_finite += 1;
             } else if self.last_measurement_us.is_some_and(|t| m.time_us < t) {
                 self.rejections.measurement_stale += 1;
+            } else if self.is_late(now_us, m) {
+                self.rejections.measurement_late += 1;
             } else {
                 self.last_measurement_us = Some(m.time_us);
                 let m = self.compensate_latency(now_us, m);
@@ -617,6 +644,37 @@ impl Autopilot {
         }
     }
 
+    /// How long ago, µs, the sample was taken, against the fastest transport seen so far
+    /// (which this sample may lower: the clocks' offset is the smallest difference seen).
+    fn sample_age_us(&mut self, now_us: u64, m: &Measurement) -> u64 {
+        let diff = now_us as i128 - m.time_us as i128;
+        let offset = match self.clock_offset_us {
+            Some(o) if diff >= o => o,
+            _ => {
+                self.clock_offset_us = Some(diff);
+                diff
+            }
+        };
+        u64::try_from(diff - offset).unwrap_or(u64::MAX)
+    }
+
+    /// Whether the sample is older than [`MAX_SAMPLE_AGE_S`] on arrival, and not one of a run
+    /// of late samples long enough to re-base the clocks' offset on.
+    fn is_late(&mut self, now_us: u64, m: &Measurement) -> bool {
+        let limit_us = (MAX_SAMPLE_AGE_S * 1e6) as u64;
+        if self.sample_age_us(now_us, m) <= limit_us {
+            self.late_since_us = None;
+            return false;
+        }
+        let since = *self.late_since_us.get_or_insert(now_us);
+        if now_us.saturating_sub(since) > limit_us {
+            self.clock_offset_us = Some(now_us as i128 - m.time_us as i128);
+            self.late_since_us = None;
+            return false;
+        }
+        true
+    }
+
     /// A sample taken at `m.time_us` (the sensor's clock) that arrives at `now_us` (ours):
     /// the smallest difference seen is the clocks' offset, anything above it is transport
     /// delay. The sample is carried forward over that delay by what the estimate did
@@ -626,15 +684,7 @@ impl Autopilot {
     /// neither bias the angles nor, during a manoeuvre, contradict the predicted rates.
     /// In lockstep and in-process runs the delay is zero and the sample is used as is.
     fn compensate_latency(&mut self, now_us: u64, m: &Measurement) -> Measurement {
-        let diff = now_us as i128 - m.time_us as i128;
-        let offset = match self.clock_offset_us {
-            Some(o) if diff >= o => o,
-            _ => {
-                self.clock_offset_us = Some(diff);
-                diff
-            }
-        };
-        let delay_us = (diff - offset).min(500_000) as u64;
+        let delay_us = self.sample_age_us(now_us, m);
         let Some(x) = self.observer.estimate() else {
             return *m;
         };
@@ -860,6 +910,77 @@ mod tests {
         let out = ap.step(1_000_000_000_000_000, None);
         assert_eq!(ap.rejections().time_jumps, 1);
         assert!(out.motor_cmd_n.iter().all(|f| f.is_finite()));
+    }
+
+    /// The autopilot paused for a second while the vehicle turned: the queue it finds is
+    /// refused as late, the estimate starts again, and the fresh samples put it on the new
+    /// attitude within a second; carried over the pause, it would weigh them against a
+    /// confident cloud that predicted a second of forces the motors never saw.
+    #[test]
+    fn a_paused_autopilot_refuses_the_backlog_and_restarts_its_estimate() {
+        let mut ap = Autopilot::new(AutopilotConfig::default(), 5).unwrap();
+        let sample = |t_us: u64, euler_rad: [f64; 3]| Measurement {
+            time_us: t_us,
+            euler_rad,
+            rates_rad_s: None,
+        };
+        let a = [0.1, 0.0, 0.0];
+        let b = [0.5, -0.2, 0.3];
+        // 2 s at rest in a, a sample every 0.1 s arriving 2 ms after it was taken.
+        for k in 0..500u64 {
+            let t = k * 4_000;
+            let m = (k % 25 == 0).then(|| sample(t, a));
+            ap.step(t + 2_000, m.as_ref());
+        }
+        // Paused from 2 s to 3 s: the ten samples taken meanwhile (the vehicle moved to b)
+        // arrive at once on resuming; the eight taken more than 0.25 s before are late.
+        let resume_us = 3_000_000 + 2_000;
+        for k in 0..10u64 {
+            ap.step(resume_us, Some(&sample(2_000_000 + k * 100_000, b)));
+        }
+        assert_eq!(ap.rejections().time_jumps, 1);
+        assert_eq!(ap.rejections().measurement_late, 8);
+        for k in 1..250u64 {
+            let t = 3_000_000 + k * 4_000;
+            let m = (k % 25 == 0).then(|| sample(t, b));
+            ap.step(t + 2_000, m.as_ref());
+        }
+        assert_eq!(ap.rejections().measurement_late, 8, "fresh samples used");
+        let x = ap.estimate().expect("estimating again").euler_rad;
+        for i in 0..3 {
+            assert!(
+                (x[i] - b[i]).abs() < 2f64.to_radians(),
+                "{x:?} against {b:?}"
+            );
+        }
+    }
+
+    /// A transport that became slower for good (every sample 0.4 s old from some moment
+    /// on) is not a backlog: after a quarter second of late samples the offset is re-based
+    /// and the samples are used again.
+    #[test]
+    fn a_lasting_delay_rebases_the_clock_offset() {
+        let mut ap = Autopilot::new(AutopilotConfig::default(), 5).unwrap();
+        let sample = |t_us: u64| Measurement {
+            time_us: t_us,
+            euler_rad: [0.2, 0.0, 0.0],
+            rates_rad_s: None,
+        };
+        let mut delay_us = 1_000;
+        let mut late = Vec::new();
+        for k in 0..2_000u64 {
+            let t = k * 4_000;
+            if k == 500 {
+                delay_us = 400_000;
+            }
+            let m = (k % 25 == 0 && t >= delay_us).then(|| sample(t - delay_us));
+            ap.step(t, m.as_ref());
+            late.push(ap.rejections().measurement_late);
+        }
+        let refused = *late.last().unwrap();
+        assert!((1..=4).contains(&refused), "{refused} refused");
+        assert_eq!(late[1_500], late[1_999], "used again after the re-base");
+        assert_eq!(ap.rejections().time_jumps, 0);
     }
 
     /// A plant that restarts in another attitude: the default PF, told of the restart,

@@ -1,11 +1,12 @@
-//! Entry points for fuzzing the datagram → core paths (used by `fuzz/` with cargo-fuzz,
-//! and by the corpus-replay and property tests, so every build exercises them). The
-//! autopilot daemon's own per-datagram code is fuzzed through `tern_sitl::node::fuzz_input`,
-//! which builds its structured inputs with [`frame`] and [`INTERESTING_IDS`].
+//! Building blocks for fuzzing: structured frames ([`frame`], [`INTERESTING_IDS`]) and the
+//! GCS endpoint's own datagram path ([`gcs_datagram`], property-tested here). The daemons'
+//! per-datagram code is fuzzed through `tern_sitl::node::fuzz_input` (the autopilot, both
+//! links) and `tern_sitl::plant::fuzz_input` (the plant), which build their inputs with
+//! these.
 //!
 //! Each entry panics if an invariant breaks: that is what a fuzzer reports.
 
-use crate::codec::{self, Frame};
+use crate::codec;
 use crate::gcs::GcsEndpoint;
 use crate::MavMessage;
 use tern_autopilot::{AutopilotConfig, EstimatorKind, Vehicle, VehicleSettings};
@@ -74,41 +75,6 @@ pub fn gcs_datagram(v: &mut Vehicle, g: &mut GcsEndpoint, bytes: &[u8], now_us: 
     assert!(out.motor_cmd_n.iter().all(|f| f.is_finite()));
 }
 
-/// The plant's datagram path: decode and take the actuator controls.
-/// Invariant: every control is finite and within [0, 1].
-pub fn plant_datagram(bytes: &[u8]) -> Vec<[f32; 4]> {
-    let mut out = Vec::new();
-    for f in codec::decode(bytes).frames {
-        if let Frame::Message(_, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
-            let c = crate::convert::controls_from_actuators(&h);
-            assert!(c.iter().all(|x| x.is_finite() && (0.0..=1.0).contains(x)));
-            out.push(c);
-        }
-    }
-    out
-}
-
-/// The autopilot's plant-link path: decode and take the measurement, through the core.
-pub fn autopilot_plant_datagram(v: &mut Vehicle, bytes: &[u8], now_us: u64) {
-    for f in codec::decode(bytes).frames {
-        if let Frame::Message(_, MavMessage::ATTITUDE(a)) = f {
-            let m = crate::convert::measurement_from_attitude(&a);
-            let out = v.step(now_us, Some(&m));
-            assert!(out
-                .controls
-                .iter()
-                .all(|c| c.is_finite() && (0.0..=1.0).contains(c)));
-        }
-    }
-}
-
-/// One `plant_datagram` fuzz input: the bytes as a datagram, and as the payload of a
-/// CRC-valid HIL_ACTUATOR_CONTROLS frame.
-pub fn plant_input(data: &[u8]) {
-    plant_datagram(data);
-    plant_datagram(&frame(93, 1, data));
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -117,15 +83,13 @@ mod tests {
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(3000))]
         #[test]
-        fn random_bytes_never_break_the_gcs_or_plant_paths(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        fn random_bytes_never_break_the_gcs_endpoint(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
             let (mut v, mut g) = vehicle();
             gcs_datagram(&mut v, &mut g, &bytes, 1000);
-            plant_datagram(&bytes);
-            autopilot_plant_datagram(&mut v, &bytes, 2000);
         }
 
         #[test]
-        fn crc_valid_frames_with_arbitrary_payloads_never_break_them(
+        fn crc_valid_frames_with_arbitrary_payloads_never_break_the_gcs_endpoint(
             which in 0usize..INTERESTING_IDS.len(),
             sysid in any::<u8>(),
             payload in proptest::collection::vec(any::<u8>(), 0..260),
@@ -140,8 +104,6 @@ mod tests {
             for k in 1..4u64 {
                 gcs_datagram(&mut v, &mut g, &f, k * 4000);
             }
-            plant_datagram(&frame(93, sysid, &payload));
-            autopilot_plant_datagram(&mut v, &frame(30, sysid, &payload), 20_000);
         }
     }
 

@@ -734,6 +734,7 @@ impl GcsEndpoint {
         let core = v.autopilot().rejections();
         self.stats.core_rejected = core.measurement_non_finite
             + core.measurement_stale
+            + core.measurement_late
             + core.time_backwards
             + core.time_jumps;
         let mut out = Vec::new();

@@ -35,6 +35,19 @@ pub enum SampleVerdict {
     Foreign,
 }
 
+/// What to do with one lockstep tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TickVerdict {
+    /// Answer it; `restarted`: it is a new plant's first word (forget the old plant's
+    /// clock, its ticks and what was estimated from it).
+    Answer {
+        /// Whether this tick begins a new plant run.
+        restarted: bool,
+    },
+    /// Not from the plant link's peer, or not the plant's system id: refuse it.
+    Foreign,
+}
+
 /// Counts of what the plant link refused.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct PlantLinkStats {
@@ -132,14 +145,14 @@ impl PlantLink {
         SampleVerdict::Accept { restarted }
     }
 
-    /// One lockstep tick (SYSTEM_TIME) from `from`: whether to answer it. A tick never
-    /// changes the peer; it keeps the peer alive.
-    pub fn offer_tick(&mut self, from: SocketAddr, system_id: u32, now_us: u64) -> bool {
+    /// One lockstep tick (SYSTEM_TIME) from `from`: whether to answer it, and whether it
+    /// is a new plant's (a new sender after the peer's silence, before its first sample).
+    pub fn offer_tick(&mut self, from: SocketAddr, system_id: u32, now_us: u64) -> TickVerdict {
         match self.admit(from, system_id, now_us) {
             Some(false) => {
                 self.peer = Some(from);
                 self.heard_us = now_us;
-                true
+                TickVerdict::Answer { restarted: false }
             }
             Some(true) => {
                 // A new plant's first tick before its first sample: take it as the peer.
@@ -147,9 +160,9 @@ impl PlantLink {
                 self.peer = Some(from);
                 self.heard_us = now_us;
                 self.last_sample_us = None;
-                true
+                TickVerdict::Answer { restarted: true }
             }
-            None => false,
+            None => TickVerdict::Foreign,
         }
     }
 }
@@ -184,7 +197,10 @@ mod tests {
             l.offer_sample(addr(1), 1, 300, 3_000),
             SampleVerdict::Foreign
         );
-        assert!(!l.offer_tick(addr(2), PLANT_SYSID, 3_000));
+        assert_eq!(
+            l.offer_tick(addr(2), PLANT_SYSID, 3_000),
+            TickVerdict::Foreign
+        );
         assert_eq!(l.stats().foreign, 3);
         assert_eq!(l.peer(), Some(addr(1)));
     }
@@ -234,6 +250,31 @@ mod tests {
             l.offer_sample(addr(1), PLANT_SYSID, 3_100_000, PEER_SILENCE_US + 2),
             SampleVerdict::Foreign
         );
+    }
+
+    /// A new lockstep plant speaks first with a tick: that tick is the restart, and its
+    /// first sample, with a clock from zero, is then no longer stale.
+    #[test]
+    fn a_new_plants_first_tick_is_the_restart() {
+        let mut l = PlantLink::new(None);
+        let _ = l.offer_sample(addr(1), PLANT_SYSID, 3_000_000, 0);
+        assert_eq!(
+            l.offer_tick(addr(1), PLANT_SYSID, 1_000),
+            TickVerdict::Answer { restarted: false }
+        );
+        assert_eq!(
+            l.offer_tick(addr(9), PLANT_SYSID, 2_000),
+            TickVerdict::Foreign
+        );
+        assert_eq!(
+            l.offer_tick(addr(9), PLANT_SYSID, 1_000 + PEER_SILENCE_US + 1),
+            TickVerdict::Answer { restarted: true }
+        );
+        assert_eq!(
+            l.offer_sample(addr(9), PLANT_SYSID, 0, 1_000 + PEER_SILENCE_US + 2),
+            SampleVerdict::Accept { restarted: false }
+        );
+        assert_eq!(l.stats().restarts, 1);
     }
 
     #[test]

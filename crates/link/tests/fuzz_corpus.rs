@@ -1,10 +1,9 @@
 //! Replays the fuzzing corpora (`fuzz/corpus/*`, grown by `cargo fuzz run`) through the
 //! same entry points the fuzz targets call, so every CI run re-checks what the fuzzer found
-//! interesting, on the stable toolchain (`autopilot_datagram`'s replay is in tern-sitl,
-//! whose node that target drives).
+//! interesting, on the stable toolchain (`autopilot_datagram`'s and `plant_datagram`'s
+//! replays are in tern-sitl, whose daemons' code those targets drive).
 
 use std::path::PathBuf;
-use tern_link::fuzz;
 
 fn corpus(name: &str) -> Vec<Vec<u8>> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -17,15 +16,6 @@ fn corpus(name: &str) -> Vec<Vec<u8>> {
         .collect();
     files.sort();
     files.iter().map(|p| std::fs::read(p).unwrap()).collect()
-}
-
-#[test]
-fn plant_datagram_corpus_replays_clean() {
-    let inputs = corpus("plant_datagram");
-    assert!(inputs.len() >= 50, "corpus too small: {}", inputs.len());
-    for data in &inputs {
-        fuzz::plant_input(data);
-    }
 }
 
 #[test]

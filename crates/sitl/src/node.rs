@@ -17,7 +17,7 @@ use tern_autopilot::{StepOutput, Vehicle};
 use tern_link::codec::{self, Decoded, Frame};
 use tern_link::gcs::GcsEndpoint;
 use tern_link::peers::{PeerKind, PeerTable};
-use tern_link::plantlink::{PlantLink, SampleVerdict};
+use tern_link::plantlink::{PlantLink, SampleVerdict, TickVerdict};
 use tern_link::signing::{SigningSnapshot, SigningState};
 use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
 use tern_model::Measurement;
@@ -240,13 +240,7 @@ impl AutopilotNode {
                             self.gcs.note_plant_rejected(1);
                             continue;
                         }
-                        SampleVerdict::Accept { restarted: true } => {
-                            tracing::warn!(%from, "plant restarted");
-                            self.last_tick = None;
-                            self.last_stamp = 0;
-                            self.pending = None;
-                            self.vehicle.sensor_restarted();
-                        }
+                        SampleVerdict::Accept { restarted: true } => self.plant_restarted(from),
                         SampleVerdict::Accept { restarted: false } => {}
                     }
                     if self.mode == Mode::Lockstep {
@@ -260,9 +254,13 @@ impl AutopilotNode {
                     outcome.answered_sample = true;
                 }
                 MavMessage::SYSTEM_TIME(t) if self.mode == Mode::Lockstep => {
-                    if !self.plant_from.offer_tick(from, h.system_id, now_us) {
-                        self.gcs.note_plant_rejected(1);
-                        continue;
+                    match self.plant_from.offer_tick(from, h.system_id, now_us) {
+                        TickVerdict::Foreign => {
+                            self.gcs.note_plant_rejected(1);
+                            continue;
+                        }
+                        TickVerdict::Answer { restarted: true } => self.plant_restarted(from),
+                        TickVerdict::Answer { restarted: false } => {}
                     }
                     let t_us = t.time_unix_usec;
                     if let Some((last, answer)) = &self.last_tick {
@@ -288,6 +286,16 @@ impl AutopilotNode {
             }
         }
         outcome
+    }
+
+    /// A new plant run (its first sample or tick): its clock, its ticks and the estimate
+    /// start again.
+    fn plant_restarted(&mut self, from: SocketAddr) {
+        tracing::warn!(%from, "plant restarted");
+        self.last_tick = None;
+        self.last_stamp = 0;
+        self.pending = None;
+        self.vehicle.sensor_restarted();
     }
 
     /// Real time: one control step at `now_us` between samples; its output goes to the
@@ -455,6 +463,7 @@ impl AutopilotNode {
             return;
         }
         let mut d = Vec::with_capacity(msgs.len() * 40);
+        let mut frames = 0;
         for (i, m) in msgs.iter().enumerate() {
             match &mut self.signing {
                 Some(st) => {
@@ -470,7 +479,13 @@ impl AutopilotNode {
                 }
             }
             self.gcs_seq = self.gcs_seq.wrapping_add(1);
-            if d.len() > GCS_DATAGRAM_BYTES || i + 1 == msgs.len() {
+            frames += 1;
+            // Within what a receiver takes from one datagram (ours included).
+            if d.len() > GCS_DATAGRAM_BYTES
+                || frames == codec::MAX_FRAMES_PER_DATAGRAM
+                || i + 1 == msgs.len()
+            {
+                frames = 0;
                 let cap = d.capacity();
                 self.push(
                     Link::Gcs,
@@ -632,13 +647,16 @@ pub fn fuzz_input(data: &[u8]) {
     }
 }
 
-/// Panics unless `bytes` is CRC-valid MAVLink frames end to end.
+/// Panics unless `bytes` is CRC-valid MAVLink frames end to end, no more than a receiver
+/// takes from one datagram.
 fn assert_whole_frames(bytes: &[u8]) {
     let mut reader = mavlink::MavlinkReader::new(bytes);
     let mut covered = 0;
+    let mut frames = 0;
     loop {
         match reader.read_any_raw_message::<MavMessage>() {
             Ok(raw) => {
+                frames += 1;
                 covered += match &raw {
                     mavlink::MAVLinkMessageRaw::V1(r) => r.raw_bytes().len(),
                     mavlink::MAVLinkMessageRaw::V2(r) => r.raw_bytes().len(),
@@ -649,4 +667,103 @@ fn assert_whole_frames(bytes: &[u8]) {
         }
     }
     assert_eq!(covered, bytes.len(), "bytes outside any frame");
+    assert!(
+        frames <= codec::MAX_FRAMES_PER_DATAGRAM,
+        "{frames} frames in one datagram"
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tern_autopilot::{AutopilotConfig, EstimatorKind, VehicleSettings};
+
+    fn lockstep_node() -> AutopilotNode {
+        let cfg = AutopilotConfig {
+            estimator: EstimatorKind::Raw,
+            ..Default::default()
+        };
+        let v = Vehicle::new(cfg, VehicleSettings::default(), 0).expect("default config");
+        AutopilotNode::new(
+            v,
+            NodeOptions {
+                mode: Mode::Lockstep,
+                gcs_peers: vec![],
+                plant_peer: None,
+                px4_compat: false,
+                arm_on_start: false,
+                record: false,
+                signing: None,
+                persist_signing: false,
+            },
+        )
+    }
+
+    fn sample(t_ms: u32, roll_rad: f64) -> Vec<u8> {
+        codec::encode(
+            tern_link::PLANT_SYSID,
+            1,
+            0,
+            &convert::attitude(t_ms, [roll_rad, 0.0, 0.0], [0.0; 3]),
+        )
+    }
+
+    fn tick(t_us: u64) -> Vec<u8> {
+        codec::encode(tern_link::PLANT_SYSID, 1, 0, &convert::tick(t_us))
+    }
+
+    /// However many messages go out at once, each datagram holds no more frames than a
+    /// receiver takes from one (small frames would fit many more in its byte budget).
+    #[test]
+    fn telemetry_datagrams_hold_at_most_the_frames_a_receiver_takes() {
+        let mut node = lockstep_node();
+        let hb = node.gcs.autopilot_version();
+        let small = MavMessage::SYSTEM_TIME(mavlink::dialects::common::SYSTEM_TIME_DATA {
+            time_unix_usec: 0,
+            time_boot_ms: 0,
+        });
+        let msgs: Vec<_> = (0..100)
+            .map(|k| {
+                if k % 10 == 0 {
+                    hb.clone()
+                } else {
+                    small.clone()
+                }
+            })
+            .collect();
+        node.send_gcs(&msgs, 0);
+        let mut total = 0;
+        while let Some(t) = node.poll_transmit() {
+            let n = codec::decode(&t.bytes).frames.len();
+            assert!(n <= codec::MAX_FRAMES_PER_DATAGRAM, "{n} frames");
+            assert_whole_frames(&t.bytes);
+            total += n;
+        }
+        assert_eq!(total, 100);
+    }
+
+    /// A lockstep plant killed and started on another port speaks first with a tick: the
+    /// node takes it as the restart, so the new plant's samples (its clock from zero) are
+    /// not refused as older than the old plant's, and the estimate is the new plant's.
+    #[test]
+    fn a_new_lockstep_plants_first_tick_restarts_the_estimate() {
+        let mut node = lockstep_node();
+        let old = SocketAddr::from(([127, 0, 0, 1], 40000));
+        let new = SocketAddr::from(([127, 0, 0, 1], 40001));
+        node.handle_plant(&sample(5_000, 0.3), old, 0);
+        node.handle_plant(&tick(5_000_000), old, 0);
+        let roll = |n: &AutopilotNode| n.vehicle().autopilot().estimate().unwrap().euler_rad[0];
+        assert!((roll(&node) - 0.3).abs() < 1e-6);
+        let later = tern_link::plantlink::PEER_SILENCE_US + 1;
+        node.handle_plant(&tick(0), new, later);
+        node.handle_plant(&sample(4, -0.2), new, later);
+        node.handle_plant(&tick(4_000), new, later);
+        assert_eq!(node.plant_peer(), Some(new));
+        assert!((roll(&node) + 0.2).abs() < 1e-6, "{}", roll(&node));
+        let answers: Vec<_> = std::iter::from_fn(|| node.poll_transmit())
+            .filter(|t| t.link == Link::Plant)
+            .map(|t| t.to)
+            .collect();
+        assert_eq!(answers.last(), Some(&Target::One(new)));
+    }
 }

@@ -36,6 +36,108 @@ pub fn accept_command(last_us: &mut Option<u64>, stamp_us: u64) -> bool {
     take
 }
 
+/// The plant's side of the plant link without I/O: which actuator commands it applies.
+/// Both loops hand each datagram received in here, with its source; the fuzz target
+/// ([`fuzz_input`]) drives the same code.
+#[derive(Debug, Clone)]
+pub struct CommandIntake {
+    autopilot: SocketAddr,
+    last_cmd_us: Option<u64>,
+    refused: u64,
+}
+
+impl CommandIntake {
+    /// Commands are taken from `autopilot` only (the address the plant sends to).
+    pub fn new(autopilot: SocketAddr) -> Self {
+        Self {
+            autopilot,
+            last_cmd_us: None,
+            refused: 0,
+        }
+    }
+
+    /// Real time: the controls of the newest command in one datagram from `from`, if it
+    /// holds one to apply (ordered by [`accept_command`]); a stranger's are refused and
+    /// counted.
+    pub fn realtime(&mut self, bytes: &[u8], from: SocketAddr) -> Option<[f32; 4]> {
+        let mut taken = None;
+        for f in codec::decode(bytes).frames {
+            let Frame::Message(hd, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f else {
+                continue;
+            };
+            if !from_autopilot(from, &hd, self.autopilot) {
+                self.refused += 1;
+                if self.refused.is_power_of_two() {
+                    tracing::warn!(%from, refused = self.refused, "actuator commands from a stranger refused");
+                }
+                continue;
+            }
+            if accept_command(&mut self.last_cmd_us, h.time_usec) {
+                taken = Some(convert::controls_from_actuators(&h));
+            }
+        }
+        taken
+    }
+
+    /// Lockstep: the controls that answer tick `t_us` in one datagram from `from`, if
+    /// it holds the answer (a stranger's are refused and counted, other ticks' ignored).
+    pub fn lockstep(&mut self, bytes: &[u8], from: SocketAddr, t_us: u64) -> Option<[f32; 4]> {
+        for f in codec::decode(bytes).frames {
+            let Frame::Message(hd, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f else {
+                continue;
+            };
+            if !from_autopilot(from, &hd, self.autopilot) {
+                self.refused += 1;
+                continue;
+            }
+            if h.time_usec == t_us {
+                return Some(convert::controls_from_actuators(&h));
+            }
+        }
+        None
+    }
+
+    /// Commands refused as a stranger's.
+    pub fn refused(&self) -> u64 {
+        self.refused
+    }
+
+    /// Whether a datagram from `from` (not the autopilot) leaves the commands untouched.
+    fn stranger_refused(&mut self, bytes: &[u8], from: SocketAddr) -> bool {
+        let before = self.last_cmd_us;
+        self.realtime(bytes, from).is_none() && self.last_cmd_us == before
+    }
+}
+
+/// One `plant_datagram` fuzz input through the plant's own per-datagram code
+/// ([`CommandIntake`], both loops): the bytes as a datagram from the autopilot and from a
+/// stranger, then as the payload of CRC-valid HIL_ACTUATOR_CONTROLS frames from each
+/// (the first byte picking the sender's system id). The fuzz target and the corpus replay
+/// both call this. Invariants: every control taken is finite and within [0, 1]; nothing
+/// is taken from a stranger.
+pub fn fuzz_input(data: &[u8]) {
+    let ap = SocketAddr::from(([127, 0, 0, 1], 14560));
+    let stranger = SocketAddr::from(([127, 0, 0, 1], 40000));
+    let sysid = data.first().copied().unwrap_or(VEHICLE_SYSID);
+    let framed = tern_link::fuzz::frame(93, sysid, data.get(1..).unwrap_or(&[]));
+    let own = tern_link::fuzz::frame(93, VEHICLE_SYSID, data.get(1..).unwrap_or(&[]));
+    let mut rt = CommandIntake::new(ap);
+    let mut ls = CommandIntake::new(ap);
+    let in_range = |c: [f32; 4]| c.iter().all(|x| x.is_finite() && (0.0..=1.0).contains(x));
+    for bytes in [data, &framed, &own] {
+        assert!(rt.stranger_refused(bytes, stranger));
+        if let Some(c) = rt.realtime(bytes, ap) {
+            assert!(in_range(c), "controls {c:?}");
+        }
+        for t_us in [0, 4_000, u64::MAX] {
+            assert_eq!(ls.lockstep(bytes, stranger, t_us), None);
+            if let Some(c) = ls.lockstep(bytes, ap, t_us) {
+                assert!(in_range(c), "controls {c:?}");
+            }
+        }
+    }
+}
+
 /// How time advances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -175,6 +277,7 @@ async fn lockstep(
     let mut rows = Vec::with_capacity(ROWS_PER_BATCH);
     // The step's datagram (a sample and the tick), reused.
     let mut datagram = Vec::with_capacity(96);
+    let mut intake = CommandIntake::new(opts.autopilot);
     for k in 0..steps {
         let t_us = k * dt_us;
         while t_us >= horizon_us {
@@ -209,15 +312,8 @@ async fn lockstep(
                     Err(_) => break,
                     Ok(Err(_)) => continue,
                     Ok(Ok((n, from))) => {
-                        for f in codec::decode(&buf[..n]).frames {
-                            if let Frame::Message(hd, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
-                                if !from_autopilot(from, &hd, opts.autopilot) {
-                                    continue;
-                                }
-                                if h.time_usec == t_us {
-                                    break 'answer convert::controls_from_actuators(&h);
-                                }
-                            }
+                        if let Some(c) = intake.lockstep(&buf[..n], from, t_us) {
+                            break 'answer c;
                         }
                     }
                 }
@@ -281,8 +377,7 @@ async fn realtime(
     let mut controls = [0f32; 4];
     let hover = (scn.plant.hover_thrust_n() / 4.0 / scn.plant.motor.max_force_n) as f32;
     controls.fill(hover);
-    let mut last_cmd_time: Option<u64> = None;
-    let mut refused = 0u64;
+    let mut intake = CommandIntake::new(opts.autopilot);
     let mut seq = 0u8;
     let mut buf = vec![0u8; 2048];
     let mut tick = tokio::time::interval(Duration::from_micros(dt_us));
@@ -309,19 +404,8 @@ async fn realtime(
             }
             r = sock.recv_from(&mut buf) => {
                 let Ok((n, from)) = r else { continue };
-                for f in codec::decode(&buf[..n]).frames {
-                    if let Frame::Message(hd, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f {
-                        if !from_autopilot(from, &hd, opts.autopilot) {
-                            refused += 1;
-                            if refused.is_power_of_two() {
-                                tracing::warn!(%from, refused, "actuator commands from a stranger refused");
-                            }
-                            continue;
-                        }
-                        if accept_command(&mut last_cmd_time, h.time_usec) {
-                            controls = convert::controls_from_actuators(&h);
-                        }
-                    }
+                if let Some(c) = intake.realtime(&buf[..n], from) {
+                    controls = c;
                 }
             }
         }

@@ -1,23 +1,39 @@
-//! Replays the `autopilot_datagram` fuzzing corpus (`fuzz/corpus/autopilot_datagram`, grown
-//! by `cargo fuzz run`) through the daemon's own per-datagram code,
-//! [`tern_sitl::node::fuzz_input`], as the fuzz target does; and arbitrary bytes and
-//! CRC-valid frames through it as a property.
+//! Replays the `autopilot_datagram` and `plant_datagram` fuzzing corpora (`fuzz/corpus/*`,
+//! grown by `cargo fuzz run`) through the daemons' own per-datagram code,
+//! [`tern_sitl::node::fuzz_input`] and [`tern_sitl::plant::fuzz_input`], as the fuzz
+//! targets do; and arbitrary bytes and CRC-valid frames through them as a property.
 
 use proptest::prelude::*;
 use std::path::PathBuf;
 
-#[test]
-fn autopilot_datagram_corpus_replays_through_the_node() {
-    let dir =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/autopilot_datagram");
+fn corpus(name: &str) -> Vec<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/corpus")
+        .join(name);
     let mut files: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
         .filter_map(|e| e.ok().map(|e| e.path()))
         .collect();
     files.sort();
-    assert!(files.len() >= 50, "corpus too small: {}", files.len());
-    for p in &files {
+    assert!(
+        files.len() >= 50,
+        "{name} corpus too small: {}",
+        files.len()
+    );
+    files
+}
+
+#[test]
+fn autopilot_datagram_corpus_replays_through_the_node() {
+    for p in corpus("autopilot_datagram") {
         tern_sitl::node::fuzz_input(&std::fs::read(p).unwrap());
+    }
+}
+
+#[test]
+fn plant_datagram_corpus_replays_through_the_plants_intake() {
+    for p in corpus("plant_datagram") {
+        tern_sitl::plant::fuzz_input(&std::fs::read(p).unwrap());
     }
 }
 
@@ -26,5 +42,10 @@ proptest! {
     #[test]
     fn any_bytes_through_the_node(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
         tern_sitl::node::fuzz_input(&bytes);
+    }
+
+    #[test]
+    fn any_bytes_through_the_plants_intake(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        tern_sitl::plant::fuzz_input(&bytes);
     }
 }
