@@ -5,7 +5,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scenario=${1:-sitl/scenarios/paper-1.toml}
-cargo build --release -q -p tern-sitl
+# The README's build (the whole workspace, same features): nothing rebuilds after it.
+cargo build --release --workspace -q
 bin=target/release
 "$bin/tern-autopilot" --scenario "$scenario" --mode realtime &
 ap=$!

@@ -28,8 +28,10 @@
 pub mod params;
 mod vehicle;
 
-pub use params::{ParamError, StreamRates, VehicleSettings};
-pub use vehicle::{Event, FlightMode, Health, SetpointError, Severity, SystemState, Vehicle};
+pub use params::{ManualSettings, ParamError, StreamRates, VehicleSettings};
+pub use vehicle::{
+    Event, FlightMode, Health, SetpointError, Severity, SystemState, Vehicle, MAX_BODY_RATE_RAD_S,
+};
 
 use serde::{Deserialize, Serialize};
 use tern_control::{
@@ -307,6 +309,9 @@ pub struct Autopilot {
     mixer: Mixer,
     motors: Motors,
     reference_rad: [f64; 3],
+    /// Euler-angle rates the reference moves at (a rate setpoint), rad/s; zero for an
+    /// attitude setpoint.
+    reference_rate_rad_s: [f64; 3],
     armed: bool,
     last_step_us: Option<u64>,
     last_measurement_us: Option<u64>,
@@ -386,6 +391,7 @@ impl Autopilot {
             // Tern's plant starts airborne, motors at the hover force.
             motors: Motors::with_forces(cfg.model.motor, [cfg.model.hover_thrust_n() / 4.0; 4]),
             reference_rad: [0.0; 3],
+            reference_rate_rad_s: [0.0; 3],
             armed: false,
             last_step_us: None,
             last_measurement_us: None,
@@ -468,6 +474,7 @@ impl Autopilot {
         }
         let max = self.cfg.max_pitch_deg.to_radians();
         let pitch = euler_rad[1].clamp(-max, max);
+        self.reference_rate_rad_s = [0.0; 3];
         self.reference_rad = [
             tern_model::wrap_pi(euler_rad[0]),
             pitch,
@@ -478,6 +485,43 @@ impl Autopilot {
         } else {
             ReferenceOutcome::Accepted
         })
+    }
+
+    /// Sets a rate reference: the attitude reference moves from where it is at the
+    /// Euler-angle rates `[φ̇, θ̇, ψ̇]` (rad/s), and the controller tracks the rates as well
+    /// as their integral (the pitch stops at the guard). Non-finite rates are rejected and
+    /// counted; an attitude reference ([`Autopilot::set_reference`]) ends it.
+    pub fn set_reference_rate(&mut self, euler_rate_rad_s: [f64; 3]) -> Result<(), FieldError> {
+        if !euler_rate_rad_s.iter().all(|v| v.is_finite()) {
+            self.rejections.reference_non_finite += 1;
+            return Err(FieldError::new("reference", "rates must be finite"));
+        }
+        self.reference_rate_rad_s = euler_rate_rad_s;
+        Ok(())
+    }
+
+    /// The rates the reference moves at, rad/s (zero unless a rate setpoint is active).
+    pub fn reference_rate_rad_s(&self) -> [f64; 3] {
+        self.reference_rate_rad_s
+    }
+
+    /// Moves the reference along its rates over `dt_s`; at the pitch guard the pitch rate
+    /// stops.
+    fn advance_reference(&mut self, dt_s: f64) {
+        if self.reference_rate_rad_s == [0.0; 3] || dt_s <= 0.0 {
+            return;
+        }
+        let r = self.reference_rate_rad_s;
+        let max = self.cfg.max_pitch_deg.to_radians();
+        let pitch = self.reference_rad[1] + r[1] * dt_s;
+        if pitch.abs() >= max {
+            self.reference_rate_rad_s[1] = 0.0;
+        }
+        self.reference_rad = [
+            tern_model::wrap_pi(self.reference_rad[0] + r[0] * dt_s),
+            pitch.clamp(-max, max),
+            tern_model::wrap_pi(self.reference_rad[2] + r[2] * dt_s),
+        ];
     }
 
     /// The sensor clock's offset from ours (µs, ours minus the sensor's, over the fastest
@@ -601,6 +645,7 @@ impl Autopilot {
                 }
             }
         }
+        self.advance_reference(dt_s);
         self.refresh_bias_switches();
         let bias_nm = self.torque_bias_nm();
         self.observer.set_extra_torque_nm(bias_nm);
@@ -619,7 +664,11 @@ impl Autopilot {
                 let u = match self.cfg.controller {
                     ControllerKind::FlLqr => {
                         let z = self.fl.brunovsky_state(&x);
-                        let v = self.lqr.virtual_input(&z, &self.reference_rad);
+                        let v = self.lqr.tracking_input(
+                            &z,
+                            &self.reference_rad,
+                            &self.reference_rate_rad_s,
+                        );
                         self.fl.torque(&x, v)
                     }
                     ControllerKind::LqrHover => self.hover_lqr.torque(&x, &self.reference_rad),

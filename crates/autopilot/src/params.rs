@@ -20,6 +20,21 @@ pub struct VehicleSettings {
     pub gcs_timeout_s: f64,
     /// Telemetry rates, Hz, by stream (0 stops a stream).
     pub stream_hz: StreamRates,
+    /// Flying by hand (MANUAL_CONTROL in Stabilized).
+    pub manual: ManualSettings,
+}
+
+/// How sticks (MANUAL_CONTROL) fly the vehicle in Stabilized.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ManualSettings {
+    /// Roll and pitch angle at full stick, deg.
+    pub max_tilt_deg: f64,
+    /// Yaw rate at full yaw stick, deg/s.
+    pub max_yaw_rate_deg_s: f64,
+    /// Stick travel around centre that counts as centred, fraction of full travel.
+    pub deadband: f64,
+    /// Sticks silent this long, s: the vehicle levels and holds its yaw.
+    pub timeout_s: f64,
 }
 
 /// Telemetry stream rates, Hz.
@@ -52,6 +67,12 @@ impl Default for VehicleSettings {
                 servo_output: 10.0,
                 observer: 5.0,
                 sys_status: 1.0,
+            },
+            manual: ManualSettings {
+                max_tilt_deg: 30.0,
+                max_yaw_rate_deg_s: 90.0,
+                deadband: 0.05,
+                timeout_s: 0.5,
             },
         }
     }
@@ -141,6 +162,10 @@ specs! {
     // Appended, not inserted, so that the older parameters keep their indices.
     "CTRL_TYPE", 0.0, 2.0, true, "attitude law: 0 FL+LQR (paper), 1 LQR linearized at hover, 2 cascaded PID";
     "EKF_GATE", 0.0, 100.0, false, "gated EKF chi-square gate per component (1 dof)";
+    "MAN_TILT_DEG", 1.0, 60.0, false, "roll and pitch at full stick (MANUAL_CONTROL in Stabilized), deg";
+    "MAN_YAW_DPS", 0.0, 360.0, false, "yaw rate at full yaw stick, deg/s";
+    "MAN_DEADBAND", 0.0, 0.5, false, "stick travel around centre read as centred, fraction of full";
+    "MAN_TIMEOUT_S", 0.05, 10.0, false, "sticks silent this long: level, hold yaw, s";
 }
 
 /// Index of a parameter by name.
@@ -185,6 +210,10 @@ pub fn get(cfg: &AutopilotConfig, s: &VehicleSettings, index: usize) -> Option<f
         "SR_SERVO_HZ" => s.stream_hz.servo_output,
         "SR_OBS_HZ" => s.stream_hz.observer,
         "SR_SYS_HZ" => s.stream_hz.sys_status,
+        "MAN_TILT_DEG" => s.manual.max_tilt_deg,
+        "MAN_YAW_DPS" => s.manual.max_yaw_rate_deg_s,
+        "MAN_DEADBAND" => s.manual.deadband,
+        "MAN_TIMEOUT_S" => s.manual.timeout_s,
         _ => return None,
     };
     Some(v as f32)
@@ -245,6 +274,10 @@ pub fn set(
         "SR_SERVO_HZ" => s.stream_hz.servo_output = v,
         "SR_OBS_HZ" => s.stream_hz.observer = v,
         "SR_SYS_HZ" => s.stream_hz.sys_status = v,
+        "MAN_TILT_DEG" => s.manual.max_tilt_deg = v,
+        "MAN_YAW_DPS" => s.manual.max_yaw_rate_deg_s = v,
+        "MAN_DEADBAND" => s.manual.deadband = v,
+        "MAN_TIMEOUT_S" => s.manual.timeout_s = v,
         other => return Err(ParamError::Unknown(other.to_string())),
     }
     Ok(value)

@@ -26,6 +26,9 @@ pub struct Event {
     pub text: String,
 }
 
+/// The largest body rate a rate setpoint may ask for, rad/s (about 230 °/s).
+pub const MAX_BODY_RATE_RAD_S: f64 = 4.0;
+
 /// The vehicle's modes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FlightMode {
@@ -35,6 +38,17 @@ pub enum FlightMode {
     /// Holds level at the yaw it had when the mode was entered (PX4's STABILIZED with
     /// sticks centred); setpoints are ignored.
     Stabilized,
+    /// What PX4's Hold means for a vehicle that flies attitude only: level at the yaw it
+    /// had when the mode was entered, setpoints ignored (MAVSDK's `offboard.stop()` asks
+    /// for it). Flies as [`FlightMode::Stabilized`]; reported as PX4's AUTO.LOITER.
+    Hold,
+}
+
+impl FlightMode {
+    /// Whether the mode holds level at the yaw it was entered with.
+    pub fn holds_level(self) -> bool {
+        matches!(self, FlightMode::Stabilized | FlightMode::Hold)
+    }
 }
 
 /// What the vehicle reports as its state (MAVLink's MAV_STATE).
@@ -75,8 +89,13 @@ pub struct Vehicle {
     ap: Autopilot,
     settings: VehicleSettings,
     mode: FlightMode,
+    intended_mode: FlightMode,
     health: Health,
     last_setpoint_us: Option<u64>,
+    /// The last sticks (after the deadband, −1..1: roll, pitch, yaw) and when they came.
+    sticks: Option<([f64; 3], u64)>,
+    /// Whether the sticks went silent (and the vehicle levelled) since they last spoke.
+    sticks_lost: bool,
     last_measurement_us: Option<u64>,
     now_us: u64,
     events: VecDeque<Event>,
@@ -97,8 +116,11 @@ impl Vehicle {
             ap: Autopilot::new(cfg, seed)?,
             settings,
             mode: FlightMode::Offboard,
+            intended_mode: FlightMode::Offboard,
             health: Health::default(),
             last_setpoint_us: None,
+            sticks: None,
+            sticks_lost: false,
             last_measurement_us: None,
             now_us: 0,
             events: VecDeque::new(),
@@ -216,11 +238,22 @@ impl Vehicle {
         self.ap.armed()
     }
 
-    /// Changes mode; entering stabilized levels the vehicle at its yaw.
+    /// Changes mode, as a ground station asks; entering one that holds level (Stabilized,
+    /// Hold) levels the vehicle at its yaw.
     pub fn set_mode(&mut self, mode: FlightMode) {
+        self.intended_mode = mode;
+        self.enter_mode(mode);
+    }
+
+    /// The mode last asked for by a ground station (a failsafe may fly another).
+    pub fn intended_mode(&self) -> FlightMode {
+        self.intended_mode
+    }
+
+    fn enter_mode(&mut self, mode: FlightMode) {
         if mode != self.mode {
             self.mode = mode;
-            if mode == FlightMode::Stabilized {
+            if mode.holds_level() {
                 self.level_here();
             }
             self.last_setpoint_us = Some(self.now_us);
@@ -236,6 +269,107 @@ impl Vehicle {
             self.health.gcs_lost = false;
             self.emit(Severity::Info, "GCS heartbeat regained");
         }
+    }
+
+    /// A body-rate setpoint `[p, q, r]` (rad/s, FRD: roll, pitch, yaw rates) from the
+    /// ground station, as MAVSDK's `set_attitude_rate` sends it: the reference attitude
+    /// turns at these rates from where it is, and the same FL+LQR law tracks it with the
+    /// rates as feedforward on its rate states. Each rate must be finite and at most
+    /// [`MAX_BODY_RATE_RAD_S`] in magnitude; the stream is watched by the same setpoint
+    /// timeout as attitudes (on a timeout the vehicle levels and stops turning).
+    pub fn set_rate_target(&mut self, body_rate_rad_s: [f64; 3]) -> Result<(), SetpointError> {
+        if self.mode != FlightMode::Offboard {
+            return Err(SetpointError::WrongMode);
+        }
+        if !body_rate_rad_s
+            .iter()
+            .all(|w| w.is_finite() && w.abs() <= MAX_BODY_RATE_RAD_S)
+        {
+            return Err(SetpointError::Invalid(FieldError::new(
+                "body_rate",
+                format!("each rate must be finite and within ±{MAX_BODY_RATE_RAD_S} rad/s"),
+            )));
+        }
+        // Body rates to Euler-angle rates at the reference attitude (ZYX: φ̇ = p + (q sin φ
+        // + r cos φ) tan θ, θ̇ = q cos φ − r sin φ, ψ̇ = (q sin φ + r cos φ) / cos θ); the
+        // reference pitch stays inside the guard, so cos θ is far from zero.
+        let [phi, theta, _] = self.ap.reference_rad();
+        let [p, q, r] = body_rate_rad_s;
+        let (sp, cp) = phi.sin_cos();
+        let euler_rate = [
+            p + (q * sp + r * cp) * theta.tan(),
+            q * cp - r * sp,
+            (q * sp + r * cp) / theta.cos(),
+        ];
+        self.ap
+            .set_reference_rate(euler_rate)
+            .map_err(SetpointError::Invalid)?;
+        self.last_setpoint_us = Some(self.now_us);
+        if self.health.setpoint_lost {
+            self.health.setpoint_lost = false;
+            self.emit(Severity::Info, "Setpoint stream resumed");
+        }
+        Ok(())
+    }
+
+    /// Sticks from the ground station (MANUAL_CONTROL: QGroundControl's virtual joystick,
+    /// a gamepad through MAVProxy), each normalised to −1..1: `pitch` forward positive
+    /// (nose down), `roll` right positive, `yaw` clockwise positive. In Stabilized they fly
+    /// the vehicle: roll and pitch angles up to `MAN_TILT_DEG` at full stick, a yaw rate up
+    /// to `MAN_YAW_DPS`, with a deadband of `MAN_DEADBAND` around centre; when they go
+    /// silent for `MAN_TIMEOUT_S` the vehicle levels and holds its yaw. Values beyond full
+    /// travel or not finite are refused; in another mode sticks are not used.
+    pub fn manual_control(&mut self, pitch: f64, roll: f64, yaw: f64) -> Result<(), SetpointError> {
+        let axes = [roll, pitch, yaw];
+        if !axes.iter().all(|a| a.is_finite() && a.abs() <= 1.0) {
+            return Err(SetpointError::Invalid(FieldError::new(
+                "sticks",
+                "each axis must be finite and within [-1, 1]",
+            )));
+        }
+        if self.mode != FlightMode::Stabilized {
+            return Err(SetpointError::WrongMode);
+        }
+        let db = self.settings.manual.deadband;
+        let shaped = axes.map(|a| {
+            if a.abs() <= db {
+                0.0
+            } else {
+                a.signum() * (a.abs() - db) / (1.0 - db)
+            }
+        });
+        self.sticks = Some((shaped, self.now_us));
+        if self.sticks_lost {
+            self.sticks_lost = false;
+            self.emit(Severity::Info, "Manual control regained");
+        }
+        Ok(())
+    }
+
+    /// In Stabilized, turns fresh sticks into the reference (angles, yaw rate); levels once
+    /// when they go silent.
+    fn fly_sticks(&mut self, now_us: u64) {
+        let Some((s, at_us)) = self.sticks else {
+            return;
+        };
+        if self.mode != FlightMode::Stabilized {
+            return;
+        }
+        let m = self.settings.manual;
+        let yaw = self.ap.reference_rad()[2];
+        if now_us.saturating_sub(at_us) > (m.timeout_s * 1e6) as u64 {
+            if !self.sticks_lost {
+                self.sticks_lost = true;
+                let _ = self.ap.set_reference([0.0, 0.0, yaw]);
+                self.emit(Severity::Warning, "Manual control lost: levelling");
+            }
+            return;
+        }
+        let tilt = m.max_tilt_deg.to_radians();
+        let _ = self.ap.set_reference([s[0] * tilt, -s[1] * tilt, yaw]);
+        let _ = self
+            .ap
+            .set_reference_rate([0.0, 0.0, s[2] * m.max_yaw_rate_deg_s.to_radians()]);
     }
 
     /// A new attitude setpoint `[φ, θ, ψ]` (rad) from the ground station.
@@ -304,11 +438,12 @@ impl Vehicle {
                     self.health.gcs_lost = true;
                     // Hold level; the ground station picks OFFBOARD again when it is
                     // back, so the mode never flaps with a flaky link.
-                    self.set_mode(FlightMode::Stabilized);
+                    self.enter_mode(FlightMode::Stabilized);
                     self.emit(Severity::Critical, "GCS heartbeat lost: holding level");
                 }
             }
         }
+        self.fly_sticks(now_us);
         let mut out = self.ap.step(now_us, measurement);
         if out.health.reinits > self.observer_reinits {
             self.observer_reinits = out.health.reinits;
@@ -417,6 +552,111 @@ mod tests {
         v.step(0, Some(&meas(0)));
         v.arm(false).unwrap();
         v
+    }
+
+    /// Sticks in Stabilized: full right roll is `MAN_TILT_DEG` of roll, forward pitch is
+    /// nose down, the deadband shapes travel linearly from its edge, full yaw stick turns
+    /// the heading at `MAN_YAW_DPS`; silent sticks level the vehicle at the yaw reached;
+    /// out-of-range axes are refused, and in Offboard sticks are not used.
+    #[test]
+    fn sticks_fly_angles_and_a_yaw_rate_and_silence_levels() {
+        let mut v = flying();
+        assert_eq!(
+            v.manual_control(0.0, 1.0, 0.0),
+            Err(SetpointError::WrongMode)
+        );
+        v.set_mode(FlightMode::Stabilized);
+        let deg = |r: f64| r.to_degrees();
+        let mut t = 4000;
+        let mut step = |v: &mut Vehicle, n: u64| {
+            for _ in 0..n {
+                v.step(t, Some(&meas(t)));
+                t += 4000;
+            }
+        };
+        v.manual_control(0.5, 1.0, 0.0).unwrap();
+        step(&mut v, 1);
+        let r = v.autopilot().reference_rad();
+        assert!((deg(r[0]) - 30.0).abs() < 1e-9, "{r:?}");
+        assert!(
+            (deg(r[1]) + 30.0 * 0.45 / 0.95).abs() < 1e-9,
+            "forward is nose down: {r:?}"
+        );
+        v.manual_control(0.04, -0.04, 0.0).unwrap();
+        step(&mut v, 1);
+        assert_eq!(
+            v.autopilot().reference_rad()[..2],
+            [0.0, 0.0],
+            "inside the deadband"
+        );
+        // Full yaw stick for 1 s (re-sent every 0.1 s): 90° of heading.
+        let yaw0 = deg(v.autopilot().reference_rad()[2]);
+        for _ in 0..10 {
+            v.manual_control(0.0, 0.0, 1.0).unwrap();
+            step(&mut v, 25);
+        }
+        let yaw = deg(v.autopilot().reference_rad()[2]) - yaw0;
+        assert!((yaw - 90.0).abs() < 1.0, "turned {yaw}");
+        // Silent: the last sticks (sent 0.1 s ago) hold until MAN_TIMEOUT_S (0.5 s) after
+        // they came, another 36° of turn; then the vehicle levels and keeps that heading.
+        step(&mut v, 150);
+        let r = v.autopilot().reference_rad();
+        assert_eq!(r[..2], [0.0, 0.0]);
+        assert!((deg(r[2]) - yaw0 - 126.0).abs() < 1.0, "{r:?}");
+        assert_eq!(v.autopilot().reference_rate_rad_s(), [0.0; 3]);
+        let texts: Vec<String> = v.drain_events().into_iter().map(|e| e.text).collect();
+        assert!(
+            texts.iter().any(|t| t.contains("Manual control lost")),
+            "{texts:?}"
+        );
+        for bad in [[1.01, 0.0, 0.0], [0.0, f64::NAN, 0.0], [0.0, 0.0, -1.5]] {
+            assert!(matches!(
+                v.manual_control(bad[0], bad[1], bad[2]),
+                Err(SetpointError::Invalid(_))
+            ));
+        }
+    }
+
+    /// A body-rate setpoint turns the reference at the Euler rates the kinematics give
+    /// (closed forms: level, a yaw rate is the heading rate; rolled by φ, a body pitch
+    /// rate q splits into θ̇ = q cos φ and ψ̇ = q sin φ / cos θ), the rates feed forward, an
+    /// attitude setpoint ends it, and out-of-range or non-finite rates are refused.
+    #[test]
+    fn body_rate_setpoints_turn_the_reference_by_the_kinematics() {
+        let mut v = flying();
+        v.set_rate_target([0.0, 0.0, 0.5]).unwrap();
+        for k in 1..=250u64 {
+            v.step(k * 4000, Some(&meas(k * 4000)));
+        }
+        let r = v.autopilot().reference_rad();
+        assert!((r[2] - 0.5).abs() < 1e-9, "{r:?}");
+        assert_eq!(v.autopilot().reference_rate_rad_s(), [0.0, 0.0, 0.5]);
+        let phi = 0.5f64;
+        v.set_attitude_target([phi, 0.0, 0.0]).unwrap();
+        assert_eq!(v.autopilot().reference_rate_rad_s(), [0.0; 3], "ended");
+        v.set_rate_target([0.0, 0.2, 0.0]).unwrap();
+        let w = v.autopilot().reference_rate_rad_s();
+        assert!((w[1] - 0.2 * phi.cos()).abs() < 1e-12 && (w[2] - 0.2 * phi.sin()).abs() < 1e-12);
+        for bad in [
+            [f64::NAN, 0.0, 0.0],
+            [0.0, MAX_BODY_RATE_RAD_S * 1.01, 0.0],
+            [0.0, 0.0, f64::INFINITY],
+        ] {
+            assert!(
+                matches!(v.set_rate_target(bad), Err(SetpointError::Invalid(_))),
+                "{bad:?}"
+            );
+        }
+        v.set_mode(FlightMode::Stabilized);
+        assert_eq!(
+            v.autopilot().reference_rate_rad_s(),
+            [0.0; 3],
+            "levelling ends it"
+        );
+        assert_eq!(
+            v.set_rate_target([0.0, 0.0, 0.1]),
+            Err(SetpointError::WrongMode)
+        );
     }
 
     #[test]

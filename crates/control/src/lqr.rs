@@ -132,13 +132,25 @@ impl BrunovskyLqr {
     /// `v = −K (z − z_ref)` with `z_ref = [φ_r, 0, θ_r, 0, ψ_r, 0]`; angle errors are
     /// wrapped to (−π, π] so that a yaw step never goes the long way round.
     pub fn virtual_input(&self, z: &[f64; 6], reference_rad: &[f64; 3]) -> [f64; 3] {
+        self.tracking_input(z, reference_rad, &[0.0; 3])
+    }
+
+    /// The same law tracking a moving reference: `z_ref = [φ_r, φ̇_r, θ_r, θ̇_r, ψ_r, ψ̇_r]`,
+    /// with the Euler-angle rates `reference_rate_rad_s` of a rate setpoint (the angles
+    /// being its integral).
+    pub fn tracking_input(
+        &self,
+        z: &[f64; 6],
+        reference_rad: &[f64; 3],
+        reference_rate_rad_s: &[f64; 3],
+    ) -> [f64; 3] {
         let e = [
             wrap_pi(z[0] - reference_rad[0]),
-            z[1],
+            z[1] - reference_rate_rad_s[0],
             wrap_pi(z[2] - reference_rad[1]),
-            z[3],
+            z[3] - reference_rate_rad_s[1],
             wrap_pi(z[4] - reference_rad[2]),
-            z[5],
+            z[5] - reference_rate_rad_s[2],
         ];
         std::array::from_fn(|i| -(0..6).map(|j| self.gain[i][j] * e[j]).sum::<f64>())
     }

@@ -131,35 +131,75 @@ pub fn controls_from_actuators(h: &HIL_ACTUATOR_CONTROLS_DATA) -> [f32; 4] {
 pub enum SetpointReject {
     /// Addressed to another system or component.
     WrongTarget,
-    /// `type_mask` says to ignore the attitude (rate-only setpoints are not supported).
-    AttitudeIgnored,
-    /// The quaternion has NaN or infinity.
+    /// `type_mask` ignores the attitude and every body rate: nothing to fly.
+    NothingSet,
+    /// The quaternion (or a body rate used) has NaN or infinity.
     NotFinite,
     /// The quaternion is not unit within 1e-3.
     NotUnit,
 }
 
-/// The attitude reference `[φ, θ, ψ]` (rad) of a SET_ATTITUDE_TARGET addressed to
-/// `(sysid, compid)`. `q` is (w, x, y, z), NED to FRD. Body rates and thrust are not used:
-/// Tern's outer loop regulates attitude with zero rate feedforward and holds the collective
-/// thrust at m g.
+/// What a SET_ATTITUDE_TARGET asks for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Setpoint {
+    /// An attitude `[φ, θ, ψ]`, rad (body rates, if given too, are not used: the outer
+    /// loop regulates attitude with zero rate feedforward).
+    Attitude([f64; 3]),
+    /// Body rates `[p, q, r]`, rad/s, FRD (`type_mask` ATTITUDE_IGNORE, as MAVSDK's
+    /// `set_attitude_rate` sends); a rate whose IGNORE bit is set is 0.
+    BodyRates([f64; 3]),
+}
+
+/// The setpoint of a SET_ATTITUDE_TARGET addressed to `(sysid, compid)`. `q` is (w, x, y,
+/// z), NED to FRD. Thrust is not used: Tern holds the collective thrust at m g.
 pub fn setpoint_from_target(
     t: &SET_ATTITUDE_TARGET_DATA,
     sysid: u8,
     compid: u8,
-) -> Result<[f64; 3], SetpointReject> {
+) -> Result<Setpoint, SetpointReject> {
+    use AttitudeTargetTypemask as M;
     if t.target_system != sysid || (t.target_component != compid && t.target_component != 0) {
         return Err(SetpointReject::WrongTarget);
     }
-    if t.type_mask
-        .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+    if !t
+        .type_mask
+        .contains(M::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
     {
-        return Err(SetpointReject::AttitudeIgnored);
+        return euler_from_wire_quat(t.q)
+            .map(Setpoint::Attitude)
+            .map_err(|e| match e {
+                QuatError::NotFinite => SetpointReject::NotFinite,
+                QuatError::NotUnit => SetpointReject::NotUnit,
+            });
     }
-    euler_from_wire_quat(t.q).map_err(|e| match e {
-        QuatError::NotFinite => SetpointReject::NotFinite,
-        QuatError::NotUnit => SetpointReject::NotUnit,
-    })
+    let rates = [
+        (
+            M::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
+            t.body_roll_rate,
+        ),
+        (
+            M::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
+            t.body_pitch_rate,
+        ),
+        (
+            M::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+            t.body_yaw_rate,
+        ),
+    ];
+    if rates.iter().all(|(bit, _)| t.type_mask.contains(*bit)) {
+        return Err(SetpointReject::NothingSet);
+    }
+    let used = rates.map(|(bit, w)| {
+        if t.type_mask.contains(bit) {
+            0.0
+        } else {
+            f64::from(w)
+        }
+    });
+    if !used.iter().all(|w| w.is_finite()) {
+        return Err(SetpointReject::NotFinite);
+    }
+    Ok(Setpoint::BodyRates(used))
 }
 
 /// A SET_ATTITUDE_TARGET for `euler_rad`, as a ground station (or `tern sitl`) sends it.
@@ -222,7 +262,9 @@ mod tests {
         else {
             unreachable!()
         };
-        let e = setpoint_from_target(&t, 1, 1).unwrap();
+        let Setpoint::Attitude(e) = setpoint_from_target(&t, 1, 1).unwrap() else {
+            panic!("an attitude")
+        };
         assert!(
             (e[0] - 0.3).abs() < 1e-6 && (e[1] + 0.2).abs() < 1e-6 && (e[2] - 1.0).abs() < 1e-6
         );
@@ -243,10 +285,40 @@ mod tests {
         t.q = [0.9, 0.0, 0.0, 0.0];
         assert_eq!(setpoint_from_target(&t, 1, 1), Err(SetpointReject::NotUnit));
         t.q = [1.0, 0.0, 0.0, 0.0];
+        // Attitude and every rate ignored: nothing to fly.
         t.type_mask |= AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE;
         assert_eq!(
             setpoint_from_target(&t, 1, 1),
-            Err(SetpointReject::AttitudeIgnored)
+            Err(SetpointReject::NothingSet)
+        );
+    }
+
+    /// MAVSDK's `set_attitude_rate`: ATTITUDE_IGNORE with the three rates; a rate whose
+    /// IGNORE bit is set counts as 0, a non-finite rate used is refused.
+    #[test]
+    fn rate_setpoints_are_read_and_checked() {
+        use AttitudeTargetTypemask as M;
+        let MavMessage::SET_ATTITUDE_TARGET(mut t) = set_attitude_target(0, [0.0; 3], 1, 1) else {
+            unreachable!()
+        };
+        t.type_mask = M::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE;
+        t.body_roll_rate = 0.5;
+        t.body_pitch_rate = -0.25;
+        t.body_yaw_rate = 1.0;
+        assert_eq!(
+            setpoint_from_target(&t, 1, 1),
+            Ok(Setpoint::BodyRates([0.5, -0.25, 1.0]))
+        );
+        t.type_mask |= M::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE;
+        t.q = [f32::NAN; 4]; // unused
+        assert_eq!(
+            setpoint_from_target(&t, 1, 1),
+            Ok(Setpoint::BodyRates([0.5, -0.25, 0.0]))
+        );
+        t.body_roll_rate = f32::INFINITY;
+        assert_eq!(
+            setpoint_from_target(&t, 1, 1),
+            Err(SetpointReject::NotFinite)
         );
     }
 

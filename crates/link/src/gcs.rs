@@ -10,7 +10,7 @@
 #![allow(deprecated)]
 
 use crate::codec::Frame;
-use crate::convert::{setpoint_from_target, SetpointReject};
+use crate::convert::{setpoint_from_target, Setpoint, SetpointReject};
 use crate::{AUTOPILOT_COMPID, VEHICLE_SYSID};
 use mavlink::dialects::common::*;
 use mavlink::types::CharArray;
@@ -19,11 +19,7 @@ use std::collections::VecDeque;
 use tern_autopilot::{FlightMode, Severity, StepOutput, SystemState, Vehicle};
 use tern_model::euler_to_quat;
 
-/// PX4's custom main mode numbers (bits 16..23 of `custom_mode`), which MAVSDK and QGC
-/// decode: Tern's offboard and stabilized modes use PX4's numbers for the same ideas.
-pub const PX4_MAIN_MODE_OFFBOARD: u32 = 6;
-/// See [`PX4_MAIN_MODE_OFFBOARD`].
-pub const PX4_MAIN_MODE_STABILIZED: u32 = 7;
+use crate::{modes, services};
 
 /// Counters of what arrived and what was refused, per reason.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -32,7 +28,7 @@ pub struct GcsStats {
     pub frames: u64,
     /// Messages addressed to another system or component.
     pub wrong_target: u64,
-    /// SET_ATTITUDE_TARGET refused (bad quaternion, rate-only, wrong mode).
+    /// SET_ATTITUDE_TARGET refused (bad quaternion or rates, nothing set, wrong mode).
     pub setpoint_rejected: u64,
     /// SET_ATTITUDE_TARGET applied.
     pub setpoint_applied: u64,
@@ -42,6 +38,10 @@ pub struct GcsStats {
     pub command_unsupported: u64,
     /// PARAM_SET refused.
     pub param_rejected: u64,
+    /// SET_MODE for a mode the vehicle does not fly.
+    pub mode_rejected: u64,
+    /// MANUAL_CONTROL with an axis beyond full travel.
+    pub manual_rejected: u64,
     /// Messages we do not act on.
     pub ignored: u64,
     /// Frames refused by signing (unsigned, bad signature, replay, stale stream).
@@ -66,6 +66,8 @@ impl GcsStats {
             + self.setpoint_rejected
             + self.setpoint_stale
             + self.param_rejected
+            + self.mode_rejected
+            + self.manual_rejected
             + self.sign_rejected
             + self.malformed
             + self.plant_rejected
@@ -137,7 +139,14 @@ pub struct GcsEndpoint {
     /// Newest SET_ATTITUDE_TARGET `time_boot_ms` per sender (bounded), so that a delayed
     /// or reordered setpoint never replaces a newer one.
     setpoint_times: Vec<((u32, u8), u32)>,
+    /// The (flown, intended) modes last reported in CURRENT_MODE, and when it is due again.
+    mode_reported: Option<(FlightMode, FlightMode)>,
+    current_mode_due_us: u64,
 }
+
+/// CURRENT_MODE goes out on every change and every this many µs (0.5 Hz, as the
+/// standard modes protocol asks).
+const CURRENT_MODE_INTERVAL_US: u64 = 2_000_000;
 
 /// Senders whose setpoint time is remembered.
 const MAX_SETPOINT_SENDERS: usize = 16;
@@ -178,20 +187,55 @@ fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
     })
 }
 
+/// The vehicle's HEARTBEAT: announced as `autopilot`, flying `mode`, armed or not, in
+/// `state`. The daemon streams it; the in-process flight log writes the same.
+pub fn heartbeat(
+    autopilot: MavAutopilot,
+    mode: FlightMode,
+    armed: bool,
+    state: SystemState,
+) -> MavMessage {
+    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+    if armed {
+        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    match mode {
+        FlightMode::Offboard => base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED,
+        FlightMode::Hold => base |= MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED,
+        FlightMode::Stabilized => {}
+    }
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: modes::info(mode).custom_mode(),
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot,
+        base_mode: base,
+        system_status: match state {
+            SystemState::Standby => MavState::MAV_STATE_STANDBY,
+            SystemState::Active => MavState::MAV_STATE_ACTIVE,
+            SystemState::Critical => MavState::MAV_STATE_CRITICAL,
+        },
+        mavlink_version: 3,
+    })
+}
+
 fn addressed_to_us(target_system: u8, target_component: u8) -> bool {
     (target_system == VEHICLE_SYSID || target_system == 0)
         && (target_component == AUTOPILOT_COMPID || target_component == 0)
 }
 
 impl Default for GcsEndpoint {
+    /// Announced as PX4, whose mode numbers Tern's modes use.
     fn default() -> Self {
-        Self::new(MavAutopilot::MAV_AUTOPILOT_GENERIC)
+        Self::new(MavAutopilot::MAV_AUTOPILOT_PX4)
     }
 }
 
 impl GcsEndpoint {
-    /// An endpoint that announces itself as `autopilot` in its HEARTBEAT (GENERIC, or PX4
-    /// for clients such as MAVSDK that decode PX4 modes only for PX4).
+    /// An endpoint that announces itself as `autopilot` in its HEARTBEAT: PX4 (the default,
+    /// whose mode numbers Tern's modes use, so MAVProxy, QGroundControl and MAVSDK name
+    /// them), or GENERIC (stations then show the numbers; AVAILABLE_MODES still names
+    /// them).
     pub fn new(autopilot: MavAutopilot) -> Self {
         Self {
             next_due_us: [0; 7],
@@ -202,6 +246,8 @@ impl GcsEndpoint {
             unknown_acks: VecDeque::new(),
             setpoint_times: Vec::new(),
             shell_values: Vec::new(),
+            mode_reported: None,
+            current_mode_due_us: 0,
         }
     }
 
@@ -297,10 +343,16 @@ impl GcsEndpoint {
                     Ok(_) if !self.newer_setpoint(h, t.time_boot_ms) => {
                         self.stats.setpoint_stale += 1;
                     }
-                    Ok(euler) => match v.set_attitude_target(euler) {
-                        Ok(_) => self.stats.setpoint_applied += 1,
-                        Err(_) => self.stats.setpoint_rejected += 1,
-                    },
+                    Ok(sp) => {
+                        let applied = match sp {
+                            Setpoint::Attitude(euler) => v.set_attitude_target(euler).map(|_| ()),
+                            Setpoint::BodyRates(w) => v.set_rate_target(w),
+                        };
+                        match applied {
+                            Ok(()) => self.stats.setpoint_applied += 1,
+                            Err(_) => self.stats.setpoint_rejected += 1,
+                        }
+                    }
                     Err(SetpointReject::WrongTarget) => self.stats.wrong_target += 1,
                     Err(_) => self.stats.setpoint_rejected += 1,
                 }
@@ -414,6 +466,64 @@ impl GcsEndpoint {
                 }
                 vec![]
             }
+            MavMessage::SET_MODE(m) => {
+                if m.target_system != VEHICLE_SYSID {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                // SET_MODE has no answer of its own; the HEARTBEAT shows the mode.
+                match modes::from_custom_mode(m.custom_mode) {
+                    Some(mode)
+                        if m.base_mode
+                            .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) =>
+                    {
+                        v.set_mode(mode);
+                        vec![]
+                    }
+                    _ => {
+                        self.stats.mode_rejected += 1;
+                        vec![statustext(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("Mode 0x{:08x} not available", m.custom_mode),
+                        )]
+                    }
+                }
+            }
+            MavMessage::MANUAL_CONTROL(m) => {
+                if m.target != VEHICLE_SYSID {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                // −1000..1000 per axis; INT16_MAX marks an axis the sender does not have.
+                let axis = |a: i16| {
+                    if a == i16::MAX {
+                        0.0
+                    } else {
+                        f64::from(a) / 1000.0
+                    }
+                };
+                match v.manual_control(axis(m.x), axis(m.y), axis(m.r)) {
+                    Ok(()) => {}
+                    Err(tern_autopilot::SetpointError::WrongMode) => self.stats.ignored += 1,
+                    Err(_) => self.stats.manual_rejected += 1,
+                }
+                vec![]
+            }
+            MavMessage::FILE_TRANSFER_PROTOCOL(f) => {
+                if !addressed_to_us(f.target_system, f.target_component) {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                services::ftp_reply(h, f).into_iter().collect()
+            }
+            m if services::mission_target(m).is_some() => {
+                let (ts, tc) = services::mission_target(m).unwrap_or_default();
+                if !addressed_to_us(ts, tc) {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                services::mission_reply(h, m).into_iter().collect()
+            }
             MavMessage::SETUP_SIGNING(_) => {
                 // Keys are provisioned out of band; a network peer never sets them.
                 self.stats.ignored += 1;
@@ -485,10 +595,16 @@ impl GcsEndpoint {
             }
             MAV_CMD_DO_SET_MODE => {
                 let custom = (c.param1 as u32) & 1 != 0;
-                let main = c.param2 as u32;
-                let mode = match (custom, main) {
-                    (true, PX4_MAIN_MODE_OFFBOARD) => Some(FlightMode::Offboard),
-                    (true, PX4_MAIN_MODE_STABILIZED) => Some(FlightMode::Stabilized),
+                // PX4's split: param2 the main mode, param3 the sub-mode (NaN: none).
+                let byte =
+                    |p: f32| (p.fract() == 0.0 && (0.0..=255.0).contains(&p)).then_some(p as u8);
+                let sub = if c.param3.is_nan() {
+                    Some(0)
+                } else {
+                    byte(c.param3)
+                };
+                let mode = match (custom, byte(c.param2), sub) {
+                    (true, Some(main), Some(sub)) => modes::from_px4(main, sub),
                     _ => None,
                 };
                 match mode {
@@ -499,6 +615,9 @@ impl GcsEndpoint {
                     None => vec![ack(h, c.command, MAV_RESULT_DENIED)],
                 }
             }
+            // None of the vehicle's modes is a standard one (AVAILABLE_MODES lists them as
+            // custom): the protocol asks for FAILED.
+            MAV_CMD_DO_SET_STANDARD_MODE => vec![ack(h, c.command, MAV_RESULT_FAILED)],
             MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let stream =
                     Stream::from_message_id(c.param1 as u32).filter(|s| s.param().is_some());
@@ -534,14 +653,32 @@ impl GcsEndpoint {
             },
             MAV_CMD_REQUEST_MESSAGE => {
                 let id = c.param1 as u32;
-                let msg = if id == 148 {
-                    Some(self.autopilot_version())
-                } else {
-                    Stream::from_message_id(id).and_then(|s| self.render(v, s, now_us))
+                let msgs = match id {
+                    148 => vec![self.autopilot_version()],
+                    242 => vec![services::home_position(now_us)],
+                    // param2: 0 for every mode, else the 1-based index of one.
+                    435 if c.param2 == 0.0 || c.param2.is_nan() => (1..=modes::MODES.len())
+                        .filter_map(modes::available_mode)
+                        .map(MavMessage::AVAILABLE_MODES)
+                        .collect(),
+                    435 if c.param2.fract() == 0.0 && c.param2 > 0.0 => {
+                        modes::available_mode(c.param2 as usize)
+                            .map(MavMessage::AVAILABLE_MODES)
+                            .into_iter()
+                            .collect()
+                    }
+                    436 => vec![self.current_mode(v)],
+                    _ => Stream::from_message_id(id)
+                        .and_then(|s| self.render(v, s, now_us))
+                        .into_iter()
+                        .collect(),
                 };
-                match msg {
-                    Some(m) => vec![ack(h, c.command, MAV_RESULT_ACCEPTED), m],
-                    None => vec![ack(h, c.command, MAV_RESULT_DENIED)],
+                if msgs.is_empty() {
+                    vec![ack(h, c.command, MAV_RESULT_DENIED)]
+                } else {
+                    std::iter::once(ack(h, c.command, MAV_RESULT_ACCEPTED))
+                        .chain(msgs)
+                        .collect()
                 }
             }
             MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
@@ -596,31 +733,13 @@ impl GcsEndpoint {
         })
     }
 
+    /// CURRENT_MODE: the mode flown and the one last asked for.
+    fn current_mode(&self, v: &Vehicle) -> MavMessage {
+        MavMessage::CURRENT_MODE(modes::current_mode(v.mode(), v.intended_mode()))
+    }
+
     fn heartbeat(&self, v: &Vehicle) -> MavMessage {
-        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
-        if v.armed() {
-            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-        }
-        let main = match v.mode() {
-            FlightMode::Offboard => {
-                base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
-                PX4_MAIN_MODE_OFFBOARD
-            }
-            FlightMode::Stabilized => PX4_MAIN_MODE_STABILIZED,
-        };
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: main << 16,
-            mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: self.autopilot_type,
-            base_mode: base,
-            system_status: match v.system_state() {
-                SystemState::Standby => MavState::MAV_STATE_STANDBY,
-                SystemState::Active => MavState::MAV_STATE_ACTIVE,
-                SystemState::Critical => MavState::MAV_STATE_CRITICAL,
-            },
-            mavlink_version: 3,
-        })
+        heartbeat(self.autopilot_type, v.mode(), v.armed(), v.system_state())
     }
 
     fn render(&self, v: &Vehicle, s: Stream, now_us: u64) -> Option<MavMessage> {
@@ -633,7 +752,9 @@ impl GcsEndpoint {
                     | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                     | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS;
                 let hl = v.health();
-                let mut health = present;
+                // No geofence, so never breached: its health bit is set (as ArduPilot does
+                // without a fence), or MAVProxy announces "fence breach" on connect.
+                let mut health = present | MavSysStatusSensor::MAV_SYS_STATUS_GEOFENCE;
                 if hl.sensor_lost {
                     health.remove(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO);
                     health.remove(MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION);
@@ -752,6 +873,12 @@ impl GcsEndpoint {
                 }
             }
         }
+        let modes_now = (v.mode(), v.intended_mode());
+        if self.mode_reported != Some(modes_now) || now_us >= self.current_mode_due_us {
+            self.mode_reported = Some(modes_now);
+            self.current_mode_due_us = now_us + CURRENT_MODE_INTERVAL_US;
+            out.push(self.current_mode(v));
+        }
         for _ in 0..PARAMS_PER_POLL {
             let Some(i) = self.param_queue.pop_front() else {
                 break;
@@ -826,6 +953,225 @@ mod tests {
                 ..Default::default()
             }),
         )
+    }
+
+    fn cmd3(command: MavCmd, p1: f32, p2: f32, p3: f32) -> Frame {
+        let Frame::Message(h, MavMessage::COMMAND_LONG(mut c)) = cmd(command, p1, p2) else {
+            unreachable!()
+        };
+        c.param3 = p3;
+        Frame::Message(h, MavMessage::COMMAND_LONG(c))
+    }
+
+    fn ack_of(out: &[MavMessage]) -> MavResult {
+        out.iter()
+            .find_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) => Some(a.result),
+                _ => None,
+            })
+            .expect("a COMMAND_ACK")
+    }
+
+    /// MAVSDK's `offboard.stop()` asks for PX4's Hold (AUTO.LOITER: main 4, sub 3): the
+    /// vehicle levels at its yaw and reports Hold in its HEARTBEAT; PX4 modes it does not
+    /// fly (POSCTL, AUTO.MISSION), a fractional or out-of-range number are denied.
+    #[test]
+    fn px4_hold_is_accepted_and_reported_and_other_px4_modes_are_denied() {
+        let mut g = GcsEndpoint::default();
+        let mut v = vehicle();
+        v.set_attitude_target([0.3, 0.0, 0.5]).unwrap();
+        let out = g.handle(&mut v, &cmd3(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0, 3.0), 0);
+        assert_eq!(ack_of(&out), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(v.mode(), FlightMode::Hold);
+        assert_eq!(v.autopilot().reference_rad()[..2], [0.0, 0.0]);
+        let MavMessage::HEARTBEAT(hb) = g.heartbeat(&v) else {
+            panic!()
+        };
+        assert_eq!((hb.custom_mode >> 16) & 0xFF, 4);
+        assert_eq!(hb.custom_mode >> 24, 3);
+        assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_PX4);
+        for (main, sub) in [
+            (3.0, 0.0),
+            (4.0, 4.0),
+            (6.5, 0.0),
+            (300.0, 0.0),
+            (-6.0, 0.0),
+        ] {
+            let out = g.handle(
+                &mut v,
+                &cmd3(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, main, sub),
+                0,
+            );
+            assert_eq!(ack_of(&out), MavResult::MAV_RESULT_DENIED, "{main}/{sub}");
+        }
+        assert_eq!(v.mode(), FlightMode::Hold);
+        // OFFBOARD as MAVSDK and QGroundControl ask for it (sub-mode NaN or 0).
+        let out = g.handle(
+            &mut v,
+            &cmd3(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 6.0, f32::NAN),
+            0,
+        );
+        assert_eq!(ack_of(&out), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(v.mode(), FlightMode::Offboard);
+    }
+
+    /// A station that knows neither autopilot lists the modes by name (AVAILABLE_MODES,
+    /// all at once or one by index), selects one with SET_MODE and the custom_mode it was
+    /// given, and sees CURRENT_MODE when the mode changes; standard modes are FAILED.
+    #[test]
+    fn the_standard_modes_protocol_lists_selects_and_reports_modes() {
+        let mut g = GcsEndpoint::new(MavAutopilot::MAV_AUTOPILOT_GENERIC);
+        let mut v = vehicle();
+        let out = g.handle(&mut v, &cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 435.0, 0.0), 0);
+        assert_eq!(ack_of(&out), MavResult::MAV_RESULT_ACCEPTED);
+        let listed: Vec<_> = out
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::AVAILABLE_MODES(a) => Some(a.clone()),
+                _ => None,
+            })
+            .collect();
+        let names: Vec<_> = listed
+            .iter()
+            .map(|a| a.mode_name.to_str().unwrap().to_string())
+            .collect();
+        assert_eq!(names, ["Offboard", "Stabilized", "Hold"]);
+        let out = g.handle(&mut v, &cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 435.0, 2.0), 0);
+        assert!(matches!(&out[1], MavMessage::AVAILABLE_MODES(a) if a.mode_index == 2));
+        let out = g.handle(&mut v, &cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 435.0, 9.0), 0);
+        assert_eq!(ack_of(&out), MavResult::MAV_RESULT_DENIED);
+        // Telemetry starts with CURRENT_MODE, then again only on change (or after 2 s).
+        let current = |msgs: Vec<MavMessage>| {
+            msgs.into_iter().find_map(|m| match m {
+                MavMessage::CURRENT_MODE(c) => Some(c),
+                _ => None,
+            })
+        };
+        let c = current(g.poll(&mut v, 0)).expect("CURRENT_MODE at start");
+        assert_eq!(
+            modes::from_custom_mode(c.custom_mode),
+            Some(FlightMode::Offboard)
+        );
+        assert!(current(g.poll(&mut v, 10_000)).is_none());
+        let hold = listed
+            .iter()
+            .find(|a| a.mode_name.to_str().unwrap() == "Hold")
+            .unwrap();
+        let set = Frame::Message(
+            gcs(),
+            MavMessage::SET_MODE(SET_MODE_DATA {
+                custom_mode: hold.custom_mode,
+                target_system: 1,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            }),
+        );
+        assert!(g.handle(&mut v, &set, 20_000).is_empty());
+        assert_eq!(v.mode(), FlightMode::Hold);
+        let c = current(g.poll(&mut v, 30_000)).expect("CURRENT_MODE on change");
+        assert_eq!(c.custom_mode, hold.custom_mode);
+        assert_eq!(c.intended_custom_mode, hold.custom_mode);
+        // A mode not flown: refused, counted, said.
+        let bad = Frame::Message(
+            gcs(),
+            MavMessage::SET_MODE(SET_MODE_DATA {
+                custom_mode: 3 << 16,
+                target_system: 1,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            }),
+        );
+        let out = g.handle(&mut v, &bad, 40_000);
+        assert!(matches!(&out[0], MavMessage::STATUSTEXT(_)));
+        assert_eq!(g.stats().mode_rejected, 1);
+        assert_eq!(v.mode(), FlightMode::Hold);
+        let out = g.handle(
+            &mut v,
+            &cmd(MavCmd::MAV_CMD_DO_SET_STANDARD_MODE, 1.0, 0.0),
+            0,
+        );
+        assert_eq!(ack_of(&out), MavResult::MAV_RESULT_FAILED);
+    }
+
+    /// MANUAL_CONTROL: addressed to us, each axis within ±1000 (INT16_MAX: an axis the
+    /// sender lacks, read as centred); beyond travel refused and counted; outside
+    /// Stabilized not used (and not a refusal: QGroundControl's joystick streams anyway).
+    #[test]
+    fn manual_control_is_checked_and_flies_only_stabilized() {
+        let mut g = GcsEndpoint::default();
+        let mut v = vehicle();
+        let sticks = |target: u8, x: i16, y: i16, r: i16| {
+            Frame::Message(
+                gcs(),
+                MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+                    x,
+                    y,
+                    z: 500,
+                    r,
+                    target,
+                    ..Default::default()
+                }),
+            )
+        };
+        g.handle(&mut v, &sticks(1, 0, 1000, 0), 0);
+        assert_eq!(
+            (g.stats().ignored, g.stats().refused()),
+            (1, 0),
+            "Offboard: not used"
+        );
+        v.set_mode(FlightMode::Stabilized);
+        g.handle(&mut v, &sticks(1, i16::MAX, 1000, i16::MAX), 0);
+        v.step(4_000, None);
+        let r = v.autopilot().reference_rad();
+        assert!(
+            (r[0].to_degrees() - 30.0).abs() < 1e-9 && r[1] == 0.0,
+            "{r:?}"
+        );
+        g.handle(&mut v, &sticks(1, 0, 1001, 0), 0);
+        g.handle(&mut v, &sticks(1, -1001, 0, 0), 0);
+        assert_eq!(g.stats().manual_rejected, 2);
+        g.handle(&mut v, &sticks(9, 0, 0, 0), 0);
+        assert_eq!(g.stats().wrong_target, 1);
+        assert_eq!(g.stats().refused(), 3);
+    }
+
+    /// What QGroundControl and MAVSDK ask on connect is answered, so neither retries:
+    /// HOME_POSITION (the local origin), the mission lists (empty), FTP (NAK).
+    #[test]
+    fn connect_time_requests_are_answered() {
+        let mut g = GcsEndpoint::default();
+        let mut v = vehicle();
+        let out = g.handle(&mut v, &cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 242.0, 0.0), 0);
+        assert_eq!(ack_of(&out), MavResult::MAV_RESULT_ACCEPTED);
+        assert!(matches!(&out[1], MavMessage::HOME_POSITION(p) if p.x == 0.0 && p.q[0].is_nan()));
+        let list = Frame::Message(
+            gcs(),
+            MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+                mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+            }),
+        );
+        let out = g.handle(&mut v, &list, 0);
+        assert!(
+            matches!(&out[0], MavMessage::MISSION_COUNT(c) if c.count == 0 && c.target_system == 255)
+        );
+        let mut other = list.clone();
+        if let Frame::Message(_, MavMessage::MISSION_REQUEST_LIST(r)) = &mut other {
+            r.target_system = 7;
+        }
+        assert!(g.handle(&mut v, &other, 0).is_empty(), "another vehicle's");
+        let mut payload = [0u8; 251];
+        payload[3] = 4; // OpenFileRO
+        let ftp = Frame::Message(
+            gcs(),
+            MavMessage::FILE_TRANSFER_PROTOCOL(FILE_TRANSFER_PROTOCOL_DATA {
+                target_network: 0,
+                target_system: 1,
+                target_component: 1,
+                payload,
+            }),
+        );
+        let out = g.handle(&mut v, &ftp, 0);
+        assert!(matches!(&out[0], MavMessage::FILE_TRANSFER_PROTOCOL(f) if f.payload[3] == 129));
     }
 
     /// Every kind of refusal lands in the one counter, and SYS_STATUS and RX_REJECT
@@ -1081,7 +1427,10 @@ mod tests {
             _ => None,
         });
         let hb = hb.unwrap();
-        assert_eq!(hb.custom_mode >> 16, PX4_MAIN_MODE_OFFBOARD);
+        assert_eq!(
+            hb.custom_mode,
+            modes::info(FlightMode::Offboard).custom_mode()
+        );
         assert!(!hb
             .base_mode
             .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));

@@ -19,6 +19,10 @@
 //!   SYS_STATUS, AUTOPILOT_VERSION, the parameter protocol, COMMAND_LONG with a
 //!   COMMAND_ACK for every command, REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL, TIMESYNC,
 //!   STATUSTEXT, and the telemetry streams, driven by the [`tern_autopilot::Vehicle`].
+//! - [`modes`]: the flight modes by PX4's numbers and by name (AVAILABLE_MODES,
+//!   CURRENT_MODE), so every ground station shows them by name.
+//! - [`services`]: file transfer, missions and home position, which an attitude-only
+//!   vehicle does not offer, answered so that a station moves on at once.
 //! - [`tlog`]: MAVLink telemetry logs (`.tlog`: an 8-byte big-endian µs stamp before each
 //!   raw frame), written and read.
 
@@ -27,8 +31,10 @@ pub mod codec;
 pub mod convert;
 pub mod fuzz;
 pub mod gcs;
+pub mod modes;
 pub mod peers;
 pub mod plantlink;
+pub mod services;
 pub mod signing;
 pub mod tlog;
 

@@ -39,8 +39,8 @@ pub struct AutopilotOptions {
     pub control_period: Duration,
     /// Where to send the estimate after each measurement (scoring), if anywhere.
     pub record: Option<SocketAddr>,
-    /// Announce MAV_AUTOPILOT_PX4 instead of GENERIC in the heartbeat (for MAVSDK).
-    pub px4_compat: bool,
+    /// Announce MAV_AUTOPILOT_GENERIC instead of PX4 in the heartbeat.
+    pub generic: bool,
     /// Arm at start-up, as soon as possible (for unattended SITL).
     pub arm_on_start: bool,
     /// Parameter file: loaded at start, rewritten (atomically) after every change.
@@ -370,7 +370,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
             mode: opts.mode,
             gcs_peers: opts.gcs_peers.clone(),
             plant_peer: opts.plant_peer,
-            px4_compat: opts.px4_compat,
+            generic: opts.generic,
             arm_on_start: opts.arm_on_start,
             record: record_sock.is_some(),
             persist_signing: signing_file.is_some(),

@@ -17,16 +17,15 @@ use tern_link::{codec, convert, AUTOPILOT_COMPID, PLANT_SYSID, VEHICLE_SYSID};
 use tern_model::{Measurement, State};
 use tern_sim::{RunRecord, Sample, Scenario};
 
+/// The HEARTBEAT the daemon streams while it flies a scenario: PX4's identity, OFFBOARD,
+/// armed, active.
 fn vehicle_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_QUADROTOR,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
-        base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
-            | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
+    tern_link::gcs::heartbeat(
+        MavAutopilot::MAV_AUTOPILOT_PX4,
+        tern_autopilot::FlightMode::Offboard,
+        true,
+        tern_autopilot::SystemState::Active,
+    )
 }
 
 /// Writes `rec` (a flight of `scn`) as a `.tlog` at `path`, the flight starting at

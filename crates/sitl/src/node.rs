@@ -128,8 +128,8 @@ pub struct NodeOptions {
     pub gcs_peers: Vec<SocketAddr>,
     /// The only plant address samples are taken from, if fixed.
     pub plant_peer: Option<SocketAddr>,
-    /// Announce MAV_AUTOPILOT_PX4 instead of GENERIC.
-    pub px4_compat: bool,
+    /// Announce MAV_AUTOPILOT_GENERIC instead of PX4.
+    pub generic: bool,
     /// Arm as soon as the estimate exists.
     pub arm_on_start: bool,
     /// Whether estimates go to a recorder.
@@ -143,10 +143,10 @@ pub struct NodeOptions {
 impl AutopilotNode {
     /// A node around `vehicle`.
     pub fn new(vehicle: Vehicle, o: NodeOptions) -> Self {
-        let autopilot_type = if o.px4_compat {
-            mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4
-        } else {
+        let autopilot_type = if o.generic {
             mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_GENERIC
+        } else {
+            mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4
         };
         let mut gcs = GcsEndpoint::new(autopilot_type);
         gcs.set_value("DL_MISS", 0.0);
@@ -578,7 +578,7 @@ pub fn fuzz_input(data: &[u8]) {
                 mode,
                 gcs_peers: vec![gcs_addr],
                 plant_peer: None,
-                px4_compat: false,
+                generic: false,
                 arm_on_start: false,
                 record: true,
                 signing: None,
@@ -690,7 +690,7 @@ mod tests {
                 mode: Mode::Lockstep,
                 gcs_peers: vec![],
                 plant_peer: None,
-                px4_compat: false,
+                generic: false,
                 arm_on_start: false,
                 record: false,
                 signing: None,

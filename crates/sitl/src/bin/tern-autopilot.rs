@@ -52,8 +52,13 @@ struct Args {
     /// Where to send the estimate after each measurement (JSON, for scoring).
     #[arg(long, value_parser = endpoint)]
     record: Option<Endpoint>,
-    /// Announce MAV_AUTOPILOT_PX4 in the heartbeat (MAVSDK decodes PX4 modes only then).
+    /// Announce MAV_AUTOPILOT_GENERIC instead of PX4 in the heartbeat. The modes use PX4's
+    /// numbers, which MAVProxy, QGroundControl and MAVSDK name only for a PX4 vehicle;
+    /// AVAILABLE_MODES names them either way.
     #[arg(long)]
+    generic: bool,
+    /// Accepted for old scripts: announcing PX4 is the default.
+    #[arg(long, hide = true)]
     px4_compat: bool,
     /// Arm as soon as the first measurement arrives.
     #[arg(long)]
@@ -153,7 +158,7 @@ async fn main() -> ExitCode {
         mode: a.mode.into(),
         control_period: Duration::from_micros(1_000_000 / u64::from(control_hz.max(1))),
         record: a.record.map(|e| e.addr()),
-        px4_compat: a.px4_compat,
+        generic: a.generic,
         arm_on_start: a.arm_on_start,
         params_file: a.params.clone(),
         tlog: a.tlog.clone(),
