@@ -219,6 +219,7 @@ fn sim(args: SimArgs) -> ExitCode {
                     tern_sitl::flightlog::write_tlog(
                         path,
                         &scn,
+                        seed,
                         &rec,
                         tern_sitl::flightlog::unix_now_us(),
                     )?;
@@ -270,6 +271,7 @@ fn sitl(args: SimArgs) -> ExitCode {
                     tern_sitl::flightlog::write_tlog(
                         path,
                         &scn,
+                        seed,
                         &flight.record,
                         tern_sitl::flightlog::unix_now_us(),
                     )?;
@@ -382,6 +384,16 @@ fn report(args: ReportArgs) -> ExitCode {
             }
         };
     }
+    match &log.flight {
+        Some(f) => eprintln!(
+            "flight: scenario {}, seed {}, sensors at {} Hz",
+            f.scenario, f.seed, f.sensor_hz
+        ),
+        None => eprintln!(
+            "flight: scenario, seed and sensor rate unknown ({} does not name its flight: a daemon's or a ground station's log)",
+            args.file.display()
+        ),
+    }
     if !log.has_truth {
         eprintln!(
             "note: {} has no ground truth (SIM_STATE): the errors below are against the estimate",
@@ -448,11 +460,17 @@ fn report(args: ReportArgs) -> ExitCode {
             return ExitCode::from(1);
         }
     }
-    let summary = Summary::from_runs(
-        &scn,
-        scn.seed,
-        vec![RunMetrics::compute(&log.record, &ideal)],
-    );
+    if let Some(f) = &log.flight {
+        if !f.is_of(&scn.name) {
+            eprintln!(
+                "warning: the log is a flight of {}, scored here against {}",
+                f.scenario, scn.name
+            );
+        }
+    }
+    // The seed the log was flown with, where it says (the scenario's otherwise).
+    let seed = log.flight.as_ref().map_or(scn.seed, |f| f.seed);
+    let summary = Summary::from_runs(&scn, seed, vec![RunMetrics::compute(&log.record, &ideal)]);
     print_summary(&summary, args.json)
 }
 

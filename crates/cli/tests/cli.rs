@@ -503,3 +503,73 @@ fn report_leaves_out_non_finite_samples() {
     );
     assert!(!stdout.to_lowercase().contains("nan"), "{stdout}");
 }
+
+/// A log says what it is: `tern report` names the scenario, seed and sensor rate a log was
+/// flown with (and scores it under that seed), the log's HEARTBEAT is the daemon's, and a
+/// log that does not name its flight says so.
+#[test]
+fn report_names_the_flight_a_log_holds() {
+    use tern_link::MavMessage;
+    let dir = scratch("flight-info");
+    let scn = short_scenario(&dir, |t| t);
+    let log = dir.join("f.tlog");
+    let out = tern(&[
+        "sim",
+        "--scenario",
+        scn.to_str().unwrap(),
+        "--seed",
+        "7",
+        "--tlog",
+        log.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = tern(&[
+        "report",
+        log.to_str().unwrap(),
+        "--scenario",
+        scn.to_str().unwrap(),
+        "--json",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("seed 7, sensors at 10 Hz"), "{stderr}");
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(json["seed"], 7, "{json}");
+    let entries = tern_link::tlog::read(&std::fs::read(&log).unwrap());
+    let hb = entries
+        .iter()
+        .find_map(|e| match &e.message {
+            MavMessage::HEARTBEAT(h) => Some(h.clone()),
+            _ => None,
+        })
+        .unwrap();
+    assert_eq!(format!("{:?}", hb.autopilot), "MAV_AUTOPILOT_PX4");
+    assert_eq!(
+        hb.custom_mode,
+        6 << 16,
+        "OFFBOARD, as the daemon reports it"
+    );
+    assert_eq!(
+        hb.base_mode.bits(),
+        153,
+        "the daemon's armed OFFBOARD base mode"
+    );
+    // The same log without its header: unknown, said so.
+    let bytes = std::fs::read(&log).unwrap();
+    let stripped = dir.join("stripped.tlog");
+    let first = 8 + codec_len(&bytes[8..]);
+    std::fs::write(&stripped, &bytes[first..]).unwrap();
+    let out = tern(&["report", stripped.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("seed and sensor rate unknown"), "{stderr}");
+}
+
+/// The length of the MAVLink 2 frame at the start of `b` (signed or not).
+fn codec_len(b: &[u8]) -> usize {
+    assert_eq!(b[0], 0xFD);
+    12 + usize::from(b[1]) + if b[2] & 1 == 1 { 13 } else { 0 }
+}

@@ -4,7 +4,8 @@
 //! ATTITUDE (the measurement, system [`PLANT_SYSID`]) and its SIM_STATE (the ground truth,
 //! same sender, for scoring only), and the vehicle's ATTITUDE (its estimate) and
 //! ATTITUDE_TARGET (its reference), system [`VEHICLE_SYSID`]; plus the vehicle's HEARTBEAT
-//! once per second. pymavlink, `mavlogdump.py` and MAVExplorer read it like any other log,
+//! once per second; first of all, a STATUSTEXT naming the flight ([`FlightInfo`]: scenario,
+//! seed, sensor rate). pymavlink, `mavlogdump.py` and MAVExplorer read it like any other log,
 //! and [`record_from_tlog`] rebuilds the samples so that `tern report` scores a log exactly
 //! as `tern sim` scores a run.
 
@@ -28,11 +29,66 @@ fn vehicle_heartbeat() -> MavMessage {
     )
 }
 
-/// Writes `rec` (a flight of `scn`) as a `.tlog` at `path`, the flight starting at
-/// `start_unix_us` (µs since the Unix epoch); returns the number of frames written.
+/// What flight a log holds: the vehicle's first STATUSTEXT in it, `tern scenario=NAME
+/// seed=N sensor_hz=H` (the name cut to fit MAVLink's 50 characters).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FlightInfo {
+    /// The scenario's name.
+    pub scenario: String,
+    /// The run seed.
+    pub seed: u64,
+    /// The sensor rate, Hz.
+    pub sensor_hz: u32,
+}
+
+impl FlightInfo {
+    const PREFIX: &'static str = "tern scenario=";
+
+    /// The STATUSTEXT text.
+    fn text(&self) -> String {
+        let tail = format!(" seed={} sensor_hz={}", self.seed, self.sensor_hz);
+        let room = 50usize.saturating_sub(Self::PREFIX.len() + tail.len());
+        let name: String = self
+            .scenario
+            .chars()
+            .map(|c| if c.is_whitespace() { '_' } else { c })
+            .take(room)
+            .collect();
+        format!("{}{name}{tail}", Self::PREFIX)
+    }
+
+    /// Whether this is a flight of the scenario named `name` (as far as the log's cut name
+    /// tells).
+    pub fn is_of(&self, name: &str) -> bool {
+        let other = FlightInfo {
+            scenario: name.to_string(),
+            ..self.clone()
+        };
+        FlightInfo::parse(&other.text()).is_some_and(|o| o.scenario == self.scenario)
+    }
+
+    /// Reads a STATUSTEXT text written by [`FlightInfo::text`].
+    pub fn parse(text: &str) -> Option<Self> {
+        let rest = text.trim_end_matches('\0').strip_prefix(Self::PREFIX)?;
+        let mut parts = rest.split(' ');
+        let scenario = parts.next()?.to_string();
+        let seed = parts.next()?.strip_prefix("seed=")?.parse().ok()?;
+        let sensor_hz = parts.next()?.strip_prefix("sensor_hz=")?.parse().ok()?;
+        Some(Self {
+            scenario,
+            seed,
+            sensor_hz,
+        })
+    }
+}
+
+/// Writes `rec` (a flight of `scn` with `seed`) as a `.tlog` at `path`, the flight
+/// starting at `start_unix_us` (µs since the Unix epoch); returns the number of frames
+/// written.
 pub fn write_tlog(
     path: &Path,
     scn: &Scenario,
+    seed: u64,
     rec: &RunRecord,
     start_unix_us: u64,
 ) -> Result<u64, String> {
@@ -42,6 +98,23 @@ pub fn write_tlog(
     let mut seq = [0u8; 2];
     let mut next_heartbeat_s = 0.0;
     let io = |e: std::io::Error| format!("cannot write {}: {e}", path.display());
+    let info = FlightInfo {
+        scenario: scn.name.clone(),
+        seed,
+        sensor_hz: scn.sensor_hz,
+    };
+    let header = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity: MavSeverity::MAV_SEVERITY_INFO,
+        text: mavlink::types::CharArray::from(info.text().as_str()),
+        id: 0,
+        chunk_seq: 0,
+    });
+    w.frame(
+        start_unix_us,
+        &codec::encode(VEHICLE_SYSID, AUTOPILOT_COMPID, 0, &header),
+    )
+    .map_err(io)?;
+    seq[1] = 1;
     // Every sample the plant took: from the rows where the flight kept them (the observer's
     // first samples have no estimate yet), else from the scored samples.
     let taken: Vec<(
@@ -116,6 +189,8 @@ pub struct LogSamples {
     /// Plant samples, estimates and truths left out for a non-finite angle (what the
     /// autopilot itself refuses), which no figure can be made of.
     pub non_finite: u64,
+    /// The flight, where the log names it (Tern's own logs; not a ground station's).
+    pub flight: Option<FlightInfo>,
 }
 
 /// Rebuilds the samples of a log: each plant ATTITUDE is a measurement; the plant's
@@ -134,6 +209,7 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
     let mut est: BTreeMap<u32, State> = BTreeMap::new();
     let mut est_by_stamp: Vec<(u64, State)> = Vec::new();
     let mut non_finite = 0u64;
+    let mut flight = None;
     let finite = |a: &[f64; 3]| a.iter().all(|v| v.is_finite());
     for e in entries {
         *counts
@@ -148,6 +224,9 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
                     continue;
                 }
                 meas.push((e.time_us, m));
+            }
+            MavMessage::STATUSTEXT(t) if sys == u32::from(VEHICLE_SYSID) && flight.is_none() => {
+                flight = t.text.to_str().ok().and_then(FlightInfo::parse);
             }
             MavMessage::SIM_STATE(s) if sys == u32::from(PLANT_SYSID) => {
                 let t = convert::state_from_sim_state(s);
@@ -215,6 +294,7 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
         has_truth,
         counts,
         non_finite,
+        flight,
     }
 }
 
