@@ -16,7 +16,8 @@ pub const MAX_FRAMES_PER_DATAGRAM: usize = 32;
 pub enum Frame {
     /// A CRC-valid, decodable message.
     Message(MavHeader, MavMessage),
-    /// A CRC-valid COMMAND_LONG whose command number the dialect does not know.
+    /// A CRC-valid COMMAND_LONG or COMMAND_INT that does not decode: a command number the
+    /// dialect does not know (for COMMAND_INT, or a frame value it does not).
     UnknownCommand {
         /// Sender.
         header: MavHeader,
@@ -106,8 +107,9 @@ pub fn decode_with(datagram: &[u8], mut signing: Option<&mut SigningState>, now:
                 }
                 match MavMessage::parse(version, raw.message_id(), raw.payload()) {
                     Ok(msg) => out.frames.push(Frame::Message(header, msg)),
-                    Err(_) if raw.message_id() == 76 => {
-                        // COMMAND_LONG: param1..7 (28 bytes), command u16, target sys/comp.
+                    Err(_) if raw.message_id() == 76 || raw.message_id() == 75 => {
+                        // COMMAND_LONG: param1..7 (28 bytes), command u16, target sys/comp;
+                        // COMMAND_INT alike: param1..4, x, y, z (28 bytes), then the same.
                         let mut p = [0u8; 33];
                         let n = raw.payload().len().min(33);
                         p[..n].copy_from_slice(&raw.payload()[..n]);
@@ -224,32 +226,41 @@ mod tests {
 
     #[test]
     fn unknown_command_numbers_are_surfaced() {
-        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        let long = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             target_system: 1,
             target_component: 1,
             ..Default::default()
         });
-        let mut b = encode(255, 190, 0, &msg);
-        // Patch the command field (payload offset 28) to 31999 and fix the CRC.
-        b[10 + 28..10 + 30].copy_from_slice(&31999u16.to_le_bytes());
-        let len = b[1] as usize;
-        let crc = mavlink::calculate_crc(&b[1..10 + len], MavMessage::extra_crc(76));
-        b[10 + len..10 + len + 2].copy_from_slice(&crc.to_le_bytes());
-        let out = decode(&b);
-        assert_eq!(
-            out.frames,
-            vec![Frame::UnknownCommand {
-                header: MavHeader {
-                    system_id: 255,
-                    component_id: 190,
-                    sequence: 0
-                },
-                command: 31999,
-                target_system: 1,
-                target_component: 1
-            }]
-        );
+        let int = MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        });
+        for (msg, id) in [(long, 76), (int, 75)] {
+            let mut b = encode(255, 190, 0, &msg);
+            // Patch the command field (payload offset 28 in both) to 31999, fix the CRC.
+            b[10 + 28..10 + 30].copy_from_slice(&31999u16.to_le_bytes());
+            let len = b[1] as usize;
+            let crc = mavlink::calculate_crc(&b[1..10 + len], MavMessage::extra_crc(id));
+            b[10 + len..10 + len + 2].copy_from_slice(&crc.to_le_bytes());
+            let out = decode(&b);
+            assert_eq!(
+                out.frames,
+                vec![Frame::UnknownCommand {
+                    header: MavHeader {
+                        system_id: 255,
+                        component_id: 190,
+                        sequence: 0
+                    },
+                    command: 31999,
+                    target_system: 1,
+                    target_component: 1
+                }],
+                "message {id}"
+            );
+        }
     }
 
     #[test]

@@ -37,9 +37,9 @@ pub fn frame(msgid: u32, sysid: u8, payload: &[u8]) -> Vec<u8> {
 /// Message ids the vehicle acts on, for structure-aware inputs: HEARTBEAT, SET_MODE, the
 /// parameter protocol, ATTITUDE, REQUEST_DATA_STREAM, COMMAND_LONG, SET_ATTITUDE_TARGET,
 /// HIL_ACTUATOR_CONTROLS, TIMESYNC, MANUAL_CONTROL, FILE_TRANSFER_PROTOCOL, the mission
-/// protocol (request list, count, clear, item int, request int), SETUP_SIGNING.
-pub const INTERESTING_IDS: [u32; 20] = [
-    0, 11, 20, 21, 23, 30, 66, 76, 82, 93, 111, 113, 69, 110, 43, 44, 45, 73, 51, 256,
+/// protocol (request list, count, clear, item int, request int), COMMAND_INT, SETUP_SIGNING.
+pub const INTERESTING_IDS: [u32; 21] = [
+    0, 11, 20, 21, 23, 30, 66, 76, 82, 93, 111, 113, 69, 110, 43, 44, 45, 73, 51, 75, 256,
 ];
 
 /// A small vehicle (raw observer, so each input is cheap) as the GCS path's target.

@@ -421,6 +421,27 @@ impl GcsEndpoint {
                 }
                 self.command(v, h, c, now_us)
             }
+            MavMessage::COMMAND_INT(c) => {
+                if !addressed_to_us(c.target_system, c.target_component) {
+                    self.stats.wrong_target += 1;
+                    return vec![];
+                }
+                // The same commands as COMMAND_LONG; x, y, z are its param5..7.
+                let long = COMMAND_LONG_DATA {
+                    param1: c.param1,
+                    param2: c.param2,
+                    param3: c.param3,
+                    param4: c.param4,
+                    param5: c.x as f32,
+                    param6: c.y as f32,
+                    param7: c.z,
+                    command: c.command,
+                    target_system: c.target_system,
+                    target_component: c.target_component,
+                    confirmation: 0,
+                };
+                self.command(v, h, &long, now_us)
+            }
             MavMessage::REQUEST_DATA_STREAM(r) => {
                 if !addressed_to_us(r.target_system, r.target_component) {
                     self.stats.wrong_target += 1;
@@ -1131,6 +1152,32 @@ mod tests {
         g.handle(&mut v, &sticks(9, 0, 0, 0), 0);
         assert_eq!(g.stats().wrong_target, 1);
         assert_eq!(g.stats().refused(), 3);
+    }
+
+    /// COMMAND_INT is answered as COMMAND_LONG is (x, y, z as param5..7): a mode change
+    /// through it, a COMMAND_ACK either way, and nothing for another vehicle.
+    #[test]
+    fn command_int_is_a_command_too() {
+        let mut g = GcsEndpoint::default();
+        let mut v = vehicle();
+        let c = |target_system| {
+            Frame::Message(
+                gcs(),
+                MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+                    param1: 1.0,
+                    param2: 7.0,
+                    command: MavCmd::MAV_CMD_DO_SET_MODE,
+                    target_system,
+                    target_component: 1,
+                    ..Default::default()
+                }),
+            )
+        };
+        let out = g.handle(&mut v, &c(1), 0);
+        assert_eq!(ack_of(&out), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(v.mode(), FlightMode::Stabilized);
+        assert!(g.handle(&mut v, &c(5), 0).is_empty());
+        assert_eq!(g.stats().wrong_target, 1);
     }
 
     /// What QGroundControl and MAVSDK ask on connect is answered, so neither retries:
