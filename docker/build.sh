@@ -1,16 +1,20 @@
 #!/usr/bin/env bash
-# Builds static tern-plant and tern-autopilot binaries and the two FROM-scratch images
-# (tern-plant:local, tern-autopilot:local). Needs no registry: nothing is pulled.
+# Builds static tern-plant, tern-autopilot and tern binaries and their FROM-scratch images
+# (tern-plant:local, tern-autopilot:local, tern:local). Needs no registry: nothing is pulled.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 target=x86_64-unknown-linux-gnu
 RUSTFLAGS="-C target-feature=+crt-static -C strip=debuginfo" \
-  cargo build --release --locked --target "$target" --target-dir target/static -p tern-sitl --bins
+  cargo build --release --locked --target "$target" --target-dir target/static \
+  -p tern-sitl -p tern-cli --bins
 ctx=target/docker-context
 rm -rf "$ctx" && mkdir -p "$ctx/data"
-cp "target/static/$target/release/tern-plant" "target/static/$target/release/tern-autopilot" "$ctx/"
+cp "target/static/$target/release/tern-plant" "target/static/$target/release/tern-autopilot" \
+  "target/static/$target/release/tern" "$ctx/"
 cp -r sitl/scenarios "$ctx/scenarios"
 for name in plant autopilot; do
   docker build --quiet -f "docker/Dockerfile.$name" -t "tern-$name:local" "$ctx" >/dev/null
   echo "built tern-$name:local"
 done
+docker build --quiet -f docker/Dockerfile.tern -t tern:local "$ctx" >/dev/null
+echo "built tern:local"

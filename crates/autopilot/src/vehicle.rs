@@ -304,11 +304,7 @@ impl Vehicle {
         self.ap
             .set_reference_rate(euler_rate)
             .map_err(SetpointError::Invalid)?;
-        self.last_setpoint_us = Some(self.now_us);
-        if self.health.setpoint_lost {
-            self.health.setpoint_lost = false;
-            self.emit(Severity::Info, "Setpoint stream resumed");
-        }
+        self.setpoint_arrived();
         Ok(())
     }
 
@@ -372,6 +368,15 @@ impl Vehicle {
             .set_reference_rate([0.0, 0.0, s[2] * m.max_yaw_rate_deg_s.to_radians()]);
     }
 
+    /// A setpoint was applied: the stream is alive (again).
+    fn setpoint_arrived(&mut self) {
+        self.last_setpoint_us = Some(self.now_us);
+        if self.health.setpoint_lost {
+            self.health.setpoint_lost = false;
+            self.emit(Severity::Info, "Setpoint stream resumed");
+        }
+    }
+
     /// A new attitude setpoint `[φ, θ, ψ]` (rad) from the ground station.
     pub fn set_attitude_target(
         &mut self,
@@ -384,11 +389,7 @@ impl Vehicle {
             .ap
             .set_reference(euler_rad)
             .map_err(SetpointError::Invalid)?;
-        self.last_setpoint_us = Some(self.now_us);
-        if self.health.setpoint_lost {
-            self.health.setpoint_lost = false;
-            self.emit(Severity::Info, "Setpoint stream resumed");
-        }
+        self.setpoint_arrived();
         if let ReferenceOutcome::PitchClamped(p) = outcome {
             self.emit(
                 Severity::Warning,

@@ -1,6 +1,7 @@
 //! `tern compare`: the comparison matrix, on all cores or as one shard of a batch job.
 
-use crate::{bar_with, write_text};
+use crate::progress::Progress;
+use crate::write_text;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use tern_autopilot::EstimatorKind;
@@ -82,13 +83,17 @@ struct RunArgs {
     /// Shard output file (with --shard).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// No progress on stderr (a bar on a terminal, else a line every 30 s).
+    #[arg(long)]
+    quiet: bool,
     #[command(flatten)]
     outputs: Outputs,
 }
 
 #[derive(clap::Args)]
 struct MergeArgs {
-    /// Shard files.
+    /// Shard files, or folders whose `shard-*.json` files are the shards (for a container
+    /// with no shell to expand a glob).
     #[arg(required = true)]
     files: Vec<PathBuf>,
     #[command(flatten)]
@@ -156,16 +161,10 @@ fn run(a: RunArgs) -> ExitCode {
     }
     let shard = a.shard.unwrap_or([0, 1]);
     let flights = matrix.unit_count().div_ceil(u64::from(shard[1]));
-    let bar = bar_with(flights, "compare", "flights");
-    let tick = || {
-        if let Some(b) = &bar {
-            b.inc(1);
-        }
-    };
+    let bar = Progress::new(flights, "compare", "flights", a.quiet);
+    let tick = || bar.inc();
     let result = compare::run_shard(&matrix, &scenarios, shard, &tick);
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    bar.finish();
     let file = match result {
         Ok(f) => f,
         Err(e) => {
@@ -205,9 +204,42 @@ fn dedup<T: PartialEq>(v: Vec<T>) -> Vec<T> {
     out
 }
 
+/// The shard files named: each file as given, each folder's `shard-*.json` in name order.
+fn shard_files(given: &[PathBuf]) -> Result<Vec<PathBuf>, String> {
+    let mut out = Vec::new();
+    for p in given {
+        if !p.is_dir() {
+            out.push(p.clone());
+            continue;
+        }
+        let entries = std::fs::read_dir(p).map_err(|e| format!("{}: {e}", p.display()))?;
+        let mut found: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|f| {
+                f.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("shard-") && n.ends_with(".json"))
+            })
+            .collect();
+        if found.is_empty() {
+            return Err(format!("{}: no shard-*.json files", p.display()));
+        }
+        found.sort();
+        out.extend(found);
+    }
+    Ok(out)
+}
+
 fn merge(m: MergeArgs) -> ExitCode {
+    let files = match shard_files(&m.files) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let mut shards: Vec<ShardFile> = Vec::new();
-    for p in &m.files {
+    for p in &files {
         let text = match tern_sim::files::read_text(p) {
             Ok(t) => t,
             Err(e) => {

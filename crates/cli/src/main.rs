@@ -21,10 +21,10 @@
 mod bench;
 mod compare;
 mod plot;
+mod progress;
 
 use clap::{Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use tern_sim::{monte_carlo, report, run, RunMetrics, RunRecord, Summary};
@@ -108,26 +108,9 @@ struct SimArgs {
     /// plant's ATTITUDE and SIM_STATE (truth), the vehicle's ATTITUDE and ATTITUDE_TARGET.
     #[arg(long)]
     tlog: Option<PathBuf>,
-}
-
-fn progress(seeds: u32, name: &str) -> Option<ProgressBar> {
-    bar_with(u64::from(seeds), name, "seeds")
-}
-
-/// A progress bar on stderr for `len` items (none for one item or when stderr is not a
-/// terminal, so logs and CI output stay clean).
-pub(crate) fn bar_with(len: u64, name: &str, unit: &str) -> Option<ProgressBar> {
-    (len > 1 && std::io::stderr().is_terminal()).then(|| {
-        let b = ProgressBar::new(len);
-        b.set_style(
-            ProgressStyle::with_template(&format!(
-                "{{spinner}} {{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit}, eta {{eta}}"
-            ))
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        b.set_message(name.to_string());
-        b
-    })
+    /// No progress on stderr (a bar on a terminal, else a line every 30 s).
+    #[arg(long)]
+    quiet: bool,
 }
 
 /// Writes `text` to `path` (`-` is stdout); exit code 1 with the reason on failure.
@@ -187,12 +170,8 @@ fn sim(args: SimArgs) -> ExitCode {
         Err(code) => return code,
     };
     let seed = args.scenario.seed_or(&scn);
-    let bar = progress(args.seeds, &scn.name);
-    let tick = || {
-        if let Some(b) = &bar {
-            b.inc(1);
-        }
-    };
+    let bar = progress::Progress::new(u64::from(args.seeds), &scn.name, "seeds", args.quiet);
+    let tick = || bar.inc();
     let summary = match monte_carlo(&scn, seed, args.seeds, &tick) {
         Ok(s) => s,
         Err(e) => {
@@ -200,9 +179,7 @@ fn sim(args: SimArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    bar.finish();
     if args.csv.is_some() || args.plot.is_some() || args.tlog.is_some() {
         let written = run(&scn, seed, args.csv.is_some() || args.tlog.is_some())
             .map_err(|e| e.to_string())
@@ -245,7 +222,7 @@ fn sitl(args: SimArgs) -> ExitCode {
         Err(code) => return code,
     };
     let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
-    let bar = progress(args.seeds, &scn.name);
+    let bar = progress::Progress::new(u64::from(args.seeds), &scn.name, "seeds", args.quiet);
     let result: Result<Summary, String> = rt.block_on(async {
         let ideal = run(&tern_sim::ideal(&scn), seed, false).map_err(|e| e.to_string())?;
         let mut per_seed = Vec::new();
@@ -278,15 +255,11 @@ fn sitl(args: SimArgs) -> ExitCode {
                 }
             }
             per_seed.push(RunMetrics::compute(&flight.record, &ideal));
-            if let Some(b) = &bar {
-                b.inc(1);
-            }
+            bar.inc();
         }
         Ok(Summary::from_runs(&scn, seed, per_seed))
     });
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    bar.finish();
     match result {
         Ok(s) => print_summary(&s, args.json),
         Err(e) => {

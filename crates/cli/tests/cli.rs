@@ -247,10 +247,25 @@ fn compare_shards_merge_into_the_full_sweep_and_refuse_an_incomplete_one() {
         std::fs::read_to_string(&merged_json).unwrap(),
         std::fs::read_to_string(dir.join("full.json")).unwrap()
     );
-    // A shard missing: refused, exit 2, the reason named.
+    // A folder of shard-*.json files (what a container without a shell merges): the same.
+    let folder = dir.join("results");
+    std::fs::create_dir_all(&folder).unwrap();
+    for (k, f) in shards.iter().enumerate() {
+        std::fs::copy(f, folder.join(format!("shard-{k}.json"))).unwrap();
+    }
+    std::fs::write(folder.join("table.md"), "not a shard").unwrap();
+    let r = tern(&["compare", "merge", folder.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(String::from_utf8(r.stdout).unwrap(), text);
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let r = tern(&["compare", "merge", empty.to_str().unwrap()]);
+    assert_eq!(r.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("no shard-*.json files"));
+    // A shard missing: refused, exit 2, the one missing named.
     let r = tern(&["compare", "merge", &shards[0], &shards[2]]);
     assert_eq!(r.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&r.stderr).contains("missing"));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("shard 1/3 absent"));
 }
 
 #[test]
@@ -572,4 +587,34 @@ fn report_names_the_flight_a_log_holds() {
 fn codec_len(b: &[u8]) -> usize {
     assert_eq!(b[0], 0xFD);
     12 + usize::from(b[1]) + if b[2] & 1 == 1 { 13 } else { 0 }
+}
+
+/// Where stderr is not a terminal (a batch job's log), a long run says how far it is in
+/// lines of its own (here every item: the interval set to 0), stdout stays the result alone,
+/// and `--quiet` says nothing.
+#[test]
+fn a_run_in_a_log_reports_progress_in_lines_and_quiet_silences_it() {
+    let dir = scratch("progress");
+    let scn = short_scenario(&dir, |t| t);
+    let run = |quiet: bool| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_tern"));
+        c.args(["sim", "--scenario", scn.to_str().unwrap(), "--seeds", "4"])
+            .env("TERN_PROGRESS_EVERY_S", "0");
+        if quiet {
+            c.arg("--quiet");
+        }
+        c.output().unwrap()
+    };
+    let loud = run(false);
+    let quiet = run(true);
+    assert!(loud.status.success() && quiet.status.success());
+    let err = String::from_utf8_lossy(&loud.stderr);
+    let lines: Vec<&str> = err.lines().filter(|l| l.contains(" seeds, ")).collect();
+    assert_eq!(lines.len(), 3, "one line per seed but the last: {err}");
+    assert!(
+        lines[0].starts_with("paper-1: 1/4 seeds, ") && lines[0].ends_with(" s left"),
+        "{err}"
+    );
+    assert!(!String::from_utf8_lossy(&quiet.stderr).contains(" seeds, "));
+    assert_eq!(loud.stdout, quiet.stdout, "stdout is the result alone");
 }

@@ -361,15 +361,23 @@ pub fn merge(shards: &[ShardFile]) -> Result<Merged, String> {
             units.push(u.clone());
         }
     }
-    if let Some(missing) = seen.iter().position(|s| !s) {
-        let have: Vec<String> = shards
-            .iter()
-            .map(|s| format!("{}/{}", s.shard[0], s.shard[1]))
+    let absent: Vec<usize> = (0..seen.len()).filter(|&i| !seen[i]).collect();
+    if !absent.is_empty() {
+        // Which shards of the sweep sent nothing (each flight belongs to shard index mod N).
+        let n = first.shard[1].max(1);
+        let missing: Vec<String> = (0..n)
+            .filter(|k| !shards.iter().any(|s| s.shard == [*k, n]))
+            .map(|k| format!("{k}/{n}"))
             .collect();
+        let first_few: Vec<String> = absent.iter().take(5).map(|i| i.to_string()).collect();
         return Err(format!(
-            "unit {missing} is missing: {} of {total} flights in shards {} (a shard is absent?)",
-            units.len(),
-            have.join(", ")
+            "{} of {total} flights missing (flights {}{}): shard{} {} absent; fly {} and merge again",
+            absent.len(),
+            first_few.join(", "),
+            if absent.len() > 5 { ", ..." } else { "" },
+            if missing.len() == 1 { "" } else { "s" },
+            if missing.is_empty() { "none".to_string() } else { missing.join(", ") },
+            if missing.len() == 1 { "it" } else { "them" },
         ));
     }
     units.sort_by_key(|u| u.index);
@@ -691,7 +699,13 @@ mod tests {
         assert_eq!(units.len() as u64, m.unit_count());
         assert!(units.windows(2).all(|w| w[0].index + 1 == w[1].index));
         // A missing shard, a duplicated one, another sweep's: refused, with the reason.
-        assert!(merge(&shards[..2]).unwrap_err().contains("missing"));
+        // 40 flights over 3 shards: shard 2/3 holds flights 2, 5, 8, ... (13 of them).
+        let e = merge(&shards[..2]).unwrap_err();
+        assert!(e.contains("13 of 40 flights missing"), "{e}");
+        assert!(e.contains("flights 2, 5, 8, 11, 14, ..."), "{e}");
+        assert!(e.contains("shard 2/3 absent"), "{e}");
+        let e = merge(&shards[..1]).unwrap_err();
+        assert!(e.contains("shards 1/3, 2/3 absent"), "{e}");
         let mut dup = shards.clone();
         dup.push(shards[1].clone());
         assert!(merge(&dup).unwrap_err().contains("twice"));
