@@ -4,7 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 target=x86_64-unknown-linux-gnu
-RUSTFLAGS="-C target-feature=+crt-static -C strip=debuginfo" \
+# PKG_CONFIG_ALL_STATIC: the figures' font libraries (freetype, fontconfig) link statically
+# with what they need (zlib, libpng, brotli, expat), from Debian's -dev packages.
+PKG_CONFIG_ALL_STATIC=1 RUSTFLAGS="-C target-feature=+crt-static -C strip=debuginfo" \
   cargo build --release --locked --target "$target" --target-dir target/static \
   -p tern-sitl -p tern-cli --bins
 ctx=target/docker-context
