@@ -22,6 +22,8 @@ pub struct VehicleSettings {
     pub stream_hz: StreamRates,
     /// Flying by hand (MANUAL_CONTROL in Stabilized).
     pub manual: ManualSettings,
+    /// The MAVLink system id the daemon takes at its next start (unless told another).
+    pub system_id: u8,
 }
 
 /// How sticks (MANUAL_CONTROL) fly the vehicle in Stabilized.
@@ -74,6 +76,7 @@ impl Default for VehicleSettings {
                 deadband: 0.05,
                 timeout_s: 0.5,
             },
+            system_id: 1,
         }
     }
 }
@@ -166,6 +169,7 @@ specs! {
     "MAN_YAW_DPS", 0.0, 360.0, false, "yaw rate at full yaw stick, deg/s";
     "MAN_DEADBAND", 0.0, 0.5, false, "stick travel around centre read as centred, fraction of full";
     "MAN_TIMEOUT_S", 0.05, 10.0, false, "sticks silent this long: level, hold yaw, s";
+    "MAV_SYS_ID", 1.0, 249.0, true, "MAVLink system id, taken at the next start (--sysid and --instance override)";
 }
 
 /// Index of a parameter by name.
@@ -214,6 +218,7 @@ pub fn get(cfg: &AutopilotConfig, s: &VehicleSettings, index: usize) -> Option<f
         "MAN_YAW_DPS" => s.manual.max_yaw_rate_deg_s,
         "MAN_DEADBAND" => s.manual.deadband,
         "MAN_TIMEOUT_S" => s.manual.timeout_s,
+        "MAV_SYS_ID" => f64::from(s.system_id),
         _ => return None,
     };
     Some(v as f32)
@@ -278,6 +283,7 @@ pub fn set(
         "MAN_YAW_DPS" => s.manual.max_yaw_rate_deg_s = v,
         "MAN_DEADBAND" => s.manual.deadband = v,
         "MAN_TIMEOUT_S" => s.manual.timeout_s = v,
+        "MAV_SYS_ID" => s.system_id = value as u8,
         other => return Err(ParamError::Unknown(other.to_string())),
     }
     Ok(value)

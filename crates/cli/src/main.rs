@@ -59,6 +59,28 @@ enum Command {
     /// Measure the speed figures: PF updates/s (1 thread, all threads, NumPy peer), tern
     /// sim and lockstep SITL real-time factors, real-time latency.
     Bench(bench::BenchArgs),
+    /// Start K vehicles in real time (an autopilot and a plant each), each its own system
+    /// id and ports, all streaming to one ground station, until Ctrl-C.
+    Fleet(FleetArgs),
+}
+
+#[derive(clap::Args)]
+struct FleetArgs {
+    /// Vehicles: system ids 1..=K, GCS links 18570 + K - 1, plant links 14560 + K - 1.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(1..=249))]
+    count: u8,
+    /// The scenario every vehicle flies.
+    #[arg(long, default_value = "sitl/scenarios/paper-1.toml")]
+    scenario: PathBuf,
+    /// The first plant's seed (plant K flies seed + K).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Where every autopilot streams (repeatable; default udpout:127.0.0.1:14550).
+    #[arg(long = "gcs-peer")]
+    gcs_peers: Vec<String>,
+    /// Bind free ports rather than the instance ports (the ready lines say which).
+    #[arg(long)]
+    any_ports: bool,
 }
 
 #[derive(clap::Args)]
@@ -209,6 +231,33 @@ fn sim(args: SimArgs) -> ExitCode {
         }
     }
     print_summary(&summary, args.json)
+}
+
+fn fleet(a: FleetArgs) -> ExitCode {
+    // Validate the scenario here, with the field named, before any daemon starts.
+    if let Err(e) = tern_sim::Scenario::load(&a.scenario) {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
+    let rt = match tern_sitl::runtime() {
+        Ok(rt) => rt,
+        Err(code) => return code,
+    };
+    let opts = tern_sitl::fleet::FleetOptions {
+        count: a.count,
+        scenario: a.scenario,
+        seed: a.seed,
+        gcs_peers: a.gcs_peers,
+        any_ports: a.any_ports,
+    };
+    let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
+    match rt.block_on(tern_sitl::fleet::run(&daemons, &opts)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
 }
 
 fn sitl(args: SimArgs) -> ExitCode {
@@ -481,6 +530,7 @@ fn main() -> ExitCode {
         Command::Sitl(args) => sitl(args),
         Command::Step(args) => tern_sitl::step::main(args),
         Command::Compare(cmd) => compare::main(*cmd),
+        Command::Fleet(a) => fleet(a),
         Command::Bound(args) => bound(args),
         Command::Report(args) => report(args),
         Command::Bench(args) => bench::main(args),

@@ -142,6 +142,7 @@ pub struct GcsEndpoint {
     /// The (flown, intended) modes last reported in CURRENT_MODE, and when it is due again.
     mode_reported: Option<(FlightMode, FlightMode)>,
     current_mode_due_us: u64,
+    system_id: u8,
 }
 
 /// CURRENT_MODE goes out on every change and every this many µs (0.5 Hz, as the
@@ -219,11 +220,6 @@ pub fn heartbeat(
     })
 }
 
-fn addressed_to_us(target_system: u8, target_component: u8) -> bool {
-    (target_system == VEHICLE_SYSID || target_system == 0)
-        && (target_component == AUTOPILOT_COMPID || target_component == 0)
-}
-
 impl Default for GcsEndpoint {
     /// Announced as PX4, whose mode numbers Tern's modes use.
     fn default() -> Self {
@@ -248,7 +244,25 @@ impl GcsEndpoint {
             shell_values: Vec::new(),
             mode_reported: None,
             current_mode_due_us: 0,
+            system_id: VEHICLE_SYSID,
         }
+    }
+
+    /// The same endpoint speaking for system `id` (one vehicle of a fleet; the default is
+    /// [`VEHICLE_SYSID`]): what is addressed to another system is refused and counted.
+    pub fn with_system_id(mut self, id: u8) -> Self {
+        self.system_id = id;
+        self
+    }
+
+    /// The vehicle's system id.
+    pub fn system_id(&self) -> u8 {
+        self.system_id
+    }
+
+    fn addressed_to_us(&self, target_system: u8, target_component: u8) -> bool {
+        (target_system == self.system_id || target_system == 0)
+            && (target_component == AUTOPILOT_COMPID || target_component == 0)
     }
 
     /// ACKs owed for unknown command numbers (at most 16 are kept).
@@ -319,7 +333,7 @@ impl GcsEndpoint {
                 target_system,
                 target_component,
             } => {
-                if !addressed_to_us(*target_system, *target_component) {
+                if !self.addressed_to_us(*target_system, *target_component) {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -339,7 +353,7 @@ impl GcsEndpoint {
         };
         match msg {
             MavMessage::SET_ATTITUDE_TARGET(t) => {
-                match setpoint_from_target(t, VEHICLE_SYSID, AUTOPILOT_COMPID) {
+                match setpoint_from_target(t, self.system_id, AUTOPILOT_COMPID) {
                     Ok(_) if !self.newer_setpoint(h, t.time_boot_ms) => {
                         self.stats.setpoint_stale += 1;
                     }
@@ -359,7 +373,7 @@ impl GcsEndpoint {
                 vec![]
             }
             MavMessage::PARAM_REQUEST_LIST(p) => {
-                if !addressed_to_us(p.target_system, p.target_component) {
+                if !self.addressed_to_us(p.target_system, p.target_component) {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -367,7 +381,7 @@ impl GcsEndpoint {
                 vec![]
             }
             MavMessage::PARAM_REQUEST_READ(p) => {
-                if !addressed_to_us(p.target_system, p.target_component) {
+                if !self.addressed_to_us(p.target_system, p.target_component) {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -388,7 +402,7 @@ impl GcsEndpoint {
                 }
             }
             MavMessage::PARAM_SET(p) => {
-                if !addressed_to_us(p.target_system, p.target_component) {
+                if !self.addressed_to_us(p.target_system, p.target_component) {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -399,7 +413,16 @@ impl GcsEndpoint {
                     .trim_end_matches('\0')
                     .to_string();
                 match v.set_param(&name, p.param_value) {
-                    Ok((i, _)) => self.param_value(v, i).into_iter().collect(),
+                    Ok((i, value)) => {
+                        let mut out: Vec<MavMessage> = self.param_value(v, i).into_iter().collect();
+                        if name == "MAV_SYS_ID" && value != f32::from(self.system_id) {
+                            out.push(statustext(
+                                MavSeverity::MAV_SEVERITY_NOTICE,
+                                &format!("MAV_SYS_ID {value} applies at the next start"),
+                            ));
+                        }
+                        out
+                    }
                     Err(e) => {
                         self.stats.param_rejected += 1;
                         let mut out = vec![statustext(
@@ -415,14 +438,14 @@ impl GcsEndpoint {
                 }
             }
             MavMessage::COMMAND_LONG(c) => {
-                if !addressed_to_us(c.target_system, c.target_component) {
+                if !self.addressed_to_us(c.target_system, c.target_component) {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
                 self.command(v, h, c, now_us)
             }
             MavMessage::COMMAND_INT(c) => {
-                if !addressed_to_us(c.target_system, c.target_component) {
+                if !self.addressed_to_us(c.target_system, c.target_component) {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -443,7 +466,7 @@ impl GcsEndpoint {
                 self.command(v, h, &long, now_us)
             }
             MavMessage::REQUEST_DATA_STREAM(r) => {
-                if !addressed_to_us(r.target_system, r.target_component) {
+                if !self.addressed_to_us(r.target_system, r.target_component) {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -482,13 +505,13 @@ impl GcsEndpoint {
                 }
             }
             MavMessage::HEARTBEAT(hb) => {
-                if hb.mavtype == MavType::MAV_TYPE_GCS && h.system_id != u32::from(VEHICLE_SYSID) {
+                if hb.mavtype == MavType::MAV_TYPE_GCS && h.system_id != u32::from(self.system_id) {
                     v.gcs_heartbeat();
                 }
                 vec![]
             }
             MavMessage::SET_MODE(m) => {
-                if m.target_system != VEHICLE_SYSID {
+                if m.target_system != self.system_id {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -511,7 +534,7 @@ impl GcsEndpoint {
                 }
             }
             MavMessage::MANUAL_CONTROL(m) => {
-                if m.target != VEHICLE_SYSID {
+                if m.target != self.system_id {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -531,7 +554,7 @@ impl GcsEndpoint {
                 vec![]
             }
             MavMessage::FILE_TRANSFER_PROTOCOL(f) => {
-                if !addressed_to_us(f.target_system, f.target_component) {
+                if !self.addressed_to_us(f.target_system, f.target_component) {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -539,7 +562,7 @@ impl GcsEndpoint {
             }
             m if services::mission_target(m).is_some() => {
                 let (ts, tc) = services::mission_target(m).unwrap_or_default();
-                if !addressed_to_us(ts, tc) {
+                if !self.addressed_to_us(ts, tc) {
                     self.stats.wrong_target += 1;
                     return vec![];
                 }
@@ -1152,6 +1175,54 @@ mod tests {
         g.handle(&mut v, &sticks(9, 0, 0, 0), 0);
         assert_eq!(g.stats().wrong_target, 1);
         assert_eq!(g.stats().refused(), 3);
+    }
+
+    /// One vehicle of a fleet answers to its own system id only; MAV_SYS_ID written over
+    /// the link is kept for the next start, and said so.
+    #[test]
+    fn a_fleet_vehicle_keeps_to_its_system_id() {
+        let mut g = GcsEndpoint::default().with_system_id(2);
+        let mut v = vehicle();
+        let arm = |target_system| {
+            Frame::Message(
+                gcs(),
+                MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                    param1: 1.0,
+                    param2: 21196.0,
+                    command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    target_system,
+                    target_component: 1,
+                    ..Default::default()
+                }),
+            )
+        };
+        assert!(
+            g.handle(&mut v, &arm(1), 0).is_empty(),
+            "vehicle 1's command"
+        );
+        assert_eq!(g.stats().wrong_target, 1);
+        assert!(!v.armed());
+        assert_eq!(
+            ack_of(&g.handle(&mut v, &arm(2), 0)),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert!(v.armed());
+        let set = Frame::Message(
+            gcs(),
+            MavMessage::PARAM_SET(PARAM_SET_DATA {
+                param_value: 5.0,
+                target_system: 2,
+                target_component: 1,
+                param_id: CharArray::from("MAV_SYS_ID"),
+                param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+            }),
+        );
+        let out = g.handle(&mut v, &set, 0);
+        assert!(matches!(&out[0], MavMessage::PARAM_VALUE(p) if p.param_value == 5.0));
+        assert!(
+            matches!(&out[1], MavMessage::STATUSTEXT(t) if t.text.to_str().unwrap().contains("next start"))
+        );
+        assert_eq!(g.system_id(), 2, "until the next start");
     }
 
     /// COMMAND_INT is answered as COMMAND_LONG is (x, y, z as param5..7): a mode change

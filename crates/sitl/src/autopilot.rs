@@ -41,6 +41,9 @@ pub struct AutopilotOptions {
     pub record: Option<SocketAddr>,
     /// Announce MAV_AUTOPILOT_GENERIC instead of PX4 in the heartbeat.
     pub generic: bool,
+    /// The vehicle's MAVLink system id (`None`: the `MAV_SYS_ID` parameter's, from the
+    /// parameter file or its default).
+    pub system_id: Option<u8>,
     /// Arm at start-up, as soon as possible (for unattended SITL).
     pub arm_on_start: bool,
     /// Parameter file: loaded at start, rewritten (atomically) after every change.
@@ -314,6 +317,16 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         let n = load_params(&mut vehicle, path).map_err(DaemonError::Input)?;
         tracing::info!(n, "parameters loaded from {}", path.display());
     }
+    // The system id given wins, and the table says so; else the table's (a file's) value.
+    let system_id = match opts.system_id {
+        Some(id) => {
+            if vehicle.settings().system_id != id {
+                let _ = vehicle.set_param("MAV_SYS_ID", f32::from(id));
+            }
+            id
+        }
+        None => vehicle.settings().system_id,
+    };
     let max_particles = measure_particle_limit(&opts.config, opts.control_period);
     vehicle.set_max_particles(max_particles);
     tracing::info!(max_particles, "particles that fit the control period");
@@ -371,6 +384,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
             gcs_peers: opts.gcs_peers.clone(),
             plant_peer: opts.plant_peer,
             generic: opts.generic,
+            system_id,
             arm_on_start: opts.arm_on_start,
             record: record_sock.is_some(),
             persist_signing: signing_file.is_some(),

@@ -32,6 +32,7 @@
 pub mod args;
 pub mod autopilot;
 pub mod bench;
+pub mod fleet;
 pub mod flightlog;
 pub mod node;
 pub mod orchestrate;

@@ -19,7 +19,7 @@ use tern_link::gcs::GcsEndpoint;
 use tern_link::peers::{PeerKind, PeerTable};
 use tern_link::plantlink::{PlantLink, SampleVerdict, TickVerdict};
 use tern_link::signing::{SigningSnapshot, SigningState};
-use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
+use tern_link::{convert, MavMessage, AUTOPILOT_COMPID};
 use tern_model::Measurement;
 
 /// Most learned ground stations.
@@ -130,6 +130,8 @@ pub struct NodeOptions {
     pub plant_peer: Option<SocketAddr>,
     /// Announce MAV_AUTOPILOT_GENERIC instead of PX4.
     pub generic: bool,
+    /// The vehicle's MAVLink system id (one of a fleet: its instance + 1).
+    pub system_id: u8,
     /// Arm as soon as the estimate exists.
     pub arm_on_start: bool,
     /// Whether estimates go to a recorder.
@@ -148,7 +150,7 @@ impl AutopilotNode {
         } else {
             mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4
         };
-        let mut gcs = GcsEndpoint::new(autopilot_type);
+        let mut gcs = GcsEndpoint::new(autopilot_type).with_system_id(o.system_id);
         gcs.set_value("DL_MISS", 0.0);
         Self {
             params_offered: vehicle.param_generation(),
@@ -378,8 +380,12 @@ impl AutopilotNode {
             replies.extend(self.gcs.handle(&mut self.vehicle, f, now_us));
         }
         for ack in self.gcs.take_unsupported_acks() {
-            let d =
-                codec::encode_unsupported_ack(VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, &ack);
+            let d = codec::encode_unsupported_ack(
+                self.gcs.system_id(),
+                AUTOPILOT_COMPID,
+                self.gcs_seq,
+                &ack,
+            );
             self.gcs_seq = self.gcs_seq.wrapping_add(1);
             self.push(Link::Gcs, Target::One(from), d);
         }
@@ -407,7 +413,7 @@ impl AutopilotNode {
     pub fn shutdown(&mut self, now_us: u64, sign_now: u64) {
         if let Some(to) = self.plant_from.peer() {
             let d = codec::encode(
-                VEHICLE_SYSID,
+                self.gcs.system_id(),
                 AUTOPILOT_COMPID,
                 self.plant_seq,
                 &convert::actuator_controls(u64::MAX, [0.0; 4], false, false),
@@ -468,15 +474,19 @@ impl AutopilotNode {
             match &mut self.signing {
                 Some(st) => {
                     let h = mavlink::MavHeader {
-                        system_id: u32::from(VEHICLE_SYSID),
+                        system_id: u32::from(self.gcs.system_id()),
                         component_id: AUTOPILOT_COMPID,
                         sequence: self.gcs_seq,
                     };
                     st.sign_into(&mut d, h, m, sign_now);
                 }
-                None => {
-                    codec::encode_into(&mut d, VEHICLE_SYSID, AUTOPILOT_COMPID, self.gcs_seq, m)
-                }
+                None => codec::encode_into(
+                    &mut d,
+                    self.gcs.system_id(),
+                    AUTOPILOT_COMPID,
+                    self.gcs_seq,
+                    m,
+                ),
             }
             self.gcs_seq = self.gcs_seq.wrapping_add(1);
             frames += 1;
@@ -530,7 +540,7 @@ impl AutopilotNode {
     /// HIL_ACTUATOR_CONTROLS for one step's output, stamped `stamp` (µs), as one datagram.
     fn actuator_datagram(&mut self, stamp: u64, out: &StepOutput, lockstep: bool) -> Vec<u8> {
         let msg = convert::actuator_controls(stamp, out.controls, out.armed, lockstep);
-        let d = codec::encode(VEHICLE_SYSID, AUTOPILOT_COMPID, self.plant_seq, &msg);
+        let d = codec::encode(self.gcs.system_id(), AUTOPILOT_COMPID, self.plant_seq, &msg);
         self.plant_seq = self.plant_seq.wrapping_add(1);
         d
     }
@@ -579,6 +589,7 @@ pub fn fuzz_input(data: &[u8]) {
                 gcs_peers: vec![gcs_addr],
                 plant_peer: None,
                 generic: false,
+                system_id: tern_link::VEHICLE_SYSID,
                 arm_on_start: false,
                 record: true,
                 signing: None,
@@ -691,6 +702,7 @@ mod tests {
                 gcs_peers: vec![],
                 plant_peer: None,
                 generic: false,
+                system_id: tern_link::VEHICLE_SYSID,
                 arm_on_start: false,
                 record: false,
                 signing: None,

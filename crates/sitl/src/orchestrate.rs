@@ -73,7 +73,11 @@ pub fn daemon_path(name: &str) -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(name))
 }
 
-async fn spawn_ready(bin: &Path, args: &[String], what: &str) -> Result<(Child, String), String> {
+pub(crate) async fn spawn_ready(
+    bin: &Path,
+    args: &[String],
+    what: &str,
+) -> Result<(Child, String), String> {
     let mut child = Command::new(bin)
         .args(args)
         .stdout(Stdio::piped())

@@ -17,9 +17,14 @@ use tokio::net::UdpSocket;
 pub const COMMAND_RESTART_US: u64 = 1_000_000;
 
 /// Whether a frame from `from` with `header` speaks for the autopilot: its address (the
-/// one the plant sends to) and the vehicle's system id. Anyone else is refused.
-pub fn from_autopilot(from: SocketAddr, header: &MavHeader, autopilot: SocketAddr) -> bool {
-    from == autopilot && header.system_id == u32::from(VEHICLE_SYSID)
+/// one the plant sends to) and its vehicle's system id. Anyone else is refused.
+pub fn from_autopilot(
+    from: SocketAddr,
+    header: &MavHeader,
+    autopilot: SocketAddr,
+    system_id: u8,
+) -> bool {
+    from == autopilot && header.system_id == u32::from(system_id)
 }
 
 /// Whether to apply a real-time command stamped `stamp_us`, given the stamp of the last
@@ -42,15 +47,18 @@ pub fn accept_command(last_us: &mut Option<u64>, stamp_us: u64) -> bool {
 #[derive(Debug, Clone)]
 pub struct CommandIntake {
     autopilot: SocketAddr,
+    system_id: u8,
     last_cmd_us: Option<u64>,
     refused: u64,
 }
 
 impl CommandIntake {
-    /// Commands are taken from `autopilot` only (the address the plant sends to).
-    pub fn new(autopilot: SocketAddr) -> Self {
+    /// Commands are taken from `autopilot` only (the address the plant sends to), sent as
+    /// `system_id` (its vehicle's).
+    pub fn new(autopilot: SocketAddr, system_id: u8) -> Self {
         Self {
             autopilot,
+            system_id,
             last_cmd_us: None,
             refused: 0,
         }
@@ -65,7 +73,7 @@ impl CommandIntake {
             let Frame::Message(hd, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f else {
                 continue;
             };
-            if !from_autopilot(from, &hd, self.autopilot) {
+            if !from_autopilot(from, &hd, self.autopilot, self.system_id) {
                 self.refused += 1;
                 if self.refused.is_power_of_two() {
                     tracing::warn!(%from, refused = self.refused, "actuator commands from a stranger refused");
@@ -86,7 +94,7 @@ impl CommandIntake {
             let Frame::Message(hd, MavMessage::HIL_ACTUATOR_CONTROLS(h)) = f else {
                 continue;
             };
-            if !from_autopilot(from, &hd, self.autopilot) {
+            if !from_autopilot(from, &hd, self.autopilot, self.system_id) {
                 self.refused += 1;
                 continue;
             }
@@ -121,8 +129,8 @@ pub fn fuzz_input(data: &[u8]) {
     let sysid = data.first().copied().unwrap_or(VEHICLE_SYSID);
     let framed = tern_link::fuzz::frame(93, sysid, data.get(1..).unwrap_or(&[]));
     let own = tern_link::fuzz::frame(93, VEHICLE_SYSID, data.get(1..).unwrap_or(&[]));
-    let mut rt = CommandIntake::new(ap);
-    let mut ls = CommandIntake::new(ap);
+    let mut rt = CommandIntake::new(ap, VEHICLE_SYSID);
+    let mut ls = CommandIntake::new(ap, VEHICLE_SYSID);
     let in_range = |c: [f32; 4]| c.iter().all(|x| x.is_finite() && (0.0..=1.0).contains(x));
     for bytes in [data, &framed, &own] {
         assert!(rt.stranger_refused(bytes, stranger));
@@ -156,6 +164,8 @@ pub struct PlantOptions {
     pub seed: u64,
     /// Where the autopilot's plant link listens.
     pub autopilot: SocketAddr,
+    /// The system id the autopilot's commands come from (its vehicle's).
+    pub autopilot_sysid: u8,
     /// Local address of the plant's socket (port 0 for any).
     pub bind: SocketAddr,
     /// Where truth goes, if anywhere.
@@ -277,7 +287,7 @@ async fn lockstep(
     let mut rows = Vec::with_capacity(ROWS_PER_BATCH);
     // The step's datagram (a sample and the tick), reused.
     let mut datagram = Vec::with_capacity(96);
-    let mut intake = CommandIntake::new(opts.autopilot);
+    let mut intake = CommandIntake::new(opts.autopilot, opts.autopilot_sysid);
     for k in 0..steps {
         let t_us = k * dt_us;
         while t_us >= horizon_us {
@@ -377,7 +387,7 @@ async fn realtime(
     let mut controls = [0f32; 4];
     let hover = (scn.plant.hover_thrust_n() / 4.0 / scn.plant.motor.max_force_n) as f32;
     controls.fill(hover);
-    let mut intake = CommandIntake::new(opts.autopilot);
+    let mut intake = CommandIntake::new(opts.autopilot, opts.autopilot_sysid);
     let mut seq = 0u8;
     let mut buf = vec![0u8; 2048];
     let mut tick = tokio::time::interval(Duration::from_micros(dt_us));
@@ -448,8 +458,21 @@ mod tests {
             component_id: 1,
             sequence: 0,
         };
-        assert!(from_autopilot(ap, &h(u32::from(VEHICLE_SYSID)), ap));
-        assert!(!from_autopilot(other, &h(u32::from(VEHICLE_SYSID)), ap));
-        assert!(!from_autopilot(ap, &h(255), ap));
+        assert!(from_autopilot(
+            ap,
+            &h(u32::from(VEHICLE_SYSID)),
+            ap,
+            VEHICLE_SYSID
+        ));
+        assert!(!from_autopilot(
+            other,
+            &h(u32::from(VEHICLE_SYSID)),
+            ap,
+            VEHICLE_SYSID
+        ));
+        // A fleet's vehicle 2 commands its own plant only.
+        assert!(from_autopilot(ap, &h(2), ap, 2));
+        assert!(!from_autopilot(ap, &h(u32::from(VEHICLE_SYSID)), ap, 2));
+        assert!(!from_autopilot(ap, &h(255), ap, VEHICLE_SYSID));
     }
 }

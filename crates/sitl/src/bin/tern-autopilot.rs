@@ -32,17 +32,25 @@ struct Args {
     /// Particle count (overrides the scenario's).
     #[arg(long)]
     particles: Option<usize>,
-    /// Plant link: where the plant reaches us (loopback by default: a plant on another
-    /// host needs `udpin:0.0.0.0:14560`).
-    #[arg(long, value_parser = endpoint, default_value = "udpin:127.0.0.1:14560")]
-    plant: Endpoint,
+    /// One vehicle of a fleet on one machine, as PX4's `-i N`: system id N + 1, the GCS
+    /// link on 18570 + N and the plant link on 14560 + N (explicit addresses and --sysid
+    /// still override).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(0..=248))]
+    instance: Option<u8>,
+    /// MAVLink system id (default: the instance + 1, else the MAV_SYS_ID parameter, 1).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=249))]
+    sysid: Option<u8>,
+    /// Plant link: where the plant reaches us (loopback by default, udpin:127.0.0.1:14560 +
+    /// instance: a plant on another host needs `udpin:0.0.0.0:PORT`).
+    #[arg(long, value_parser = endpoint)]
+    plant: Option<Endpoint>,
     /// Plant link: take samples only from this address (default: from the first plant
     /// that sends, and from another only after that one has been silent for 0.5 s).
     #[arg(long, value_parser = endpoint)]
     plant_peer: Option<Endpoint>,
-    /// GCS link: where ground stations reach us.
-    #[arg(long, value_parser = endpoint, default_value = "udpin:0.0.0.0:18570")]
-    gcs: Endpoint,
+    /// GCS link: where ground stations reach us (default udpin:0.0.0.0:18570 + instance).
+    #[arg(long, value_parser = endpoint)]
+    gcs: Option<Endpoint>,
     /// Ground stations to stream to before they speak (repeatable).
     #[arg(long = "gcs-peer", value_parser = endpoint, default_value = "udpout:127.0.0.1:14550")]
     gcs_peers: Vec<Endpoint>,
@@ -151,9 +159,16 @@ async fn main() -> ExitCode {
         config,
         settings: VehicleSettings::default(),
         seed: tern_sim::derive_seed(seed, tern_sim::AUTOPILOT_STREAM),
-        plant_bind: a.plant.addr(),
+        plant_bind: a
+            .plant
+            .map(|e| e.addr())
+            .unwrap_or_else(|| instance_addr([127, 0, 0, 1], 14560, a.instance.unwrap_or(0))),
         plant_peer: a.plant_peer.map(|e| e.addr()),
-        gcs_bind: a.gcs.addr(),
+        gcs_bind: a
+            .gcs
+            .map(|e| e.addr())
+            .unwrap_or_else(|| instance_addr([0, 0, 0, 0], 18570, a.instance.unwrap_or(0))),
+        system_id: a.sysid.or(a.instance.map(|n| n + 1)),
         gcs_peers: a.gcs_peers.iter().map(|e| e.addr()).collect(),
         mode: a.mode.into(),
         control_period: Duration::from_micros(1_000_000 / u64::from(control_hz.max(1))),
@@ -224,4 +239,9 @@ fn signing_key(a: &Args) -> Result<Option<tern_link::signing::SigningKey>, Strin
         }
         None => Ok(None),
     }
+}
+
+/// The default address of instance `n` of a fleet: `base + n` on `ip`.
+fn instance_addr(ip: [u8; 4], base: u16, n: u8) -> std::net::SocketAddr {
+    std::net::SocketAddr::from((ip, base + u16::from(n)))
 }

@@ -13,9 +13,17 @@ use tern_sitl::plant::{run, PlantOptions};
 struct Args {
     #[command(flatten)]
     scenario: ScenarioArgs,
-    /// The autopilot's plant link (udpout:HOST:PORT).
-    #[arg(long, value_parser = endpoint, default_value = "udpout:127.0.0.1:14560")]
-    autopilot: Endpoint,
+    /// The plant of one vehicle of a fleet (`tern-autopilot --instance N`'s): its
+    /// autopilot at udpout:127.0.0.1:14560 + N, commanding as system N + 1.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=248))]
+    instance: u8,
+    /// The system id the autopilot commands us as (default: the instance + 1).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=249))]
+    sysid: Option<u8>,
+    /// The autopilot's plant link (udpout:HOST:PORT; default udpout:127.0.0.1:14560 +
+    /// instance).
+    #[arg(long, value_parser = endpoint)]
+    autopilot: Option<Endpoint>,
     /// Our socket (udpin:HOST:PORT; port 0 picks one; loopback by default: an autopilot on
     /// another host needs udpin:0.0.0.0:0). Only the `--autopilot` address commands us.
     #[arg(long, value_parser = endpoint, default_value = "udpin:127.0.0.1:0")]
@@ -55,7 +63,10 @@ async fn main() -> ExitCode {
     let opts = PlantOptions {
         seed: a.scenario.seed_or(&scn),
         scenario: scn,
-        autopilot: a.autopilot.addr(),
+        autopilot: a.autopilot.map(|e| e.addr()).unwrap_or_else(|| {
+            std::net::SocketAddr::from(([127, 0, 0, 1], 14560 + u16::from(a.instance)))
+        }),
+        autopilot_sysid: a.sysid.unwrap_or(a.instance + 1),
         bind: a.bind.addr(),
         truth: a.truth.map(|t| t.addr()),
         mode: a.mode.into(),

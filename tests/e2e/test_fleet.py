@@ -1,0 +1,150 @@
+"""A fleet in one command: `tern fleet --count 3` starts three vehicles, system ids 1, 2, 3,
+each its own ports; one ground station sees them all, downloads each one's parameters, arms
+each and commands each a different roll, and each reaches its own while the others hold
+theirs; what is addressed to one vehicle moves only that one. Ctrl-C (SIGINT) stops them all."""
+
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mav  # noqa: E402
+
+from conftest import BIN, SCENARIO  # noqa: E402
+from mavhelpers import COMP, quat  # noqa: E402
+
+
+class Fleet:
+    def __init__(self, count, *gcs_ports):
+        peers = [a for p in gcs_ports for a in ("--gcs-peer", f"udpout:127.0.0.1:{p}")]
+        self.proc = subprocess.Popen(
+            [str(BIN / "tern"), "fleet", "--count", str(count), "--scenario", str(SCENARIO),
+             "--any-ports", *peers],
+            stdout=subprocess.PIPE, text=True)
+        self.vehicles = {}
+        deadline = time.monotonic() + 60
+        for line in self.proc.stdout:
+            if line.startswith("vehicle "):
+                f = dict(w.split("=", 1) for w in line.split()[2:])
+                host, port = f["gcs"].rsplit(":", 1)
+                self.vehicles[int(f["sysid"])] = ("127.0.0.1" if host == "0.0.0.0" else host, int(port))
+            if line.startswith("fleet ready") or time.monotonic() > deadline:
+                break
+        assert len(self.vehicles) == count, f"fleet not ready: {self.vehicles}"
+        threading.Thread(target=lambda: [None for _ in self.proc.stdout], daemon=True).start()
+
+    def stop(self):
+        self.proc.send_signal(signal.SIGINT)
+        return self.proc.wait(timeout=20)
+
+
+def recv_from(conn, sysid, types, timeout, cond=lambda m: True):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = conn.recv_match(type=types, blocking=True, timeout=max(0.01, deadline - time.monotonic()))
+        if m is not None and m.get_srcSystem() == sysid and cond(m):
+            return m
+    return None
+
+
+def test_one_station_flies_three_vehicles_each_to_its_own_roll():
+    station = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    fleet = Fleet(3, station.port.getsockname()[1])
+    links = {}
+    try:
+        # The one station on the streaming port sees every vehicle.
+        seen = set()
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and seen != {1, 2, 3}:
+            m = station.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+            if m is not None:
+                seen.add(m.get_srcSystem())
+        assert seen == {1, 2, 3}, f"heartbeats from {seen}"
+        # Command links, one per vehicle (each vehicle's own GCS port).
+        for sysid, (host, port) in fleet.vehicles.items():
+            links[sysid] = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=255,
+                                                      source_component=190)
+        for sysid, c in links.items():
+            c.mav.param_request_list_send(sysid, COMP)
+            got = set()
+            count = None
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and (count is None or len(got) < count):
+                m = recv_from(c, sysid, "PARAM_VALUE", 1)
+                if m is not None:
+                    count = m.param_count
+                    got.add(m.param_index)
+            assert count is not None and len(got) == count, f"vehicle {sysid}: {len(got)} of {count}"
+        for sysid, c in links.items():
+            for _ in range(20):
+                c.mav.command_long_send(sysid, COMP, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+                ack = recv_from(c, sysid, "COMMAND_ACK", 1,
+                                lambda m: m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM)
+                if ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED:
+                    break
+            else:
+                raise AssertionError(f"vehicle {sysid} not armed")
+        want = {1: 10.0, 2: 20.0, 3: 30.0}
+        last = {}
+        t0 = time.monotonic()
+        next_sp = 0.0
+        while (t := time.monotonic() - t0) < 7.0:
+            if t >= next_sp:
+                for sysid, c in links.items():
+                    c.mav.set_attitude_target_send(0, sysid, COMP, 0b0000_0111,
+                                                   quat(math.radians(want[sysid]), 0, 0), 0, 0, 0, 0.5)
+                    c.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                next_sp = t + 0.05
+            m = station.recv_match(type="ATTITUDE", blocking=True, timeout=0.05)
+            if m is not None:
+                last[m.get_srcSystem()] = math.degrees(m.roll)
+        for sysid, roll in want.items():
+            assert abs(last[sysid] - roll) < 2.0, f"vehicle {sysid}: {last[sysid]:.1f}° for {roll}°"
+        # A setpoint for vehicle 2 sent to vehicle 1's port, beside each one's own: vehicle 1
+        # ignores it (not its system) and vehicle 2 never sees it.
+        before = dict(last)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.0:
+            for sysid, c in links.items():
+                c.mav.set_attitude_target_send(0, sysid, COMP, 0b0000_0111,
+                                               quat(math.radians(want[sysid]), 0, 0), 0, 0, 0, 0.5)
+            links[1].mav.set_attitude_target_send(0, 2, COMP, 0b0000_0111, quat(math.radians(-25), 0, 0),
+                                                  0, 0, 0, 0.5)
+            m = station.recv_match(type="ATTITUDE", blocking=True, timeout=0.05)
+            if m is not None:
+                last[m.get_srcSystem()] = math.degrees(m.roll)
+        assert abs(last[1] - before[1]) < 3.0 and abs(last[2] - before[2]) < 3.0, f"{before} -> {last}"
+        assert fleet.stop() == 0
+    finally:
+        if fleet.proc.poll() is None:
+            fleet.proc.kill()
+        for c in links.values():
+            c.close()
+        station.close()
+
+
+def test_mavsdk_discovers_every_vehicle_of_the_fleet():
+    """MAVSDK's multi-system API with its defaults sees three autopilots, system ids 1-3."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+
+    from conftest import free_udp_port
+    port = free_udp_port()
+    fleet = Fleet(3, port)
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        ids = set()
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and ids != {1, 2, 3}:
+            ids = {s.get_system_id() for s in sdk.get_systems() if s.has_autopilot()}
+            time.sleep(0.2)  # polling MAVSDK's discovery, bounded
+        assert ids == {1, 2, 3}, f"MAVSDK sees autopilots {ids}"
+        assert fleet.stop() == 0
+    finally:
+        sdk.destroy()
+        if fleet.proc.poll() is None:
+            fleet.proc.kill()
