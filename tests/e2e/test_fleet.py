@@ -148,3 +148,49 @@ def test_mavsdk_discovers_every_vehicle_of_the_fleet():
         sdk.destroy()
         if fleet.proc.poll() is None:
             fleet.proc.kill()
+
+
+def test_speed_runs_simulated_time_faster_and_every_timeout_with_it():
+    """`--speed 4` on both daemons: what the vehicle stamps (ATTITUDE time_boot_ms) runs 4
+    times the wall clock, its heartbeat comes 4 times a wall second (1 Hz of simulated
+    time), and the setpoint timeout (1 s) levels it after a quarter of a wall second."""
+    from conftest import Daemon
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    ap = Daemon([str(BIN / "tern-autopilot"), "--scenario", str(SCENARIO), "--mode", "realtime",
+                 "--speed", "4", "--particles", "200", "--plant", "udpin:127.0.0.1:0",
+                 "--gcs", "udpin:127.0.0.1:0",
+                 "--gcs-peer", f"udpout:127.0.0.1:{gcs.port.getsockname()[1]}"])
+    host, port = ap.addr("plant")
+    plant = Daemon([str(BIN / "tern-plant"), "--scenario", str(SCENARIO), "--mode", "realtime",
+                    "--speed", "4", "--forever", "--autopilot", f"udpout:{host}:{port}"])
+    try:
+        first = recv_from(gcs, 1, "ATTITUDE", 10)
+        assert first is not None
+        t0 = time.monotonic()
+        beats = 0
+        last = first
+        while time.monotonic() - t0 < 3.0:
+            m = gcs.recv_match(type=["ATTITUDE", "HEARTBEAT"], blocking=True, timeout=0.1)
+            if m is None or m.get_srcSystem() != 1:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                beats += 1
+            else:
+                last = m
+        wall = time.monotonic() - t0
+        factor = (last.time_boot_ms - first.time_boot_ms) / 1000.0 / wall
+        assert 3.6 <= factor <= 4.4, f"simulated time ran {factor:.2f} times the wall clock"
+        assert 10 <= beats <= 14, f"{beats} heartbeats in 3 s of wall time (12 at 1 Hz of simulated time)"
+        # Arm, stream one setpoint burst, stop: the 1 s timeout is 0.25 s of wall time.
+        gcs.mav.command_long_send(1, COMP, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0)
+        for _ in range(3):
+            gcs.mav.set_attitude_target_send(0, 1, COMP, 0b0000_0111, quat(math.radians(10), 0, 0), 0, 0, 0, 0.5)
+        t_sent = time.monotonic()
+        text = recv_from(gcs, 1, "STATUSTEXT", 3, lambda m: "Setpoint timeout" in m.text)
+        assert text is not None, "no setpoint timeout"
+        assert time.monotonic() - t_sent < 0.8, "the timeout ran in wall time"
+    finally:
+        plant.stop()
+        ap.stop()
+        gcs.close()
+

@@ -81,6 +81,9 @@ struct FleetArgs {
     /// Bind free ports rather than the instance ports (the ready lines say which).
     #[arg(long)]
     any_ports: bool,
+    /// Simulated time runs F times the wall clock on every vehicle.
+    #[arg(long, value_parser = tern_sitl::args::speed, default_value_t = 1.0)]
+    speed: f64,
 }
 
 #[derive(clap::Args)]
@@ -249,6 +252,7 @@ fn fleet(a: FleetArgs) -> ExitCode {
         seed: a.seed,
         gcs_peers: a.gcs_peers,
         any_ports: a.any_ports,
+        speed: a.speed,
     };
     let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
     match rt.block_on(tern_sitl::fleet::run(&daemons, &opts)) {

@@ -56,6 +56,19 @@ pub struct ScenarioArgs {
     pub rates: Option<RateSensor>,
 }
 
+/// The fastest simulated time may run against the wall clock (`--speed`).
+pub const MAX_SPEED: f64 = 100.0;
+
+/// Parses a speed factor for clap: simulated time over wall time, in (0, [`MAX_SPEED`]].
+pub fn speed(s: &str) -> Result<f64, String> {
+    let f: f64 = s.parse().map_err(|_| format!("not a number: {s:?}"))?;
+    if f.is_finite() && f > 0.0 && f <= MAX_SPEED {
+        Ok(f)
+    } else {
+        Err(format!("must be in (0, {MAX_SPEED}] (got {f})"))
+    }
+}
+
 /// Parses a sensor set for clap (`gyro` or `none`).
 pub fn rate_sensor(s: &str) -> Result<RateSensor, String> {
     match s {

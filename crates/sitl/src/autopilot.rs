@@ -35,8 +35,12 @@ pub struct AutopilotOptions {
     pub gcs_peers: Vec<SocketAddr>,
     /// Lockstep (step on the plant's ticks) or real time (step on our own clock).
     pub mode: Mode,
-    /// Control period in real time.
+    /// Control period (simulated time).
     pub control_period: Duration,
+    /// Real time only: simulated time runs this many times the wall clock (1: real time);
+    /// every timeout and stream rate is in simulated time, and so is what the vehicle
+    /// stamps its MAVLink with.
+    pub speed: f64,
     /// Where to send the estimate after each measurement (scoring), if anywhere.
     pub record: Option<SocketAddr>,
     /// Announce MAV_AUTOPILOT_GENERIC instead of PX4 in the heartbeat.
@@ -327,7 +331,9 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         }
         None => vehicle.settings().system_id,
     };
-    let max_particles = measure_particle_limit(&opts.config, opts.control_period);
+    // The wall-clock control period: what one step's work must fit.
+    let wall_period = opts.control_period.div_f64(opts.speed);
+    let max_particles = measure_particle_limit(&opts.config, wall_period);
     vehicle.set_max_particles(max_particles);
     tracing::info!(max_particles, "particles that fit the control period");
     let (signing, signing_file) = match &opts.signing {
@@ -400,10 +406,15 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         signing_file,
     };
     let start = Instant::now();
-    let now_us = || crate::elapsed_us(start);
-    let mut telemetry = tokio::time::interval(Duration::from_millis(10));
+    let speed = opts.speed;
+    let now_us = || (crate::elapsed_us(start) as f64 * speed) as u64;
+    let mut telemetry = tokio::time::interval(
+        Duration::from_millis(10)
+            .div_f64(speed)
+            .max(Duration::from_micros(500)),
+    );
     telemetry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut control = tokio::time::interval(opts.control_period);
+    let mut control = tokio::time::interval(wall_period);
     control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut plant_buf = vec![0u8; 2048];
     let mut gcs_buf = vec![0u8; 2048];
@@ -437,12 +448,12 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                     // Restart the control period half a period from here: a sensor whose
                     // period is a multiple of the control period then never finds a
                     // control step just begun ahead of its sample.
-                    control.reset_at(tokio::time::Instant::now() + opts.control_period / 2);
+                    control.reset_at(tokio::time::Instant::now() + wall_period / 2);
                 }
             }
             scheduled = control.tick(), if opts.mode == Mode::Realtime => {
                 // A step that starts more than one period late missed its deadline.
-                if scheduled.elapsed() > opts.control_period {
+                if scheduled.elapsed() > wall_period {
                     node.note_deadline_miss();
                 }
                 node.control_tick(now_us());

@@ -22,6 +22,8 @@ pub struct FleetOptions {
     pub gcs_peers: Vec<String>,
     /// Bind any free ports instead of the instance ports (tests, a busy machine).
     pub any_ports: bool,
+    /// Simulated time over wall time, for every vehicle.
+    pub speed: f64,
 }
 
 /// One vehicle, as started.
@@ -51,6 +53,8 @@ pub async fn run(daemons: &Daemons, o: &FleetOptions) -> Result<(), String> {
             "realtime".into(),
             "--instance".into(),
             k.to_string(),
+            "--speed".into(),
+            o.speed.to_string(),
         ];
         if o.any_ports {
             ap_args.extend(["--gcs".into(), "udpin:0.0.0.0:0".into()]);
@@ -72,6 +76,8 @@ pub async fn run(daemons: &Daemons, o: &FleetOptions) -> Result<(), String> {
             "--forever".into(),
             "--instance".into(),
             k.to_string(),
+            "--speed".into(),
+            o.speed.to_string(),
             "--seed".into(),
             (o.seed + u64::from(k)).to_string(),
             "--autopilot".into(),

@@ -146,6 +146,13 @@ pub fn fuzz_input(data: &[u8]) {
     }
 }
 
+/// The speed factor achieved after `sim_s` of simulated time in `wall_s` of wall time,
+/// when it falls more than 5 % short of the `asked` one (the machine cannot keep up).
+pub fn lagging(sim_s: f64, wall_s: f64, asked: f64) -> Option<f64> {
+    let achieved = sim_s / wall_s.max(1e-9);
+    (achieved < 0.95 * asked).then_some(achieved)
+}
+
 /// How time advances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -166,6 +173,8 @@ pub struct PlantOptions {
     pub autopilot: SocketAddr,
     /// The system id the autopilot's commands come from (its vehicle's).
     pub autopilot_sysid: u8,
+    /// Real time only: simulated time runs this many times the wall clock.
+    pub speed: f64,
     /// Local address of the plant's socket (port 0 for any).
     pub bind: SocketAddr,
     /// Where truth goes, if anywhere.
@@ -390,7 +399,10 @@ async fn realtime(
     let mut intake = CommandIntake::new(opts.autopilot, opts.autopilot_sysid);
     let mut seq = 0u8;
     let mut buf = vec![0u8; 2048];
-    let mut tick = tokio::time::interval(Duration::from_micros(dt_us));
+    let mut tick = tokio::time::interval(Duration::from_micros(dt_us).div_f64(opts.speed));
+    // Where the machine cannot keep up, say so: the achieved factor, every 5 s of wall time.
+    let started = std::time::Instant::now();
+    let mut next_report_s = 5.0;
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut k = 0u64;
     while k < steps {
@@ -411,6 +423,13 @@ async fn realtime(
                 plant.set_controls(controls);
                 plant.advance(dt_us);
                 k += 1;
+                let wall_s = started.elapsed().as_secs_f64();
+                if wall_s >= next_report_s {
+                    next_report_s += 5.0;
+                    if let Some(achieved) = lagging((k * dt_us) as f64 * 1e-6, wall_s, opts.speed) {
+                        tracing::warn!(achieved, asked = opts.speed, "the machine cannot keep up: simulated time runs {achieved:.2} times the wall clock, not {}", opts.speed);
+                    }
+                }
             }
             r = sock.recv_from(&mut buf) => {
                 let Ok((n, from)) = r else { continue };
@@ -447,6 +466,13 @@ mod tests {
         assert!(accept_command(&mut last, 1_000));
         assert!(!accept_command(&mut last, 900));
         assert!(accept_command(&mut last, 5_000));
+    }
+
+    #[test]
+    fn a_plant_behind_its_speed_says_by_how_much() {
+        assert_eq!(lagging(50.0, 10.0, 5.0), None, "on time");
+        assert_eq!(lagging(48.0, 10.0, 5.0), None, "within 5 %");
+        assert_eq!(lagging(30.0, 10.0, 5.0), Some(3.0));
     }
 
     #[test]

@@ -49,6 +49,10 @@ pub struct StepArgs {
     /// Target system id.
     #[arg(long, default_value_t = VEHICLE_SYSID)]
     pub target_system: u8,
+    /// The vehicle's speed factor (`tern-autopilot --speed F`): times, the duration and
+    /// the stream rate are the vehicle's simulated time, so the figures match a 1x run.
+    #[arg(long, value_parser = crate::args::speed, default_value_t = 1.0)]
+    pub speed: f64,
 }
 
 /// One attitude step.
@@ -285,9 +289,11 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
     }
-    let period = Duration::from_secs_f64(1.0 / a.rate_hz);
+    let period = Duration::from_secs_f64(1.0 / (a.rate_hz * a.speed));
     let mut tick = tokio::time::interval(period);
     let start = Instant::now();
+    // The vehicle's time, s, from the start.
+    let now_s = || start.elapsed().as_secs_f64() * a.speed;
     let mut log = Vec::new();
     let mut buf = vec![0u8; 4096];
     let mut csv = match &a.csv {
@@ -310,10 +316,10 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
             .find(|s| s.t_s <= t)
             .map_or([0.0; 3], |s| s.rad())
     };
-    while start.elapsed().as_secs_f64() < end_s {
+    while now_s() < end_s {
         tokio::select! {
             _ = tick.tick() => {
-                let t = start.elapsed().as_secs_f64();
+                let t = now_s();
                 let sp = convert::set_attitude_target((t * 1e3) as u32, active(t), a.target_system, AUTOPILOT_COMPID);
                 gcs.send(&[sp]).await?;
             }
@@ -324,7 +330,7 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
                         if h.system_id != u32::from(a.target_system) {
                             continue;
                         }
-                        let t = start.elapsed().as_secs_f64();
+                        let t = now_s();
                         let e = [att.roll, att.pitch, att.yaw].map(f64::from);
                         if let Some(w) = csv.as_mut() {
                             let sp = active(t).map(f64::to_degrees);

@@ -57,6 +57,10 @@ struct Args {
     /// Lockstep (step on the plant's ticks) or real time (step on our own clock).
     #[arg(long, value_enum, default_value = "lockstep")]
     mode: ModeArg,
+    /// Real time: simulated time runs F times the wall clock (timeouts, stream rates and
+    /// MAVLink stamps in simulated time); give the plant the same.
+    #[arg(long, value_parser = tern_sitl::args::speed, default_value_t = 1.0)]
+    speed: f64,
     /// Where to send the estimate after each measurement (JSON, for scoring).
     #[arg(long, value_parser = endpoint)]
     record: Option<Endpoint>,
@@ -107,6 +111,10 @@ struct Args {
 async fn main() -> ExitCode {
     tern_sitl::init_logging();
     let a = Args::parse();
+    if a.speed != 1.0 && a.mode == ModeArg::Lockstep {
+        eprintln!("error: --speed is for --mode realtime (lockstep runs as fast as it can)");
+        return ExitCode::from(2);
+    }
     if let Some(target) = a.health {
         let key = match signing_key(&a) {
             Ok(k) => k,
@@ -172,6 +180,7 @@ async fn main() -> ExitCode {
         gcs_peers: a.gcs_peers.iter().map(|e| e.addr()).collect(),
         mode: a.mode.into(),
         control_period: Duration::from_micros(1_000_000 / u64::from(control_hz.max(1))),
+        speed: a.speed,
         record: a.record.map(|e| e.addr()),
         generic: a.generic,
         arm_on_start: a.arm_on_start,

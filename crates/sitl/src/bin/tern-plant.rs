@@ -34,6 +34,10 @@ struct Args {
     /// Lockstep (the simulator owns time) or real time.
     #[arg(long, value_enum, default_value = "lockstep")]
     mode: ModeArg,
+    /// Real time: simulated time runs F times the wall clock (give the autopilot the same);
+    /// where the machine cannot keep up, the achieved factor is reported.
+    #[arg(long, value_parser = tern_sitl::args::speed, default_value_t = 1.0)]
+    speed: f64,
     /// Lockstep: advance only up to horizons received on the truth channel.
     #[arg(long)]
     gated: bool,
@@ -53,6 +57,10 @@ struct Args {
 async fn main() -> ExitCode {
     tern_sitl::init_logging();
     let a = Args::parse();
+    if a.speed != 1.0 && a.mode == ModeArg::Lockstep {
+        eprintln!("error: --speed is for --mode realtime (lockstep runs as fast as it can)");
+        return ExitCode::from(2);
+    }
     let scn = match a.scenario.load() {
         Ok(s) => s,
         Err(e) => {
@@ -75,6 +83,7 @@ async fn main() -> ExitCode {
         max_retries: 50,
         forever: a.forever,
         spin: Duration::from_micros(a.spin_us),
+        speed: a.speed,
     };
     tokio::select! {
         r = run(opts) => match r {
