@@ -157,3 +157,41 @@ def test_signing_passphrase_from_the_environment():
         assert wait_heartbeat(unsigned, 3) is None
     finally:
         c.run("down", "-v", "--remove-orphans", "-t", "2", check=False)
+
+
+def test_a_fleet_of_three_in_containers_keeps_to_its_system_ids():
+    """docker/compose.fleet.yml: three vehicles, system ids 1-3, each on its own published
+    port; each answers its own id, and arms and flies when addressed by it."""
+    project = f"terne2efleet{os.getpid()}"
+    ports = [free_udp_port() for _ in range(3)]
+    env = dict(os.environ, **{f"TERN_GCS_PORT_{k}": str(p) for k, p in enumerate(ports)})
+    cmd = [shutil.which("docker-compose") or "docker-compose", "-p", project,
+           "-f", str(ROOT / "docker" / "compose.fleet.yml")]
+    subprocess.run([*cmd, "up", "-d"], env=env, check=True, capture_output=True, timeout=120)
+    links = []
+    try:
+        for k, port in enumerate(ports):
+            gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                                             source_component=190)
+            links.append(gcs)
+            hb = None
+            deadline = time.monotonic() + 20
+            while hb is None and time.monotonic() < deadline:
+                gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+            assert hb is not None, f"vehicle {k}: no heartbeat"
+            assert hb.get_srcSystem() == k + 1, f"port {k} answers as system {hb.get_srcSystem()}"
+            # Addressed to another system: no answer; to its own: armed.
+            gcs.mav.command_long_send((k + 1) % 3 + 1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                      1, 21196, 0, 0, 0, 0, 0)
+            other = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=1)
+            assert other is None, f"vehicle {k + 1} answered a command for another system"
+            gcs.mav.command_long_send(k + 1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                      1, 21196, 0, 0, 0, 0, 0)
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+            assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
+    finally:
+        for g in links:
+            g.close()
+        subprocess.run([*cmd, "down", "-v", "--remove-orphans", "-t", "2"], env=env,
+                       capture_output=True, timeout=120)

@@ -560,14 +560,6 @@ impl GcsEndpoint {
                 }
                 services::ftp_reply(h, f).into_iter().collect()
             }
-            m if services::mission_target(m).is_some() => {
-                let (ts, tc) = services::mission_target(m).unwrap_or_default();
-                if !self.addressed_to_us(ts, tc) {
-                    self.stats.wrong_target += 1;
-                    return vec![];
-                }
-                services::mission_reply(h, m).into_iter().collect()
-            }
             MavMessage::SETUP_SIGNING(_) => {
                 // Keys are provisioned out of band; a network peer never sets them.
                 self.stats.ignored += 1;
@@ -576,10 +568,18 @@ impl GcsEndpoint {
                     "SETUP_SIGNING refused over the network",
                 )]
             }
-            _ => {
-                self.stats.ignored += 1;
-                vec![]
-            }
+            other => match services::mission_target(other) {
+                // The mission protocol (its messages share no variant to match on).
+                Some((ts, tc)) if !self.addressed_to_us(ts, tc) => {
+                    self.stats.wrong_target += 1;
+                    vec![]
+                }
+                Some(_) => services::mission_reply(h, other).into_iter().collect(),
+                None => {
+                    self.stats.ignored += 1;
+                    vec![]
+                }
+            },
         }
     }
 
