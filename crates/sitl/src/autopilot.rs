@@ -415,7 +415,20 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
     );
     telemetry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut control = tokio::time::interval(wall_period);
-    control.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    // Faster than real time the wall control period falls near the timers' millisecond:
+    // keep the ticks on their grid (late ones run at once) and step each at its grid time,
+    // so the control rate in simulated time holds.
+    control.set_missed_tick_behavior(if speed == 1.0 {
+        tokio::time::MissedTickBehavior::Delay
+    } else {
+        tokio::time::MissedTickBehavior::Burst
+    });
+    let tokio_start = tokio::time::Instant::from_std(start);
+    let grid_us = |at: tokio::time::Instant| {
+        (at.saturating_duration_since(tokio_start).as_micros() as f64 * speed) as u64
+    };
+    // The latest time the node stepped at: a grid tick behind it is superseded.
+    let mut last_step_us = 0u64;
     let mut plant_buf = vec![0u8; 2048];
     let mut gcs_buf = vec![0u8; 2048];
     let mut work = WorkTimes::default();
@@ -439,9 +452,11 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                 let received = Instant::now();
                 let Ok((n, from)) = r else { continue };
                 pump.log(&plant_buf[..n]);
-                let outcome = node.handle_plant(&plant_buf[..n], from, now_us());
+                let t_us = now_us();
+                let outcome = node.handle_plant(&plant_buf[..n], from, t_us);
                 pump.drain(&mut node, now_us()).await;
                 if outcome.answered_sample {
+                    last_step_us = last_step_us.max(t_us);
                     if let Some((p50, p99)) = work.push(received.elapsed().as_secs_f64() * 1e6) {
                         node.report_work(p50, p99);
                     }
@@ -456,7 +471,11 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                 if scheduled.elapsed() > wall_period {
                     node.note_deadline_miss();
                 }
-                node.control_tick(now_us());
+                let t_us = if speed == 1.0 { now_us() } else { grid_us(scheduled) };
+                if t_us > last_step_us {
+                    node.control_tick(t_us);
+                    last_step_us = t_us;
+                }
                 pump.drain(&mut node, now_us()).await;
             }
             _ = telemetry.tick() => {
