@@ -167,9 +167,9 @@ def test_a_fleet_of_three_in_containers_keeps_to_its_system_ids():
     env = dict(os.environ, **{f"TERN_GCS_PORT_{k}": str(p) for k, p in enumerate(ports)})
     cmd = [shutil.which("docker-compose") or "docker-compose", "-p", project,
            "-f", str(ROOT / "docker" / "compose.fleet.yml")]
-    subprocess.run([*cmd, "up", "-d"], env=env, check=True, capture_output=True, timeout=120)
     links = []
     try:
+        subprocess.run([*cmd, "up", "-d"], env=env, check=True, capture_output=True, timeout=120)
         for k, port in enumerate(ports):
             gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
                                              source_component=190)

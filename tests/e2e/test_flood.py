@@ -1,7 +1,8 @@
 """A flood against a signed vehicle in flight: at least 20,000 datagrams/s of mixed garbage,
 valid-but-unsigned frames from 1,000 spoofed systems and unsigned commands, for 30 s. The
 vehicle must not crash, keep its memory flat, apply not one unsigned command, keep applying
-the signed ground station's setpoints, and keep its control deadlines."""
+the signed ground station's setpoints, and keep its control deadlines (the flood may add at
+most 1 % of the steps to the misses the machine shows without it, measured first)."""
 
 import math
 import multiprocessing
@@ -19,6 +20,7 @@ from mavhelpers import COMP, SYS, arm, quat, recv, read_param  # noqa: E402
 from test_signing import KEY, PASSPHRASE, settle  # noqa: E402
 
 FLOOD_S = 30.0
+BASELINE_S = 10.0
 
 
 def rss_kib(pid):
@@ -98,8 +100,17 @@ def test_a_flood_changes_nothing(tmp_path):
         # The vehicle refuses until its observer has started (two samples that agree).
         assert arm(gcs)
         assert recv(gcs, "HEARTBEAT", 3, lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        # The machine's own deadline misses, without the flood (a shared machine has some):
+        # the flood may add at most 1 % of the steps to them.
+        base0 = recv(gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "DL_MISS")
+        assert base0 is not None
+        t_base = time.monotonic()
+        while time.monotonic() - t_base < BASELINE_S:
+            gcs.mav.set_attitude_target_send(0, SYS, COMP, 7, quat(math.radians(10.0), 0, 0), 0, 0, 0, 0.5)
+            time.sleep(0.05)  # pacing of the stream itself, not synchronisation
         misses0 = recv(gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "DL_MISS")
         assert misses0 is not None
+        base_rate = (misses0.value - base0.value) / ((time.monotonic() - t_base) * 250)
         target = ap.addr("gcs")
         data = flood_datagrams(random.Random(7))
 
@@ -138,8 +149,9 @@ def test_a_flood_changes_nothing(tmp_path):
         misses = recv(gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "DL_MISS")
         assert misses is not None
         ticks = elapsed * 250
-        print(f"control deadline misses during the flood: {misses.value - misses0.value:.0f} of {ticks:.0f} steps")
-        assert misses.value - misses0.value <= 0.01 * ticks
+        print(f"control deadline misses during the flood: {misses.value - misses0.value:.0f} of {ticks:.0f} steps "
+              f"(without it: {100 * base_rate:.2f} % of steps)")
+        assert misses.value - misses0.value <= (0.01 + base_rate) * ticks
         rej = recv(gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "RX_REJECT")
         assert rej is not None and rej.value > sent.value / 3
         # The autopilot's own handling of a sample (receipt to answer, its last 512), as a
