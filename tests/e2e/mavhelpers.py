@@ -8,12 +8,13 @@ from pymavlink.dialects.v20 import common as mav
 SYS, COMP = 1, 1
 
 
-def recv(gcs, types, timeout, cond=lambda m: True):
-    """The first message of `types` satisfying `cond` within `timeout` s, else None."""
+def recv(gcs, types, timeout, cond=lambda m: True, sysid=SYS):
+    """The first message of `types` from system `sysid` satisfying `cond` within `timeout`
+    s, else None."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         m = gcs.recv_match(type=types, blocking=True, timeout=max(0.01, deadline - time.monotonic()))
-        if m is not None and m.get_srcSystem() == SYS and cond(m):
+        if m is not None and m.get_srcSystem() == sysid and cond(m):
             return m
     return None
 

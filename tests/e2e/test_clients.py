@@ -315,15 +315,24 @@ def test_rate_setpoints_are_validated():
         assert recv(gcs, "HEARTBEAT", 10) is not None
         before = recv(gcs, "NAMED_VALUE_FLOAT", 3, lambda m: m.name == "RX_REJECT")
         assert before is not None
+        target0 = recv(gcs, "ATTITUDE_TARGET", 3)
+        assert target0 is not None
         ignore_att = mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
         for rates in ((0, 0, 10.0), (float("nan"), 0, 0), (0, float("inf"), 0)):
             gcs.mav.set_attitude_target_send(0, SYS, COMP, ignore_att, [1, 0, 0, 0], *rates, 0.5)
         after = recv(gcs, "NAMED_VALUE_FLOAT", 3,
                      lambda m: m.name == "RX_REJECT" and m.value >= before.value + 3)
         assert after is not None, "refusals not counted"
-        target = recv(gcs, "ATTITUDE_TARGET", 3)
-        assert target is not None and abs(target.body_yaw_rate) < 1e-6
-        assert math.isfinite(target.q[0])
+        # The reference does not start turning: every ATTITUDE_TARGET over the next half
+        # second is the one before (a 10 rad/s yaw accepted would move it by radians).
+        seen = 0
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            t = recv(gcs, "ATTITUDE_TARGET", 0.2)
+            if t is not None:
+                seen += 1
+                assert all(abs(a - b) < 1e-4 for a, b in zip(t.q, target0.q)), f"{target0.q} -> {t.q}"
+        assert seen >= 2
     finally:
         pair.close()
         gcs.close()

@@ -15,7 +15,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from conftest import BIN, SCENARIO  # noqa: E402
-from mavhelpers import COMP, quat  # noqa: E402
+from mavhelpers import COMP, quat, recv  # noqa: E402
 
 
 class Fleet:
@@ -42,15 +42,6 @@ class Fleet:
         return self.proc.wait(timeout=20)
 
 
-def recv_from(conn, sysid, types, timeout, cond=lambda m: True):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        m = conn.recv_match(type=types, blocking=True, timeout=max(0.01, deadline - time.monotonic()))
-        if m is not None and m.get_srcSystem() == sysid and cond(m):
-            return m
-    return None
-
-
 def test_one_station_flies_three_vehicles_each_to_its_own_roll():
     station = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
     fleet = Fleet(3, station.port.getsockname()[1])
@@ -74,7 +65,7 @@ def test_one_station_flies_three_vehicles_each_to_its_own_roll():
             count = None
             deadline = time.monotonic() + 5
             while time.monotonic() < deadline and (count is None or len(got) < count):
-                m = recv_from(c, sysid, "PARAM_VALUE", 1)
+                m = recv(c, "PARAM_VALUE", 1, sysid=sysid)
                 if m is not None:
                     count = m.param_count
                     got.add(m.param_index)
@@ -82,8 +73,8 @@ def test_one_station_flies_three_vehicles_each_to_its_own_roll():
         for sysid, c in links.items():
             for _ in range(20):
                 c.mav.command_long_send(sysid, COMP, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-                ack = recv_from(c, sysid, "COMMAND_ACK", 1,
-                                lambda m: m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM)
+                ack = recv(c, "COMMAND_ACK", 1, lambda m: m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM,
+                           sysid=sysid)
                 if ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED:
                     break
             else:
@@ -164,7 +155,7 @@ def test_speed_runs_simulated_time_faster_and_every_timeout_with_it():
     plant = Daemon([str(BIN / "tern-plant"), "--scenario", str(SCENARIO), "--mode", "realtime",
                     "--speed", "4", "--forever", "--autopilot", f"udpout:{host}:{port}"])
     try:
-        first = recv_from(gcs, 1, "ATTITUDE", 10)
+        first = recv(gcs, "ATTITUDE", 10)
         assert first is not None
         t0 = time.monotonic()
         beats = 0
@@ -186,7 +177,7 @@ def test_speed_runs_simulated_time_faster_and_every_timeout_with_it():
         for _ in range(3):
             gcs.mav.set_attitude_target_send(0, 1, COMP, 0b0000_0111, quat(math.radians(10), 0, 0), 0, 0, 0, 0.5)
         t_sent = time.monotonic()
-        text = recv_from(gcs, 1, "STATUSTEXT", 3, lambda m: "Setpoint timeout" in m.text)
+        text = recv(gcs, "STATUSTEXT", 3, lambda m: "Setpoint timeout" in m.text)
         assert text is not None, "no setpoint timeout"
         assert time.monotonic() - t_sent < 0.8, "the timeout ran in wall time"
     finally:
