@@ -3,6 +3,7 @@ each its own ports; one ground station sees them all, downloads each one's param
 each and commands each a different roll, and each reaches its own while the others hold
 theirs; what is addressed to one vehicle moves only that one. Ctrl-C (SIGINT) stops them all."""
 
+import json
 import math
 import os
 import signal
@@ -19,11 +20,11 @@ from mavhelpers import COMP, quat, recv  # noqa: E402
 
 
 class Fleet:
-    def __init__(self, count, *gcs_ports):
+    def __init__(self, count, *gcs_ports, scenario=SCENARIO, extra=()):
         peers = [a for p in gcs_ports for a in ("--gcs-peer", f"udpout:127.0.0.1:{p}")]
         self.proc = subprocess.Popen(
-            [str(BIN / "tern"), "fleet", "--count", str(count), "--scenario", str(SCENARIO),
-             "--any-ports", *peers],
+            [str(BIN / "tern"), "fleet", "--count", str(count), "--scenario", str(scenario),
+             "--any-ports", *peers, *extra],
             stdout=subprocess.PIPE, text=True)
         self.vehicles = {}
         deadline = time.monotonic() + 60
@@ -142,17 +143,18 @@ def test_mavsdk_discovers_every_vehicle_of_the_fleet():
 
 
 def test_speed_runs_simulated_time_faster_and_every_timeout_with_it():
-    """`--speed 4` on both daemons: what the vehicle stamps (ATTITUDE time_boot_ms) runs 4
-    times the wall clock, its heartbeat comes 4 times a wall second (1 Hz of simulated
-    time), and the setpoint timeout (1 s) levels it after a quarter of a wall second."""
+    """`--speed 4` on both daemons (lockstep paced at 4): what the vehicle stamps (ATTITUDE
+    time_boot_ms) runs 4 times the wall clock, its heartbeat comes 4 times a wall second
+    (1 Hz of simulated time), and the setpoint timeout (1 s) levels it after a quarter of a
+    wall second."""
     from conftest import Daemon
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
-    ap = Daemon([str(BIN / "tern-autopilot"), "--scenario", str(SCENARIO), "--mode", "realtime",
+    ap = Daemon([str(BIN / "tern-autopilot"), "--scenario", str(SCENARIO),
                  "--speed", "4", "--particles", "200", "--plant", "udpin:127.0.0.1:0",
                  "--gcs", "udpin:127.0.0.1:0",
                  "--gcs-peer", f"udpout:127.0.0.1:{gcs.port.getsockname()[1]}"])
     host, port = ap.addr("plant")
-    plant = Daemon([str(BIN / "tern-plant"), "--scenario", str(SCENARIO), "--mode", "realtime",
+    plant = Daemon([str(BIN / "tern-plant"), "--scenario", str(SCENARIO),
                     "--speed", "4", "--forever", "--autopilot", f"udpout:{host}:{port}"])
     try:
         first = recv(gcs, "ATTITUDE", 10)
@@ -185,3 +187,52 @@ def test_speed_runs_simulated_time_faster_and_every_timeout_with_it():
         ap.stop()
         gcs.close()
 
+
+
+def noise_free_ekf_scenario(tmp_dir):
+    """paper-1 without noise, observed by the EKF: a flight whose response depends on
+    nothing but the loop's timing (and the PF's particle count, which the speed may cut)."""
+    text = SCENARIO.read_text()
+    text = text.replace("variance = 0.01\n", "variance = 1e-9\n", 1)
+    text = text.replace("variance = 0.02\n", "variance = 1e-9\n", 1)
+    text = text.replace('estimator = "pf"', 'estimator = "ekf"', 1)
+    assert text.count("1e-9") == 2 and '"ekf"' in text
+    path = tmp_dir / "noise-free.toml"
+    path.write_text(text)
+    return path
+
+
+def step_response(scenario, speed):
+    """A one-vehicle `tern fleet --speed F` and `tern step --speed F` against it, as a user
+    runs them: a 20 degree roll step 1 s in; the roll axis's rise and settling times, s."""
+    fleet = Fleet(1, 9, scenario=scenario, extra=("--speed", str(speed)))
+    try:
+        host, port = fleet.vehicles[1]
+        out = subprocess.run(
+            [str(BIN / "tern"), "step", "--connect", f"udpout:{host}:{port}", "--arm",
+             "--at", "1:roll=20", "--duration", "7", "--speed", str(speed), "--json"],
+            capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        roll = json.loads(out.stdout)["steps"][0]["axes"][0]
+        return roll["rise_time_s"], roll["settling_time_s"]
+    finally:
+        assert fleet.stop() == 0
+
+
+def test_a_step_response_at_five_times_real_time_matches_one(tmp_path):
+    """`--speed 5` against `--speed 1` on the same step schedule: rise and settling time
+    within 5 % (the plant paced in lockstep, so no scheduling hiccup can run it ahead of
+    its autopilot)."""
+    scenario = noise_free_ekf_scenario(tmp_path)
+    t0 = time.monotonic()
+    rise1, settle1 = step_response(scenario, 1)
+    wall1 = time.monotonic() - t0
+    t0 = time.monotonic()
+    rise5, settle5 = step_response(scenario, 5)
+    wall5 = time.monotonic() - t0
+    print(f"1x: rise {rise1:.3f} s settling {settle1:.3f} s ({wall1:.1f} s); "
+          f"5x: rise {rise5:.3f} s settling {settle5:.3f} s ({wall5:.1f} s)")
+    assert rise1 is not None and settle1 is not None, "the 1x step never rose or settled"
+    assert abs(rise5 / rise1 - 1) <= 0.05, f"rise {rise5:.3f} s at 5x, {rise1:.3f} s at 1x"
+    assert abs(settle5 / settle1 - 1) <= 0.05, f"settling {settle5:.3f} s at 5x, {settle1:.3f} s at 1x"
+    assert wall5 < wall1, "5x took no less wall time than 1x"

@@ -81,9 +81,10 @@ struct FleetArgs {
     /// Bind free ports rather than the instance ports (the ready lines say which).
     #[arg(long)]
     any_ports: bool,
-    /// Simulated time runs F times the wall clock on every vehicle.
-    #[arg(long, value_parser = tern_sitl::args::speed, default_value_t = 1.0)]
-    speed: f64,
+    /// Simulated time runs F times the wall clock on every vehicle (each plant in lockstep
+    /// with its autopilot, paced at F); without it, real time.
+    #[arg(long, value_parser = tern_sitl::args::speed)]
+    speed: Option<f64>,
 }
 
 #[derive(clap::Args)]

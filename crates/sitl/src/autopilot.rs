@@ -37,10 +37,12 @@ pub struct AutopilotOptions {
     pub mode: Mode,
     /// Control period (simulated time).
     pub control_period: Duration,
-    /// Real time only: simulated time runs this many times the wall clock (1: real time);
-    /// every timeout and stream rate is in simulated time, and so is what the vehicle
-    /// stamps its MAVLink with.
-    pub speed: f64,
+    /// Simulated time over wall time; every timeout and stream rate is in simulated time,
+    /// and so is what the vehicle stamps its MAVLink with. Real time runs at it (1 when
+    /// `None`). Lockstep given a speed is paced by its plant ([`crate::plant::PlantOptions`]):
+    /// the ground-station link then runs on the plant's ticks ([`SimClock`]); without one the
+    /// plant runs as fast as it can and that link on the wall clock.
+    pub speed: Option<f64>,
     /// Where to send the estimate after each measurement (scoring), if anywhere.
     pub record: Option<SocketAddr>,
     /// Announce MAV_AUTOPILOT_GENERIC instead of PX4 in the heartbeat.
@@ -332,7 +334,8 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         None => vehicle.settings().system_id,
     };
     // The wall-clock control period: what one step's work must fit.
-    let wall_period = opts.control_period.div_f64(opts.speed);
+    let speed = opts.speed.unwrap_or(1.0);
+    let wall_period = opts.control_period.div_f64(speed);
     let max_particles = measure_particle_limit(&opts.config, wall_period);
     vehicle.set_max_particles(max_particles);
     tracing::info!(max_particles, "particles that fit the control period");
@@ -406,8 +409,12 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         signing_file,
     };
     let start = Instant::now();
-    let speed = opts.speed;
-    let now_us = || (crate::elapsed_us(start) as f64 * speed) as u64;
+    let mut clock = SimClock::new(
+        start,
+        speed,
+        opts.control_period.as_micros() as u64,
+        opts.mode == Mode::Lockstep && opts.speed.is_some(),
+    );
     let mut telemetry = tokio::time::interval(
         Duration::from_millis(10)
             .div_f64(speed)
@@ -440,7 +447,7 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
         // within the poll (a pause, the end; or polling off) the recorder gets what we have.
         if opts.mode == Mode::Lockstep && !spin::wait_any(&[&plant_link, &gcs_link], opts.spin) {
             node.flush_record();
-            pump.drain(&mut node, now_us()).await;
+            pump.drain(&mut node, clock.now_us()).await;
         }
         tokio::select! {
             // Priorities: samples, then the control step, then telemetry, then ground
@@ -452,9 +459,10 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                 let received = Instant::now();
                 let Ok((n, from)) = r else { continue };
                 pump.log(&plant_buf[..n]);
-                let t_us = now_us();
+                let t_us = clock.now_us();
                 let outcome = node.handle_plant(&plant_buf[..n], from, t_us);
-                pump.drain(&mut node, now_us()).await;
+                clock.ticked(node.last_tick_us());
+                pump.drain(&mut node, clock.now_us()).await;
                 if outcome.answered_sample {
                     last_step_us = last_step_us.max(t_us);
                     if let Some((p50, p99)) = work.push(received.elapsed().as_secs_f64() * 1e6) {
@@ -471,28 +479,109 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                 if scheduled.elapsed() > wall_period {
                     node.note_deadline_miss();
                 }
-                let t_us = if speed == 1.0 { now_us() } else { grid_us(scheduled) };
+                let t_us = if speed == 1.0 { clock.now_us() } else { grid_us(scheduled) };
                 if t_us > last_step_us {
                     node.control_tick(t_us);
                     last_step_us = t_us;
                 }
-                pump.drain(&mut node, now_us()).await;
+                pump.drain(&mut node, clock.now_us()).await;
             }
             _ = telemetry.tick() => {
-                node.poll_telemetry(now_us(), signing_now());
-                pump.drain(&mut node, now_us()).await;
+                node.poll_telemetry(clock.now_us(), signing_now());
+                pump.drain(&mut node, clock.now_us()).await;
             }
             r = gcs_sock.recv_from(&mut gcs_buf) => {
                 let Ok((n, from)) = r else { continue };
                 pump.log(&gcs_buf[..n]);
-                node.handle_gcs(&gcs_buf[..n], from, now_us(), signing_now());
-                pump.drain(&mut node, now_us()).await;
+                node.handle_gcs(&gcs_buf[..n], from, clock.now_us(), signing_now());
+                pump.drain(&mut node, clock.now_us()).await;
             }
         }
     }
-    node.shutdown(now_us(), signing_now());
-    pump.drain(&mut node, now_us()).await;
+    node.shutdown(clock.now_us(), signing_now());
+    pump.drain(&mut node, clock.now_us()).await;
     Ok(())
+}
+
+/// The daemon's clock in simulated µs: the wall clock times the speed, or, in lockstep
+/// paced by its plant, the plant's ticks (between two ticks it runs on, at most one control
+/// period past the last). It never runs backwards: when ticks resume after a pause, or a
+/// plant starts again from zero, it goes on from where it was.
+pub struct SimClock {
+    start: Instant,
+    speed: f64,
+    period_us: u64,
+    /// Whether the plant's ticks drive it.
+    ticks: bool,
+    /// Added to a tick's time.
+    offset_us: u64,
+    /// The last tick seen, and when.
+    last: Option<(u64, Instant)>,
+    /// The latest time given out.
+    floor_us: std::cell::Cell<u64>,
+}
+
+/// Ticks older than this (wall time) no longer drive the clock: the plant paused or left,
+/// and the link's timeouts run on.
+const TICKS_STALE: Duration = Duration::from_millis(250);
+
+impl SimClock {
+    /// A clock from `start`; `ticks` makes the plant's ticks drive it.
+    pub fn new(start: Instant, speed: f64, period_us: u64, ticks: bool) -> Self {
+        Self {
+            start,
+            speed,
+            period_us,
+            ticks,
+            offset_us: 0,
+            last: None,
+            floor_us: std::cell::Cell::new(0),
+        }
+    }
+
+    /// Simulated µs in `d` of wall time.
+    fn scaled_us(&self, d: Duration) -> u64 {
+        (d.as_secs_f64() * 1e6 * self.speed) as u64
+    }
+
+    /// Now, simulated µs.
+    pub fn now_us(&self) -> u64 {
+        let t = match self.last {
+            Some((t, at)) if self.ticks => {
+                let e = at.elapsed();
+                // Between ticks: on, but never past where the next tick will be; once
+                // the ticks are stale, on at the speed.
+                self.offset_us
+                    + t
+                    + match e.checked_sub(TICKS_STALE) {
+                        None => self.scaled_us(e).min(self.period_us),
+                        Some(past) => self.period_us + self.scaled_us(past),
+                    }
+            }
+            _ => self.scaled_us(self.start.elapsed()),
+        };
+        let t = t.max(self.floor_us.get());
+        self.floor_us.set(t);
+        t
+    }
+
+    /// The node's last tick after a plant datagram (lockstep).
+    pub fn ticked(&mut self, tick_us: Option<u64>) {
+        if !self.ticks {
+            return;
+        }
+        let Some(t) = tick_us else { return };
+        if self.last.is_some_and(|(l, _)| l == t) {
+            return;
+        }
+        let now = self.now_us();
+        // A tick behind the clock (the first, a restarted plant, ticks after a pause):
+        // the offset carries the clock on from where it is.
+        if self.offset_us + t < now {
+            self.offset_us = now - t;
+        }
+        self.last = Some((t, Instant::now()));
+    }
 }
 
 /// The daemon's I/O: the sockets, the telemetry log and the files a node asks to have
@@ -571,6 +660,32 @@ impl Pump<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_paced_lockstep_clock_follows_the_ticks_and_never_runs_back() {
+        let period_us = 4_000;
+        let mut c = SimClock::new(Instant::now(), 5.0, period_us, true);
+        // A plant that starts after us: its first tick carries the clock on, not back.
+        let before = c.now_us();
+        c.ticked(Some(0));
+        assert!(c.now_us() >= before);
+        // Ticks ahead of the clock drive it, and between two it stays within one period.
+        c.ticked(Some(8_000_000));
+        let t = c.now_us();
+        assert!((8_000_000..=8_000_000 + period_us).contains(&t), "{t}");
+        c.ticked(Some(8_004_000));
+        assert!(c.now_us() >= 8_004_000);
+        // A restarted plant (its ticks from zero) moves it on from where it was.
+        let at = c.now_us();
+        c.ticked(Some(0));
+        assert!(c.now_us() >= at);
+        c.ticked(Some(period_us));
+        assert!(c.now_us() >= at + period_us, "its ticks drive it again");
+        // Without ticks driving it, it is the wall clock times the speed (near 0 here).
+        let mut f = SimClock::new(Instant::now(), 5.0, period_us, false);
+        f.ticked(Some(8_000_000));
+        assert!(f.now_us() < 1_000_000);
+    }
 
     #[test]
     fn a_flood_of_tables_is_written_a_few_times_ending_with_the_last() {

@@ -22,8 +22,22 @@ pub struct FleetOptions {
     pub gcs_peers: Vec<String>,
     /// Bind any free ports instead of the instance ports (tests, a busy machine).
     pub any_ports: bool,
-    /// Simulated time over wall time, for every vehicle.
-    pub speed: f64,
+    /// Simulated time over wall time, for every vehicle: each plant then runs in lockstep
+    /// with its autopilot, paced at it (`None`: real time).
+    pub speed: Option<f64>,
+}
+
+/// The daemons' time arguments: real time, or lockstep paced at a speed factor.
+fn mode_args(speed: Option<f64>) -> Vec<String> {
+    match speed {
+        None => vec!["--mode".into(), "realtime".into()],
+        Some(f) => vec![
+            "--mode".into(),
+            "lockstep".into(),
+            "--speed".into(),
+            f.to_string(),
+        ],
+    }
 }
 
 /// One vehicle, as started.
@@ -49,13 +63,10 @@ pub async fn run(daemons: &Daemons, o: &FleetOptions) -> Result<(), String> {
         let mut ap_args: Vec<String> = vec![
             "--scenario".into(),
             scenario.clone(),
-            "--mode".into(),
-            "realtime".into(),
             "--instance".into(),
             k.to_string(),
-            "--speed".into(),
-            o.speed.to_string(),
         ];
+        ap_args.extend(mode_args(o.speed));
         if o.any_ports {
             ap_args.extend(["--gcs".into(), "udpin:0.0.0.0:0".into()]);
             ap_args.extend(["--plant".into(), "udpin:127.0.0.1:0".into()]);
@@ -68,21 +79,18 @@ pub async fn run(daemons: &Daemons, o: &FleetOptions) -> Result<(), String> {
         let plant_link =
             ready_field(&ready, "plant").ok_or("autopilot ready line has no plant=")?;
         let gcs = ready_field(&ready, "gcs").ok_or("autopilot ready line has no gcs=")?;
-        let plant_args: Vec<String> = vec![
+        let mut plant_args: Vec<String> = mode_args(o.speed);
+        plant_args.extend([
             "--scenario".into(),
             scenario.clone(),
-            "--mode".into(),
-            "realtime".into(),
             "--forever".into(),
             "--instance".into(),
             k.to_string(),
-            "--speed".into(),
-            o.speed.to_string(),
             "--seed".into(),
             (o.seed + u64::from(k)).to_string(),
             "--autopilot".into(),
             format!("udpout:127.0.0.1:{}", plant_link.port()),
-        ];
+        ]);
         let (plant, _) = spawn_ready(&daemons.plant, &plant_args, "tern-plant").await?;
         children.push(plant);
         let v = Vehicle {

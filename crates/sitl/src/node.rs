@@ -221,6 +221,12 @@ impl AutopilotNode {
         self.gcs.set_value("DL_MISS", self.deadline_misses as f64);
     }
 
+    /// Lockstep: the simulated time of the last tick answered (none yet, or since the plant
+    /// restarted).
+    pub fn last_tick_us(&self) -> Option<u64> {
+        self.last_tick.as_ref().map(|(t, _)| *t)
+    }
+
     /// One datagram from the plant link, from `from`, at `now_us` (our clock).
     pub fn handle_plant(&mut self, bytes: &[u8], from: SocketAddr, now_us: u64) -> PlantOutcome {
         let mut outcome = PlantOutcome::default();

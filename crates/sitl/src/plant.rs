@@ -153,6 +153,45 @@ pub fn lagging(sim_s: f64, wall_s: f64, asked: f64) -> Option<f64> {
     (achieved < 0.95 * asked).then_some(achieved)
 }
 
+/// Where the machine cannot keep up, the plant says so: the achieved factor, every 5 s of
+/// wall time.
+struct Pace {
+    started: std::time::Instant,
+    next_report_s: f64,
+    speed: f64,
+}
+
+impl Pace {
+    fn new(speed: f64) -> Self {
+        Self {
+            started: std::time::Instant::now(),
+            next_report_s: 5.0,
+            speed,
+        }
+    }
+
+    /// The wall-clock instant simulated time `t_us` is due at.
+    fn due(&self, t_us: u64) -> std::time::Instant {
+        self.started + Duration::from_micros(t_us).div_f64(self.speed)
+    }
+
+    /// Warns when the simulated time flown, `sim_us`, lags the wall clock's pace.
+    fn check(&mut self, sim_us: u64) {
+        let wall_s = self.started.elapsed().as_secs_f64();
+        if wall_s >= self.next_report_s {
+            self.next_report_s += 5.0;
+            if let Some(achieved) = lagging(sim_us as f64 * 1e-6, wall_s, self.speed) {
+                tracing::warn!(
+                    achieved,
+                    asked = self.speed,
+                    "the machine cannot keep up: simulated time runs {achieved:.2} times the wall clock, not {}",
+                    self.speed
+                );
+            }
+        }
+    }
+}
+
 /// How time advances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -173,8 +212,11 @@ pub struct PlantOptions {
     pub autopilot: SocketAddr,
     /// The system id the autopilot's commands come from (its vehicle's).
     pub autopilot_sysid: u8,
-    /// Real time only: simulated time runs this many times the wall clock.
-    pub speed: f64,
+    /// Simulated time over wall time. Real time runs at it (1 when `None`). Lockstep is
+    /// paced at it when given (each step still waits for its answer, so the autopilot never
+    /// falls behind the plant, as PX4's lockstep with a speed factor), and runs as fast as
+    /// it can when `None`.
+    pub speed: Option<f64>,
     /// Local address of the plant's socket (port 0 for any).
     pub bind: SocketAddr,
     /// Where truth goes, if anywhere.
@@ -187,7 +229,8 @@ pub struct PlantOptions {
     pub answer_timeout: Duration,
     /// Lockstep: give up after this many re-sends of one tick.
     pub max_retries: u32,
-    /// Run past the scenario's duration until killed (real time; for containers).
+    /// Run past the scenario's duration until killed (for containers and fleets); in
+    /// lockstep also wait for an absent autopilot as long as it takes.
     pub forever: bool,
     /// Lockstep: poll for the answer this long before sleeping ([`crate::spin`]; zero
     /// never polls).
@@ -288,7 +331,12 @@ async fn lockstep(
     let scn = &opts.scenario;
     let dt_us = scn.control_period_us();
     let per_sample = scn.steps_per_sample();
-    let steps = scn.control_steps();
+    let steps = if opts.forever {
+        u64::MAX
+    } else {
+        scn.control_steps()
+    };
+    let mut pace = opts.speed.map(Pace::new);
     let mut horizon_us = if opts.gated { 0 } else { u64::MAX };
     let mut retries = 0u64;
     let mut seq = 0u8;
@@ -302,6 +350,13 @@ async fn lockstep(
         while t_us >= horizon_us {
             truth_out.flush(&mut rows).await;
             horizon_us = wait_for_horizon(truth_out, t_us).await?;
+        }
+        if let Some(p) = pace.as_mut() {
+            let due = p.due(t_us);
+            if due > std::time::Instant::now() {
+                tokio::time::sleep_until(due.into()).await;
+            }
+            p.check(t_us);
         }
         let truth = plant.truth();
         let meas = k.is_multiple_of(per_sample).then(|| plant.sample());
@@ -339,7 +394,14 @@ async fn lockstep(
             }
             tries += 1;
             retries += 1;
-            if tries > opts.max_retries {
+            if opts.forever && tries.is_multiple_of(opts.max_retries.max(1)) {
+                tracing::warn!(
+                    t_us,
+                    tries,
+                    "no actuator answer yet; waiting for the autopilot"
+                );
+            }
+            if tries > opts.max_retries && !opts.forever {
                 return Err(format!(
                     "no actuator answer for t = {t_us} µs after {tries} tries"
                 ));
@@ -399,10 +461,9 @@ async fn realtime(
     let mut intake = CommandIntake::new(opts.autopilot, opts.autopilot_sysid);
     let mut seq = 0u8;
     let mut buf = vec![0u8; 2048];
-    let mut tick = tokio::time::interval(Duration::from_micros(dt_us).div_f64(opts.speed));
-    // Where the machine cannot keep up, say so: the achieved factor, every 5 s of wall time.
-    let started = std::time::Instant::now();
-    let mut next_report_s = 5.0;
+    let speed = opts.speed.unwrap_or(1.0);
+    let mut tick = tokio::time::interval(Duration::from_micros(dt_us).div_f64(speed));
+    let mut pace = Pace::new(speed);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut k = 0u64;
     while k < steps {
@@ -423,13 +484,7 @@ async fn realtime(
                 plant.set_controls(controls);
                 plant.advance(dt_us);
                 k += 1;
-                let wall_s = started.elapsed().as_secs_f64();
-                if wall_s >= next_report_s {
-                    next_report_s += 5.0;
-                    if let Some(achieved) = lagging((k * dt_us) as f64 * 1e-6, wall_s, opts.speed) {
-                        tracing::warn!(achieved, asked = opts.speed, "the machine cannot keep up: simulated time runs {achieved:.2} times the wall clock, not {}", opts.speed);
-                    }
-                }
+                pace.check(k * dt_us);
             }
             r = sock.recv_from(&mut buf) => {
                 let Ok((n, from)) = r else { continue };

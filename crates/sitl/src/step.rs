@@ -1,7 +1,9 @@
 //! `tern step`: attitude steps against any MAVLink vehicle (Tern's first).
 //!
 //! Connects, optionally arms, streams SET_ATTITUDE_TARGET at a fixed rate (≥ 10 Hz) with the
-//! step schedule, records every ATTITUDE the vehicle sends, and reports per step and axis
+//! step schedule (on the vehicle's clock: its ATTITUDE stamps, from the first heard; a step's
+//! setpoint goes out when it is due), records every ATTITUDE the vehicle sends at its stamp,
+//! and reports per step and axis
 //! the rise time, overshoot, settling time (2 % band, at least 0.5°) and steady-state error.
 
 use crate::orchestrate::GcsClient;
@@ -49,8 +51,8 @@ pub struct StepArgs {
     /// Target system id.
     #[arg(long, default_value_t = VEHICLE_SYSID)]
     pub target_system: u8,
-    /// The vehicle's speed factor (`tern-autopilot --speed F`): times, the duration and
-    /// the stream rate are the vehicle's simulated time, so the figures match a 1x run.
+    /// The vehicle's speed factor (`tern-autopilot --speed F`): the stream rate is in the
+    /// vehicle's simulated time, as the schedule and the figures always are.
     #[arg(long, value_parser = crate::args::speed, default_value_t = 1.0)]
     pub speed: f64,
 }
@@ -291,9 +293,6 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
     }
     let period = Duration::from_secs_f64(1.0 / (a.rate_hz * a.speed));
     let mut tick = tokio::time::interval(period);
-    let start = Instant::now();
-    // The vehicle's time, s, from the start.
-    let now_s = || start.elapsed().as_secs_f64() * a.speed;
     let mut log = Vec::new();
     let mut buf = vec![0u8; 4096];
     let mut csv = match &a.csv {
@@ -316,13 +315,35 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
             .find(|s| s.t_s <= t)
             .map_or([0.0; 3], |s| s.rad())
     };
-    while now_s() < end_s {
+    // The schedule runs on the vehicle's clock (its ATTITUDE stamps), so neither the
+    // network's delay nor this process's scheduling shifts a step or a sample.
+    let mut clock = VehicleClock::new(a.speed);
+    let started = Instant::now();
+    let mut sent: Option<[f64; 3]> = None;
+    loop {
+        let t = clock.schedule_s();
+        if t.is_some_and(|t| t >= end_s) {
+            break;
+        }
+        if t.is_none() && started.elapsed() > Duration::from_secs(5) {
+            return Err(format!(
+                "no ATTITUDE from system {} within 5 s",
+                a.target_system
+            ));
+        }
+        // The next step, in wall time: its setpoint goes out when it is due, not at the
+        // next stream tick.
+        let next_step = t
+            .and_then(|t| steps.iter().find(|s| s.t_s > t))
+            .map(|s| s.t_s);
+        let due = next_step
+            .and_then(|n| clock.wall_at(n))
+            .unwrap_or_else(|| Instant::now() + Duration::from_secs(3600));
+        let sp_due = t.is_some_and(|t| sent != Some(active(t)));
         tokio::select! {
-            _ = tick.tick() => {
-                let t = now_s();
-                let sp = convert::set_attitude_target((t * 1e3) as u32, active(t), a.target_system, AUTOPILOT_COMPID);
-                gcs.send(&[sp]).await?;
-            }
+            _ = tick.tick() => {}
+            _ = tokio::time::sleep_until(due.into()) => {}
+            _ = std::future::ready(()), if sp_due => {}
             r = gcs.sock.recv_from(&mut buf) => {
                 let Ok((n, _)) = r else { continue };
                 for f in codec::decode(&buf[..n]).frames {
@@ -330,7 +351,7 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
                         if h.system_id != u32::from(a.target_system) {
                             continue;
                         }
-                        let t = now_s();
+                        let Some(t) = clock.heard(att.time_boot_ms) else { continue };
                         let e = [att.roll, att.pitch, att.yaw].map(f64::from);
                         if let Some(w) = csv.as_mut() {
                             let sp = active(t).map(f64::to_degrees);
@@ -340,8 +361,19 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
                         log.push((t, e));
                     }
                 }
+                continue;
             }
         }
+        let sp = active(clock.schedule_s().unwrap_or(0.0));
+        let stamp_ms = (clock.schedule_s().unwrap_or(0.0) * 1e3) as u32;
+        gcs.send(&[convert::set_attitude_target(
+            stamp_ms,
+            sp,
+            a.target_system,
+            AUTOPILOT_COMPID,
+        )])
+        .await?;
+        sent = clock.schedule_s().map(|_| sp);
     }
     if a.arm {
         let _ = gcs
@@ -352,6 +384,51 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
         w.flush().map_err(|e| e.to_string())?;
     }
     Ok((log, end_s))
+}
+
+/// The vehicle's clock as its ATTITUDE stamps (`time_boot_ms`) give it: the schedule's
+/// zero is the first stamp heard; between stamps it runs on at the speed factor.
+struct VehicleClock {
+    speed: f64,
+    /// The first stamp, s.
+    origin_s: Option<f64>,
+    /// The latest stamp, s, and when it was heard.
+    last: Option<(f64, Instant)>,
+}
+
+impl VehicleClock {
+    fn new(speed: f64) -> Self {
+        Self {
+            speed,
+            origin_s: None,
+            last: None,
+        }
+    }
+
+    /// A stamp heard now: its schedule time, or `None` for one before the schedule's zero
+    /// or behind the latest (a reordered datagram, a vehicle that restarted).
+    fn heard(&mut self, time_boot_ms: u32) -> Option<f64> {
+        let s = f64::from(time_boot_ms) * 1e-3;
+        let origin = *self.origin_s.get_or_insert(s);
+        if s < origin || self.last.is_some_and(|(l, _)| s < l) {
+            return None;
+        }
+        self.last = Some((s, Instant::now()));
+        Some(s - origin)
+    }
+
+    /// The schedule's time now, s (`None` before the first stamp).
+    fn schedule_s(&self) -> Option<f64> {
+        let (last, at) = self.last?;
+        Some(last + at.elapsed().as_secs_f64() * self.speed - self.origin_s?)
+    }
+
+    /// The wall-clock instant the schedule reaches `t_s`, as far as the clock can say.
+    fn wall_at(&self, t_s: f64) -> Option<Instant> {
+        let (last, at) = self.last?;
+        let ahead_s = (t_s + self.origin_s? - last) / self.speed;
+        Some(at + Duration::from_secs_f64(ahead_s.clamp(0.0, 3600.0)))
+    }
 }
 
 fn fmt_opt(v: Option<f64>, unit: &str) -> String {

@@ -51,3 +51,28 @@ fn endless_or_malformed_files_exit_2() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("larger than"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn fleet_and_speed_arguments_out_of_range_exit_2_naming_the_argument() {
+    for bin in [
+        env!("CARGO_BIN_EXE_tern-autopilot"),
+        env!("CARGO_BIN_EXE_tern-plant"),
+    ] {
+        for (args, named) in [
+            (vec!["--instance", "249"], "--instance"),
+            (vec!["--instance=-1"], "--instance"),
+            (vec!["--sysid", "0"], "--sysid"),
+            (vec!["--sysid", "255"], "--sysid"),
+            (vec!["--speed", "0"], "--speed"),
+            (vec!["--speed", "nan"], "--speed"),
+            (vec!["--speed=-2"], "--speed"),
+            (vec!["--speed", "1e3"], "--speed"),
+        ] {
+            let out = Command::new(bin).args(&args).output().unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{bin} {args:?}: {err}");
+            assert!(err.contains(named), "{bin} {args:?}: {err}");
+            assert!(out.stdout.is_empty(), "{bin} {args:?} started");
+        }
+    }
+}

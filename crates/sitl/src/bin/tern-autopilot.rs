@@ -57,10 +57,12 @@ struct Args {
     /// Lockstep (step on the plant's ticks) or real time (step on our own clock).
     #[arg(long, value_enum, default_value = "lockstep")]
     mode: ModeArg,
-    /// Real time: simulated time runs F times the wall clock (timeouts, stream rates and
-    /// MAVLink stamps in simulated time); give the plant the same.
-    #[arg(long, value_parser = tern_sitl::args::speed, default_value_t = 1.0)]
-    speed: f64,
+    /// Simulated time runs F times the wall clock (timeouts, stream rates and MAVLink
+    /// stamps in simulated time); give the plant the same. In lockstep the plant paces the
+    /// run at F and the ground-station link follows its ticks; without --speed lockstep
+    /// runs as fast as the plant can, and real time at 1.
+    #[arg(long, value_parser = tern_sitl::args::speed)]
+    speed: Option<f64>,
     /// Where to send the estimate after each measurement (JSON, for scoring).
     #[arg(long, value_parser = endpoint)]
     record: Option<Endpoint>,
@@ -111,10 +113,6 @@ struct Args {
 async fn main() -> ExitCode {
     tern_sitl::init_logging();
     let a = Args::parse();
-    if a.speed != 1.0 && a.mode == ModeArg::Lockstep {
-        eprintln!("error: --speed is for --mode realtime (lockstep runs as fast as it can)");
-        return ExitCode::from(2);
-    }
     if let Some(target) = a.health {
         let key = match signing_key(&a) {
             Ok(k) => k,

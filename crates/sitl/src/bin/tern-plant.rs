@@ -34,17 +34,20 @@ struct Args {
     /// Lockstep (the simulator owns time) or real time.
     #[arg(long, value_enum, default_value = "lockstep")]
     mode: ModeArg,
-    /// Real time: simulated time runs F times the wall clock (give the autopilot the same);
-    /// where the machine cannot keep up, the achieved factor is reported.
-    #[arg(long, value_parser = tern_sitl::args::speed, default_value_t = 1.0)]
-    speed: f64,
+    /// Simulated time runs F times the wall clock (give the autopilot the same). Lockstep
+    /// is then paced at F, each step waiting for its answer (without --speed it runs as
+    /// fast as it can); real time runs at F (1 without). Where the machine cannot keep up,
+    /// the achieved factor is reported.
+    #[arg(long, value_parser = tern_sitl::args::speed)]
+    speed: Option<f64>,
     /// Lockstep: advance only up to horizons received on the truth channel.
     #[arg(long)]
     gated: bool,
     /// Lockstep: re-send a tick after this many ms without its answer.
     #[arg(long, default_value_t = 200)]
     answer_timeout_ms: u64,
-    /// Real time: keep flying after the scenario's duration, until stopped.
+    /// Keep flying after the scenario's duration, until stopped (lockstep: and wait for an
+    /// absent autopilot as long as it takes).
     #[arg(long)]
     forever: bool,
     /// Lockstep: poll for each answer this many µs before sleeping (0: never poll; saves
@@ -57,10 +60,6 @@ struct Args {
 async fn main() -> ExitCode {
     tern_sitl::init_logging();
     let a = Args::parse();
-    if a.speed != 1.0 && a.mode == ModeArg::Lockstep {
-        eprintln!("error: --speed is for --mode realtime (lockstep runs as fast as it can)");
-        return ExitCode::from(2);
-    }
     let scn = match a.scenario.load() {
         Ok(s) => s,
         Err(e) => {
