@@ -121,38 +121,54 @@ pub struct AutopilotConfig {
 
 /// The torque the autopilot's model does not explain (a centre of gravity off the axis, a
 /// bent arm, a model that is a little wrong): a companion EKF with three torque-bias states
-/// (`ekf`'s settings, gated) estimates it from the same samples and forces as the
-/// observer; once an axis's estimate is significant (beyond `on_sigma` of its own standard
-/// deviation, until it falls below `off_sigma`), the controller cancels it and the observer
-/// propagates with it. A bias that is not significant is not acted on, so the nominal
-/// flight stays the observer's alone.
+/// (`ekf`'s settings, gated, with its own gyro likelihood) estimates it from the same samples
+/// and forces as the observer; once an axis's estimate is significant (beyond `on_sigma` of
+/// its own standard deviation, until it falls below `off_sigma`), the observer starts that
+/// axis again from the companion's estimate and propagates with the torque, and the
+/// controller cancels it. A bias that is not significant is not acted on, so the nominal
+/// flight stays the observer's alone, bit for bit.
 ///
-/// Off by default: measured over 40 seeds of paper-1 at 10 Hz it leaves the Gaussian
-/// flights unchanged bit for bit and cuts the tracking error under a 0.02 N·m torque on
-/// roll and pitch about fourfold, but with 20 % outliers nobody announced the companion's
-/// estimate is fooled in some flights (RMS estimate error 89 ± 71 mrad against 39 ± 7
-/// without it), which no significance threshold up to 12 σ cured.
+/// On by default where the samples carry body rates (`with_gyro`): measured over 40 seeds of
+/// paper-1 with a gyro at 10 Hz, it leaves the Gaussian, Student-t, uniform and outlier
+/// flights unchanged bit for bit and brings a 0.02 N·m torque on roll and pitch from a
+/// runaway to about 1.3 times the nominal tracking error. From the angles alone it is
+/// opt-in (`enabled`): 20 % outliers nobody announced then fool it in some flights (RMS
+/// estimate error 73 ± 45 mrad against 39 ± 7 without it) before a real torque is told
+/// from them (`docs/science.md`, *Off the ideal*).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TorqueBiasConfig {
-    /// Whether it is estimated and cancelled at all (off by default).
+    /// Whether it is estimated and cancelled on every sensor set (off by default).
     pub enabled: bool,
+    /// Whether it is estimated and cancelled where the samples carry body rates (on by
+    /// default).
+    pub with_gyro: bool,
     /// Spread of the torque the companion starts from, N·m.
     pub initial_std_nm: f64,
     /// Its random walk, (N·m)²/s.
     pub process_nm2_s: f64,
+    /// Variance of the gyro error in the companion's likelihood, (rad/s)²: wider than a
+    /// good gyro's own, as the PF's ([`tern_estimate::DEFAULT_RATE_VARIANCE_RAD2_S2`]), so
+    /// that an inertia a little wrong is not taken for a torque.
+    pub rate_variance_rad2_s2: f64,
     /// Significance that turns an axis's cancellation on, in standard deviations.
     pub on_sigma: f64,
     /// Significance below which it turns off again.
     pub off_sigma: f64,
 }
 
+/// The companion's default gyro variance, (rad/s)² (measured: 1e-3 takes a 20 % inertia
+/// error for a torque in some flights, 3e-2 finds a 0.02 N·m torque a third as well).
+pub const COMPANION_RATE_VARIANCE_RAD2_S2: f64 = 3e-3;
+
 impl Default for TorqueBiasConfig {
     fn default() -> Self {
         Self {
             enabled: false,
+            with_gyro: true,
             initial_std_nm: tern_estimate::DEFAULT_BIAS_STD_NM,
             process_nm2_s: tern_estimate::DEFAULT_BIAS_PROCESS_NM2_S,
+            rate_variance_rad2_s2: COMPANION_RATE_VARIANCE_RAD2_S2,
             on_sigma: 4.0,
             off_sigma: 1.0,
         }
@@ -160,10 +176,20 @@ impl Default for TorqueBiasConfig {
 }
 
 impl TorqueBiasConfig {
+    /// Never estimated or cancelled.
+    pub fn off() -> Self {
+        Self {
+            enabled: false,
+            with_gyro: false,
+            ..Self::default()
+        }
+    }
+
     /// Validates every field; the error names the field.
     pub fn validate(&self) -> Result<(), FieldError> {
         tern_model::require_positive("initial_std_nm", self.initial_std_nm)?;
         tern_model::require_non_negative("process_nm2_s", self.process_nm2_s)?;
+        tern_model::require_positive("rate_variance_rad2_s2", self.rate_variance_rad2_s2)?;
         tern_model::require_non_negative("off_sigma", self.off_sigma)?;
         if !(self.on_sigma.is_finite() && self.on_sigma >= self.off_sigma) {
             return Err(FieldError::new(
@@ -324,6 +350,8 @@ pub struct Autopilot {
     /// The estimate at each recent step, `(our time µs, estimate)`, newest last: what
     /// a late sample is compared against.
     history: std::collections::VecDeque<(u64, State)>,
+    /// Whether the latest sample taken carried body rates (a gyro).
+    gyro_seen: bool,
 }
 
 /// Steps of estimate history kept for latency compensation (0.5 s at 250 Hz).
@@ -353,7 +381,7 @@ fn build_observer(cfg: &AutopilotConfig, seed: u64) -> Result<Box<dyn Observer>,
 
 /// The companion EKF that estimates the unexplained torque.
 fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
-    if !cfg.torque_bias.enabled {
+    if !cfg.torque_bias.enabled && !cfg.torque_bias.with_gyro {
         return Ok(None);
     }
     let gate = if cfg.ekf.gate_chi2 > 0.0 {
@@ -367,6 +395,7 @@ fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
             gate_chi2: gate,
             initial_bias_std_nm: cfg.torque_bias.initial_std_nm,
             bias_process_nm2_s: cfg.torque_bias.process_nm2_s,
+            rate_variance_rad2_s2: cfg.torque_bias.rate_variance_rad2_s2,
             ..cfg.ekf
         },
     )
@@ -400,6 +429,7 @@ impl Autopilot {
             clock_offset_us: None,
             late_since_us: None,
             history: std::collections::VecDeque::with_capacity(HISTORY_LEN),
+            gyro_seen: false,
             cfg,
             seed,
         })
@@ -587,11 +617,26 @@ impl Autopilot {
         let Some(c) = &self.companion else { return };
         let (b, sd) = (c.torque_bias_nm(), c.torque_bias_std_nm());
         let t = self.cfg.torque_bias;
+        let (state, cov) = (c.estimate(), c.covariance());
+        // Without a gyro only where asked: from angles alone a torque is not told from
+        // outliers nobody announced in time.
+        let may_act = t.enabled || (t.with_gyro && self.gyro_seen);
         for k in 0..3 {
             let z = if sd[k] > 0.0 { b[k].abs() / sd[k] } else { 0.0 };
-            if z > t.on_sigma {
+            if z > t.on_sigma && may_act {
+                // Turning on: the observer, whose model missed the torque so far, starts
+                // this axis again from the companion's estimate, which explained it.
+                if !self.bias_on[k] {
+                    if let (Some(x), Some(p)) = (state, cov) {
+                        self.observer.adopt_axis(
+                            k,
+                            (x.euler_rad[k], p[(k, k)].max(0.0).sqrt()),
+                            (x.rates_rad_s[k], p[(3 + k, 3 + k)].max(0.0).sqrt()),
+                        );
+                    }
+                }
                 self.bias_on[k] = true;
-            } else if z < t.off_sigma {
+            } else if z < t.off_sigma || !may_act {
                 self.bias_on[k] = false;
             }
         }
@@ -639,6 +684,7 @@ impl Autopilot {
             } else {
                 self.last_measurement_us = Some(m.time_us);
                 let m = self.compensate_latency(now_us, m);
+                self.gyro_seen = m.rates_rad_s.is_some();
                 self.observer.update(&m);
                 if let Some(c) = self.companion.as_mut() {
                     c.update(&m);

@@ -58,7 +58,7 @@ mod passthrough;
 mod start;
 
 pub use ekf::{Ekf, EkfConfig, DEFAULT_BIAS_PROCESS_NM2_S, DEFAULT_BIAS_STD_NM};
-pub use particle::{ParticleFilter, PfConfig, MAX_PARTICLES};
+pub use particle::{ParticleFilter, PfConfig, DEFAULT_RATE_VARIANCE_RAD2_S2, MAX_PARTICLES};
 pub use passthrough::PassThrough;
 pub use start::{AnglePosterior, FIRST_ESTIMATE_SAMPLES};
 pub use tern_model::Measurement;
@@ -106,4 +106,8 @@ pub trait Observer: Send {
     /// unexplained torque another observer estimates). Ignored by observers that estimate
     /// their own or use none.
     fn set_extra_torque_nm(&mut self, _torque_nm: [f64; 3]) {}
+    /// Restarts axis `k` (0 roll, 1 pitch, 2 yaw) around what another observer, whose model
+    /// explains the flight better, estimates: the angle (rad) and body rate (rad/s), each
+    /// with its standard deviation. Ignored by observers that cannot.
+    fn adopt_axis(&mut self, _k: usize, _angle: (f64, f64), _rate: (f64, f64)) {}
 }

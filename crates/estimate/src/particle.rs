@@ -21,6 +21,15 @@ pub const DEFAULT_INITIAL_RATE_STD_RAD_S: f64 = 0.2;
 /// wild sample nobody announced moves the filter by a bounded amount.
 pub const DEFAULT_OUTLIER_SHARE: f64 = 0.05;
 
+/// The default variance of the gyro error in the PF's likelihood, (rad/s)²: far wider than
+/// a good gyro's own (1e-4 in the scenarios). Between two samples the filter's model
+/// predicts the rates from its own inertia and forces; a model a little wrong (inertia
+/// ±20 %) misses them by much more than the gyro's error, and a likelihood as tight as the
+/// gyro then starves the cloud. Measured over 20 seeds of paper-1 with a gyro: the nominal
+/// figures stay within 2 % (better at 50 Hz) and a ±20 % inertia tracks within 1.3 times the
+/// nominal flight, where the gyro's own variance gave 1.7-2.7 times (`docs/science.md`).
+pub const DEFAULT_RATE_VARIANCE_RAD2_S2: f64 = 3e-2;
+
 /// Largest particle count accepted (memory stays below ~60 MB).
 pub const MAX_PARTICLES: usize = 1_000_000;
 
@@ -34,7 +43,8 @@ pub struct PfConfig {
     /// should be the total attitude noise (internal + external: 0.03 in the paper).
     pub angle_likelihood: NoiseSpec,
     /// Variance of the gyro error in the likelihood, (rad/s)² (used on samples that carry
-    /// rates).
+    /// rates; the default, [`DEFAULT_RATE_VARIANCE_RAD2_S2`], leaves room for the model's
+    /// error between samples).
     pub rate_variance_rad2_s2: f64,
     /// Standard deviation of the body rates the filter starts from when a sample carries no
     /// rates, rad/s, around zero (the vehicle is near rest when the filter starts) or, on a
@@ -76,7 +86,7 @@ impl Default for PfConfig {
                 probability: DEFAULT_OUTLIER_SHARE,
                 half_width: std::f64::consts::PI,
             },
-            rate_variance_rad2_s2: 1e-4,
+            rate_variance_rad2_s2: DEFAULT_RATE_VARIANCE_RAD2_S2,
             initial_rate_std_rad_s: DEFAULT_INITIAL_RATE_STD_RAD_S,
             process_angle_rad2_s: 1e-8,
             process_rate_rad2_s3: 1e-6,
@@ -822,6 +832,28 @@ fn add_weighted<const L: usize>(
 }
 
 impl Observer for ParticleFilter {
+    fn adopt_axis(&mut self, k: usize, angle: (f64, f64), rate: (f64, f64)) {
+        if !self.initialized
+            || k > 2
+            || ![angle.0, angle.1, rate.0, rate.1]
+                .iter()
+                .all(|v| v.is_finite())
+        {
+            return;
+        }
+        self.settle();
+        for i in 0..self.cfg.particles {
+            let a = angle.0 + angle.1 * self.normal();
+            self.x[k][i] = if k == 1 { a } else { wrap_pi(a) };
+            self.x[3 + k][i] = rate.0 + rate.1 * self.normal();
+        }
+        self.log_w.fill(0.0);
+        self.w.fill(1.0 / self.cfg.particles as f64);
+        self.axis_misses[k] = 0;
+        self.health.reinits += 1;
+        self.refresh_estimate();
+    }
+
     fn name(&self) -> &'static str {
         "pf"
     }
@@ -1055,6 +1087,40 @@ mod tests {
 
     fn rms(v: &[f64]) -> f64 {
         (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt()
+    }
+
+    #[test]
+    fn an_adopted_axis_starts_again_where_it_is_told_and_the_others_stay() {
+        let cfg = PfConfig {
+            threads: 1,
+            ..PfConfig::default()
+        };
+        let mut pf = ParticleFilter::new(VehicleParams::default(), cfg, 5).unwrap();
+        let m = Measurement {
+            time_us: 0,
+            euler_rad: [0.1, 0.2, 0.3],
+            rates_rad_s: None,
+        };
+        // Nothing to restart before the start.
+        pf.adopt_axis(0, (1.0, 0.01), (0.5, 0.01));
+        assert!(pf.estimate().is_none());
+        for k in 0..3 {
+            pf.update(&Measurement {
+                time_us: k * 100_000,
+                ..m
+            });
+        }
+        let before = pf.estimate().unwrap();
+        pf.adopt_axis(0, (1.0, 0.01), (0.5, 0.02));
+        let after = pf.estimate().unwrap();
+        assert!((after.euler_rad[0] - 1.0).abs() < 0.005, "{after:?}");
+        assert!((after.rates_rad_s[0] - 0.5).abs() < 0.005, "{after:?}");
+        // The others only settle (a resampling the last update called for).
+        assert!((after.euler_rad[1] - before.euler_rad[1]).abs() < 0.01);
+        assert!((after.rates_rad_s[2] - before.rates_rad_s[2]).abs() < 0.01);
+        // What is not finite is refused.
+        pf.adopt_axis(1, (f64::NAN, 0.01), (0.0, 0.01));
+        assert_eq!(pf.estimate().unwrap().euler_rad[1], after.euler_rad[1]);
     }
 
     #[test]

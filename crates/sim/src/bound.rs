@@ -181,7 +181,7 @@ pub fn crlb(scn: &Scenario) -> Result<Bound, FieldError> {
     path.noise = crate::run::silent(scn.noise);
     path.sensor.rates = RateSensor::Gyro;
     path.autopilot.estimator = EstimatorKind::Raw;
-    path.autopilot.torque_bias.enabled = false;
+    path.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
     let mut t = Tracker {
         dynamics: Dynamics::new(&scn.plant),
         info: Information::new([0.0, 0.0, 0.0, rate_prior, rate_prior, rate_prior]),

@@ -80,7 +80,7 @@ pub fn ideal(scn: &Scenario) -> Scenario {
     s.sensor.rates = RateSensor::Gyro;
     s.disturbance = Disturbance::default();
     s.autopilot.model = None;
-    s.autopilot.torque_bias.enabled = false;
+    s.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
     s.autopilot.estimator = EstimatorKind::Raw;
     s.autopilot.controller = tern_control::ControllerKind::FlLqr;
     s

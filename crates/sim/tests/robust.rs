@@ -130,7 +130,7 @@ fn a_torque_the_model_does_not_know_is_estimated_and_cancelled() {
     assert!(b[2].abs() < 0.005, "{b:?}");
 
     let mut off = scn.clone();
-    off.autopilot.torque_bias.enabled = false;
+    off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
     let with = monte_carlo(&scn, 0, 8, &|| {}).unwrap();
     let without = monte_carlo(&off, 0, 8, &|| {}).unwrap();
     for axis in 0..2 {
@@ -150,10 +150,68 @@ fn the_torque_bias_companion_leaves_a_nominal_flight_alone() {
     let mut scn = scenario("paper-1");
     scn.autopilot.torque_bias.enabled = true;
     let mut off = scn.clone();
-    off.autopilot.torque_bias.enabled = false;
+    off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
     for seed in 0..4 {
         let a = tern_sim::run(&scn, seed, false).unwrap();
         let b = tern_sim::run(&off, seed, false).unwrap();
         assert_eq!(a.samples, b.samples, "seed {seed}");
+    }
+}
+
+/// With a gyro (Tern's other sensor set), the default autopilot finds a 0.02 N·m torque on
+/// roll and pitch it was not told of and cancels it: tracking (against the nominal flight)
+/// within 1.6 times the nominal scenario's on every axis at these few seeds (the aim is 1.3
+/// times over 40; measured 1.06-1.32) and a steady state within a degree (over 8 seeds the
+/// nominal flight's own is about half a degree; tens of degrees with the companion off),
+/// where with the companion off the flight runs away.
+#[test]
+fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
+    let gyro = |name| {
+        let mut s = scenario(name);
+        s.sensor.rates = tern_model::RateSensor::Gyro;
+        s
+    };
+    let seeds = 8;
+    let nominal = monte_carlo(&gyro("paper-1"), 0, seeds, &|| {}).unwrap();
+    let torque = gyro("robust/torque");
+    let with = monte_carlo(&torque, 0, seeds, &|| {}).unwrap();
+    let mut off = torque.clone();
+    off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
+    let without = monte_carlo(&off, 0, seeds, &|| {}).unwrap();
+    for axis in 0..3 {
+        let (w, n) = (
+            with.mean.tracking.std_rad[axis],
+            nominal.mean.tracking.std_rad[axis],
+        );
+        assert!(w < 1.6 * n, "axis {axis}: {w} against nominal {n}");
+        assert!(
+            with.mean.steady_state_rad[axis].abs() < 1f64.to_radians(),
+            "axis {axis}: {:?}",
+            with.mean.steady_state_rad
+        );
+    }
+    for axis in 0..2 {
+        assert!(
+            without.mean.tracking.std_rad[axis] > 10.0 * with.mean.tracking.std_rad[axis],
+            "axis {axis}: off {:?} on {:?}",
+            without.mean.tracking.std_rad,
+            with.mean.tracking.std_rad
+        );
+    }
+}
+
+/// Where a gyro is, the companion is on by default and never acts on a flight without a
+/// torque, outliers included: the flights are the same bit for bit with it off.
+#[test]
+fn with_a_gyro_the_default_companion_leaves_torque_free_flights_alone() {
+    for family in [NoiseFamily::Gaussian, NoiseFamily::Outliers] {
+        let scn = scenario("paper-1-gyro").with_noise_family(family);
+        let mut off = scn.clone();
+        off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
+        for seed in 0..4 {
+            let a = tern_sim::run(&scn, seed, false).unwrap();
+            let b = tern_sim::run(&off, seed, false).unwrap();
+            assert_eq!(a.samples, b.samples, "{family:?} seed {seed}");
+        }
     }
 }
