@@ -591,6 +591,17 @@ impl Autopilot {
         self.pid.reset();
     }
 
+    /// The companion, where it may act: always when enabled, else once a sample carried
+    /// rates (so that a flight from the angles alone does not pay for it).
+    fn companion_in_use(&mut self) -> Option<&mut Ekf> {
+        let t = self.cfg.torque_bias;
+        if t.enabled || self.gyro_seen {
+            self.companion.as_mut()
+        } else {
+            None
+        }
+    }
+
     /// Counts of refused input.
     pub fn rejections(&self) -> Rejections {
         self.rejections
@@ -667,7 +678,7 @@ impl Autopilot {
                 dt_s = (now_us - last) as f64 * 1e-6;
                 let forces = self.propagate_motors(dt_s);
                 self.observer.predict(forces, dt_s);
-                if let Some(c) = self.companion.as_mut() {
+                if let Some(c) = self.companion_in_use() {
                     c.predict(forces, dt_s);
                 }
                 self.last_step_us = Some(now_us);
@@ -686,7 +697,7 @@ impl Autopilot {
                 let m = self.compensate_latency(now_us, m);
                 self.gyro_seen = m.rates_rad_s.is_some();
                 self.observer.update(&m);
-                if let Some(c) = self.companion.as_mut() {
+                if let Some(c) = self.companion_in_use() {
                     c.update(&m);
                 }
             }
