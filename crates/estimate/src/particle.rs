@@ -175,6 +175,8 @@ pub struct ParticleFilter {
     misses: u32,
     /// Consecutive gated updates per angle axis.
     axis_misses: [u32; 3],
+    /// Consecutive updates per axis whose measured rate is outside the gate.
+    rate_misses: [u32; 3],
     /// The last [`RECENT`] measured angles per axis, newest at `recent_at`.
     recent: [[f64; RECENT]; 3],
     recent_len: usize,
@@ -184,6 +186,14 @@ pub struct ParticleFilter {
     /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
     extra_torque_nm: [f64; 3],
 }
+
+/// Consecutive updates whose measured rate is outside the gate ([`PfConfig::gate_sigma`]
+/// standard deviations of the gyro likelihood) that restart that axis's rates from the gyro.
+/// Two: a gyro's own error never leaves the gate (it is a small part of the likelihood's
+/// width), so a miss is the model's; measured over 40 seeds of the off-the-ideal scenarios
+/// with a gyro it changes only the flight with every model error at once, and the fewest
+/// misses did best there.
+const RATE_GATE_COUNT: u32 = 2;
 
 /// Angle samples per axis kept for a robust re-initialisation.
 const RECENT: usize = 9;
@@ -217,6 +227,7 @@ impl ParticleFilter {
             },
             misses: 0,
             axis_misses: [0; 3],
+            rate_misses: [0; 3],
             recent: [[0.0; RECENT]; 3],
             recent_len: 0,
             recent_at: 0,
@@ -327,6 +338,7 @@ impl ParticleFilter {
             [0.0; 3]
         };
         self.axis_misses = [0; 3];
+        self.rate_misses = [0; 3];
         self.misses = 0;
         let n = self.cfg.particles as f64;
         self.log_w.fill(0.0);
@@ -909,6 +921,24 @@ impl Observer for ParticleFilter {
                 restarted = true;
             }
         }
+        // The same for a measured rate: a cloud whose rates a wrong model has carried away
+        // from the gyro's, several updates in a row, takes that axis's rates from the gyro
+        // again (its angles are kept).
+        if let Some(r) = m.rates_rad_s {
+            let sr = self.cfg.rate_variance_rad2_s2.sqrt();
+            for k in 0..3 {
+                let miss = self.cfg.gate_sigma > 0.0
+                    && (r[k] - self.estimate.rates_rad_s[k]).abs() > self.cfg.gate_sigma * sr;
+                self.rate_misses[k] = if miss { self.rate_misses[k] + 1 } else { 0 };
+                if self.rate_misses[k] >= RATE_GATE_COUNT {
+                    self.rate_misses[k] = 0;
+                    for i in 0..self.cfg.particles {
+                        self.x[3 + k][i] = r[k] + sr * self.normal();
+                    }
+                    restarted = true;
+                }
+            }
+        }
         if restarted {
             self.health.reinits += 1;
             self.refresh_estimate();
@@ -1121,6 +1151,47 @@ mod tests {
         // What is not finite is refused.
         pf.adopt_axis(1, (f64::NAN, 0.01), (0.0, 0.01));
         assert_eq!(pf.estimate().unwrap().euler_rad[1], after.euler_rad[1]);
+    }
+
+    #[test]
+    fn a_gyro_far_outside_the_cloud_two_updates_running_restarts_that_axis_s_rates() {
+        let run = |gate_sigma: f64| {
+            let cfg = PfConfig {
+                threads: 1,
+                gate_sigma,
+                ..PfConfig::default()
+            };
+            let mut pf = ParticleFilter::new(VehicleParams::default(), cfg, 9).unwrap();
+            let mut t_us = 0;
+            let mut sample = |pf: &mut ParticleFilter, rate: f64| {
+                pf.update(&Measurement {
+                    time_us: t_us,
+                    euler_rad: [0.0; 3],
+                    rates_rad_s: Some([rate, 0.0, 0.0]),
+                });
+                t_us += 100_000;
+            };
+            for _ in 0..20 {
+                sample(&mut pf, 0.0);
+            }
+            // The vehicle turns at 1.5 rad/s where the model had it at rest (a torque it
+            // does not know): the angles have not moved yet, the gyro sees it at once.
+            for _ in 0..RATE_GATE_COUNT {
+                sample(&mut pf, 1.5);
+            }
+            pf.estimate().unwrap()
+        };
+        let gated = run(4.0);
+        let ungated = run(0.0);
+        assert!((gated.rates_rad_s[0] - 1.5).abs() < 0.1, "{gated:?}");
+        assert!(
+            (ungated.rates_rad_s[0] - 1.5).abs() > 2.0 * (gated.rates_rad_s[0] - 1.5).abs(),
+            "without the gate {ungated:?}, with it {gated:?}"
+        );
+        assert!(
+            gated.rates_rad_s[1].abs() < 0.1,
+            "the other axes kept: {gated:?}"
+        );
     }
 
     #[test]
