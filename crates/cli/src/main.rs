@@ -22,6 +22,7 @@ mod bench;
 mod compare;
 mod plot;
 mod progress;
+mod step;
 
 use clap::{Parser, Subcommand};
 use std::io::Write;
@@ -48,7 +49,7 @@ enum Command {
     /// Fly a scenario through the two daemons over MAVLink (lockstep) and print the tables.
     Sitl(SimArgs),
     /// Script attitude steps against a MAVLink vehicle and report the step responses.
-    Step(tern_sitl::step::StepArgs),
+    Step(step::StepArgs),
     /// Compare estimators × controllers × noise families × scenarios over many seeds.
     Compare(Box<compare::CompareCmd>),
     /// Print the Cramér-Rao bound on the estimate error of a scenario (its sensors, rate
@@ -533,7 +534,7 @@ fn main() -> ExitCode {
     match Cli::parse().command {
         Command::Sim(args) => sim(args),
         Command::Sitl(args) => sitl(args),
-        Command::Step(args) => tern_sitl::step::main(args),
+        Command::Step(args) => step::main(args),
         Command::Compare(cmd) => compare::main(*cmd),
         Command::Fleet(a) => fleet(a),
         Command::Bound(args) => bound(args),

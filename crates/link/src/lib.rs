@@ -38,7 +38,7 @@ pub mod services;
 pub mod signing;
 pub mod tlog;
 
-pub use mavlink::dialects::common::MavMessage;
+pub use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, COMMAND_LONG_DATA};
 pub use mavlink::MavHeader;
 
 /// Our MAVLink system id (the vehicle).

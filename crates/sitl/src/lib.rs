@@ -13,8 +13,8 @@
 //!   [`tern_link::gcs::GcsEndpoint`]), every datagram's handling without I/O.
 //! - [`orchestrate`]: `tern sitl`, which starts both daemons as child processes, flies a
 //!   scenario through them in lockstep as a ground station would, and scores it with the
-//!   same metrics as `tern sim`; and `tern step`, which scripts attitude steps against any
-//!   MAVLink vehicle.
+//!   same metrics as `tern sim`; and [`orchestrate::GcsClient`], the small ground station
+//!   that `tern sitl` and `tern step` speak through.
 //! - [`mod@bench`]: the SITL speed measurements (lockstep real-time factor, real-time
 //!   latency) behind `cargo bench` and `tern bench`.
 //! - [`spin`]: a socket polled briefly before it sleeps, for lockstep's quick answers.
@@ -38,7 +38,6 @@ pub mod node;
 pub mod orchestrate;
 pub mod plant;
 pub mod spin;
-pub mod step;
 pub mod truth;
 
 /// Why a daemon could not run: something the user gave it (exit code 2, as a bad scenario

@@ -6,8 +6,6 @@
 //! and reports per step and axis
 //! the rise time, overshoot, settling time (2 % band, at least 0.5°) and steady-state error.
 
-use crate::orchestrate::GcsClient;
-use mavlink::dialects::common::{MavCmd, MavResult, COMMAND_LONG_DATA};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::PathBuf;
@@ -16,7 +14,9 @@ use std::time::{Duration, Instant};
 use tern_link::addr::Endpoint;
 use tern_link::codec::{self, Frame};
 use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
+use tern_link::{MavCmd, MavResult, COMMAND_LONG_DATA};
 use tern_sim::stepinfo::{step_info, StepInfo};
+use tern_sitl::orchestrate::GcsClient;
 use tokio::net::UdpSocket;
 
 /// Arguments of `tern step`.
@@ -24,7 +24,7 @@ use tokio::net::UdpSocket;
 pub struct StepArgs {
     /// The vehicle: `udpout:HOST:PORT` (send to it, e.g. Tern's 127.0.0.1:18570) or
     /// `udpin:HOST:PORT` (listen where it streams, e.g. 0.0.0.0:14550).
-    #[arg(long, value_parser = crate::args::endpoint, default_value = "udpout:127.0.0.1:18570")]
+    #[arg(long, value_parser = tern_sitl::args::endpoint, default_value = "udpout:127.0.0.1:18570")]
     pub connect: Endpoint,
     /// Arm before the first step (and disarm at the end).
     #[arg(long)]
@@ -53,7 +53,7 @@ pub struct StepArgs {
     pub target_system: u8,
     /// The vehicle's speed factor (`tern-autopilot --speed F`): the stream rate is in the
     /// vehicle's simulated time, as the schedule and the figures always are.
-    #[arg(long, value_parser = crate::args::speed, default_value_t = 1.0)]
+    #[arg(long, value_parser = tern_sitl::args::speed, default_value_t = 1.0)]
     pub speed: f64,
 }
 
@@ -454,7 +454,7 @@ pub fn main(a: StepArgs) -> ExitCode {
         eprintln!("error: {e}");
         return ExitCode::from(2);
     }
-    let rt = match crate::runtime() {
+    let rt = match tern_sitl::runtime() {
         Ok(rt) => rt,
         Err(code) => return code,
     };
