@@ -59,8 +59,8 @@ struct Report {
     sim_seeds_realtime_factor: f64,
     sim_seeds: u32,
     sim_particles: usize,
-    lockstep: Vec<tern_sitl::bench::LockstepFigure>,
-    realtime_latency: Option<tern_sitl::bench::LatencyFigure>,
+    lockstep: Vec<tern_bench::LockstepFigure>,
+    realtime_latency: Option<tern_bench::LatencyFigure>,
     numpy: Option<String>,
 }
 
@@ -144,7 +144,7 @@ fn pf_figure(n: usize, threads: usize, seconds: f64) -> PfFigure {
         })
         .collect();
     let med = |f: &dyn Fn(&[f64; 3]) -> f64| {
-        tern_sitl::bench::quantile(&mut rounds.iter().map(f).collect::<Vec<_>>(), 0.5)
+        tern_bench::quantile(&mut rounds.iter().map(f).collect::<Vec<_>>(), 0.5)
     };
     PfFigure {
         particles: n,
@@ -288,17 +288,16 @@ pub fn main(a: BenchArgs) -> ExitCode {
         let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
         let r: Result<(), String> = rt.block_on(async {
             for n in [1000usize, 100] {
-                let f = tern_sitl::bench::lockstep(&daemons, &a.scenario, n, None, LOCKSTEP_TRIES)
-                    .await?;
+                let f =
+                    tern_bench::lockstep(&daemons, &a.scenario, n, None, LOCKSTEP_TRIES).await?;
                 lockstep.push(f);
             }
             // The same flight without a filter: what the exchange, the plant and the rest
             // of the vehicle cost a step.
             let raw = Some(tern_autopilot::EstimatorKind::Raw);
-            lockstep.push(
-                tern_sitl::bench::lockstep(&daemons, &a.scenario, 100, raw, LOCKSTEP_TRIES).await?,
-            );
-            realtime_latency = Some(tern_sitl::bench::realtime_latency(&daemons, 1000).await?);
+            lockstep
+                .push(tern_bench::lockstep(&daemons, &a.scenario, 100, raw, LOCKSTEP_TRIES).await?);
+            realtime_latency = Some(tern_bench::realtime_latency(&daemons, 1000).await?);
             Ok(())
         });
         if let Err(e) = r {

@@ -8,7 +8,7 @@
 //!    plant's clock, so the answer to a sample is the first one stamped at or after it.
 
 use std::path::PathBuf;
-use tern_sitl::bench::{lockstep, realtime_latency};
+use tern_bench::{lockstep, realtime_latency};
 use tern_sitl::orchestrate::Daemons;
 
 fn main() {

@@ -311,7 +311,7 @@ impl WorkTimes {
         }
         self.since_report = 0;
         self.sorted.clone_from(&self.us); // no allocation once the window is full
-        Some(crate::bench::percentiles(&mut self.sorted))
+        Some(crate::stats::percentiles(&mut self.sorted))
     }
 }
 

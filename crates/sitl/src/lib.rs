@@ -15,8 +15,10 @@
 //!   scenario through them in lockstep as a ground station would, and scores it with the
 //!   same metrics as `tern sim`; and [`orchestrate::GcsClient`], the small ground station
 //!   that `tern sitl` and `tern step` speak through.
-//! - [`mod@bench`]: the SITL speed measurements (lockstep real-time factor, real-time
-//!   latency) behind `cargo bench` and `tern bench`.
+//! - [`stats`]: the order statistics the autopilot reports of its own work.
+//!
+//! The SITL speed measurements behind `cargo bench` and `tern bench` drive these daemons
+//! from the outside and live in their own crate, `tern-bench`.
 //! - [`spin`]: a socket polled briefly before it sleeps, for lockstep's quick answers.
 //! - [`flightlog`]: a flight as a `.tlog` (measurement, truth as SIM_STATE, estimate,
 //!   reference) and back to samples for `tern report`; the daemon's own `--tlog` of both
@@ -31,13 +33,13 @@
 
 pub mod args;
 pub mod autopilot;
-pub mod bench;
 pub mod fleet;
 pub mod flightlog;
 pub mod node;
 pub mod orchestrate;
 pub mod plant;
 pub mod spin;
+pub mod stats;
 pub mod truth;
 
 /// Why a daemon could not run: something the user gave it (exit code 2, as a bad scenario

@@ -16,7 +16,7 @@ fn every_real_time_sample_is_answered_after_it_was_sent() {
         .unwrap();
     // 250 samples at 50 Hz (5 s), the last 50 measured.
     let l = rt
-        .block_on(tern_sitl::bench::realtime_latency(&daemons, 250))
+        .block_on(tern_bench::realtime_latency(&daemons, 250))
         .unwrap();
     assert_eq!((l.samples, l.unanswered), (50, 0), "{l:?}");
     // The autopilot reports its own share, measured on its clock; it must lie inside the

@@ -1,5 +1,8 @@
-//! SITL speed measurements, shared by `cargo bench -p tern-sitl --bench sitl` and
-//! `tern bench`: measured, never asserted.
+//! # tern-bench: SITL speed measurements
+//!
+//! Shared by `cargo bench -p tern-sitl --bench sitl` and `tern bench`: measured, never
+//! asserted. Measurement code only, kept out of the daemons' library (`tern-sitl`), which
+//! it drives from the outside as a user's processes would.
 //!
 //! - [`lockstep`]: a scenario flown through the two real daemons over loopback UDP in
 //!   lockstep; simulated seconds per wall second (best of a few flights).
@@ -8,8 +11,6 @@
 //!   (the kernel's receive stamp) and to the plant's thread; outputs are stamped in the
 //!   plant's clock, so the answer to a sample is the first one stamped at or after it.
 
-use crate::args::ScenarioArgs;
-use crate::orchestrate::{fly, ready_field, Daemons, GcsClient};
 use nix::sys::socket::{recvmsg, setsockopt, sockopt, ControlMessageOwned, MsgFlags, SockaddrIn};
 use nix::sys::time::TimeSpec;
 use serde::Serialize;
@@ -23,6 +24,9 @@ use tern_autopilot::EstimatorKind;
 use tern_link::codec::{self, Frame};
 use tern_link::{convert, MavMessage};
 use tern_model::Measurement;
+use tern_sitl::args::ScenarioArgs;
+use tern_sitl::orchestrate::{fly, ready_field, Daemons, GcsClient};
+pub use tern_sitl::stats::{percentiles, quantile};
 use tokio::io::{AsyncBufReadExt, BufReader, Interest};
 use tokio::net::UdpSocket;
 
@@ -106,7 +110,7 @@ pub struct LatencyFigure {
     /// 99th percentile of the echo to the plant's hands, µs.
     pub echo_p99_us: f64,
     /// The autopilot's own time from a sample's receipt to its answer's send, median over
-    /// its last [`crate::autopilot::WORK_WINDOW`] samples, as it reports it (`WORK_P50`), µs.
+    /// its last [`tern_sitl::autopilot::WORK_WINDOW`] samples, as it reports it (`WORK_P50`), µs.
     pub work_p50_us: Option<f64>,
     /// The same, 99th percentile (`WORK_P99`), µs.
     pub work_p99_us: Option<f64>,
@@ -216,26 +220,6 @@ fn micros_since(sent: SystemTime, at: SystemTime) -> f64 {
         .map_or(0.0, |d| d.as_secs_f64() * 1e6)
 }
 
-/// The `p` quantile of `v` by nearest rank (sorting `v`); NaN for none.
-pub fn quantile(v: &mut [f64], p: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    nearest_rank(v, p)
-}
-
-/// The 50th and 99th percentiles of `v` by nearest rank (sorting `v` once); NaN for none.
-pub fn percentiles(v: &mut [f64]) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    (nearest_rank(v, 0.5), nearest_rank(v, 0.99))
-}
-
-/// The `p` quantile of the sorted `v` by nearest rank; NaN for none.
-fn nearest_rank(v: &[f64], p: f64) -> f64 {
-    match v.len() {
-        0 => f64::NAN,
-        n => v[((n as f64 - 1.0) * p).round() as usize],
-    }
-}
-
 /// Round trips of one kind: to the answer's arrival, and to the plant's hands (µs).
 #[derive(Default)]
 struct Trips {
@@ -296,19 +280,16 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
     for k in 0..samples.max(250) {
         if k == 50 {
             // Force-arm once the filter has started, so the answers are real control.
-            let arm = MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+            let arm = MavMessage::COMMAND_LONG(tern_link::COMMAND_LONG_DATA {
                 param1: 1.0,
                 param2: 21196.0,
-                command: mavlink::dialects::common::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                command: tern_link::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                 target_system: 1,
                 target_component: 1,
                 ..Default::default()
             });
-            gcs.request(
-                &[arm],
-                mavlink::dialects::common::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            )
-            .await?;
+            gcs.request(&[arm], tern_link::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)
+                .await?;
         }
         // Stamped with the time it is sent, as a plant stamps its samples (ATTITUDE's
         // clock is in ms): the autopilot's outputs then map onto this clock to within a
