@@ -352,6 +352,8 @@ pub struct Autopilot {
     history: std::collections::VecDeque<(u64, State)>,
     /// Whether the latest sample taken carried body rates (a gyro).
     gyro_seen: bool,
+    /// The threads the observer's work may also run on ([`Autopilot::set_threads`]).
+    threads: &'static dyn tern_estimate::Threads,
 }
 
 /// Steps of estimate history kept for latency compensation (0.5 s at 250 Hz).
@@ -430,6 +432,7 @@ impl Autopilot {
             late_since_us: None,
             history: std::collections::VecDeque::with_capacity(HISTORY_LEN),
             gyro_seen: false,
+            threads: &tern_estimate::CallerOnly,
             cfg,
             seed,
         })
@@ -438,6 +441,14 @@ impl Autopilot {
     /// The configuration in use.
     pub fn config(&self) -> &AutopilotConfig {
         &self.cfg
+    }
+
+    /// Hands the observer the threads its work may also run on (the caller's thread alone
+    /// by default; the result is the same bit for bit on any): the simulator and the daemons
+    /// hand over `tern-crew`'s.
+    pub fn set_threads(&mut self, threads: &'static dyn tern_estimate::Threads) {
+        self.threads = threads;
+        self.observer.set_threads(threads);
     }
 
     /// Applies a new configuration. Everything is validated first; on error nothing
@@ -450,6 +461,7 @@ impl Autopilot {
             || cfg.model != self.cfg.model
         {
             self.observer = build_observer(&cfg, self.seed)?;
+            self.observer.set_threads(self.threads);
             self.companion = build_companion(&cfg)?;
         }
         if cfg.torque_bias != self.cfg.torque_bias {

@@ -143,6 +143,11 @@ impl Vehicle {
         self.max_particles
     }
 
+    /// Hands the observer the threads its work may also run on ([`Autopilot::set_threads`]).
+    pub fn set_threads(&mut self, threads: &'static dyn tern_estimate::Threads) {
+        self.ap.set_threads(threads);
+    }
+
     /// The pipeline inside.
     pub fn autopilot(&self) -> &Autopilot {
         &self.ap

@@ -80,6 +80,7 @@ impl PfTimer {
             ..Default::default()
         };
         let mut pf = ParticleFilter::new(VehicleParams::default(), cfg, 1).ok()?;
+        pf.set_threads(&tern_crew::CREW);
         let m = Measurement {
             time_us: 0,
             euler_rad: [0.1, -0.2, 0.3],

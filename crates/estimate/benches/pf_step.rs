@@ -18,6 +18,7 @@ fn pf_step(c: &mut Criterion) {
                 ..Default::default()
             };
             let mut pf = ParticleFilter::new(VehicleParams::default(), cfg, 1).unwrap();
+            pf.set_threads(&tern_crew::CREW);
             let mut m = Measurement {
                 time_us: 0,
                 euler_rad: [0.1, -0.2, 0.3],

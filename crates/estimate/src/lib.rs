@@ -27,15 +27,13 @@
 //! second sample, with both in the estimate; a wild first sample is passed over. The
 //! pass-through starts from the first.
 //!
-//! Boundaries: no I/O, no clock. The filter's randomness comes from a ChaCha8 generator
-//! seeded by the caller, so a run is reproducible bit for bit, on any number of threads:
-//! large clouds (from 1536 particles) are propagated in 1024-particle chunks taken by
-//! whichever thread is free, the caller's and a crew of helper threads that spin a
-//! while between steps so a filter stepped back to back finds them awake (rayon's pool
-//! instead when the caller is one of its workers), and the chunks' partial sums are added
-//! in chunk order. The crew lends the helpers a borrowed closure, the workspace's second
-//! `unsafe` block, which is sound because the lending call returns (or unwinds) only once
-//! every helper has left the closure.
+//! Boundaries: no I/O, no clock, no thread of its own. The filter's randomness comes from a
+//! ChaCha8 generator seeded by the caller, so a run is reproducible bit for bit, on any
+//! number of threads: large clouds (from 1536 particles) are propagated in 1024-particle
+//! chunks taken by whichever thread is free, and the chunks' partial sums are added in
+//! chunk order. Which threads those are is the caller's choice, handed over as a
+//! [`Threads`] ([`ParticleFilter::set_threads`]; the caller's own thread alone by default):
+//! the simulator and the daemons hand over `tern-crew`'s helpers.
 //!
 //! ```
 //! use tern_estimate::{Observer, ParticleFilter, PfConfig};
@@ -51,14 +49,15 @@
 //! assert!(pf.estimate().unwrap().is_finite());
 //! ```
 
-mod crew;
 mod ekf;
 mod particle;
 mod passthrough;
 mod start;
 
 pub use ekf::{Ekf, EkfConfig, DEFAULT_BIAS_PROCESS_NM2_S, DEFAULT_BIAS_STD_NM};
-pub use particle::{ParticleFilter, PfConfig, DEFAULT_RATE_VARIANCE_RAD2_S2, MAX_PARTICLES};
+pub use particle::{
+    ParticleFilter, PfConfig, DEFAULT_RATE_VARIANCE_RAD2_S2, MAX_PARTICLES, PARALLEL_MIN_PARTICLES,
+};
 pub use passthrough::PassThrough;
 pub use start::{AnglePosterior, FIRST_ESTIMATE_SAMPLES};
 pub use tern_model::Measurement;
@@ -79,6 +78,25 @@ pub struct ObserverHealth {
     pub resamples: u64,
     /// Number of re-initialisations from a measurement (after collapse or bad input).
     pub reinits: u64,
+}
+
+/// Where a filter's work may run besides the caller's thread: `share_out` calls `job` on the
+/// caller's thread and on up to `helpers` more at once (`usize::MAX`: as many as there are),
+/// and returns when every call has. A job shares its work out itself (each call takes work
+/// until none is left), so how many threads come, and when, changes only the speed.
+pub trait Threads: Sync {
+    /// Runs `job` as above.
+    fn share_out(&self, helpers: usize, job: &(dyn Fn() + Sync));
+}
+
+/// The caller's thread alone: the default [`Threads`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CallerOnly;
+
+impl Threads for CallerOnly {
+    fn share_out(&self, _helpers: usize, job: &(dyn Fn() + Sync)) {
+        job();
+    }
 }
 
 /// A state observer fed with known inputs and measurements.
@@ -110,4 +128,7 @@ pub trait Observer: Send {
     /// explains the flight better, estimates: the angle (rad) and body rate (rad/s), each
     /// with its standard deviation. Ignored by observers that cannot.
     fn adopt_axis(&mut self, _k: usize, _angle: (f64, f64), _rate: (f64, f64)) {}
+    /// Hands over the threads its work may also run on ([`Threads`]). Ignored by observers
+    /// with no work to share.
+    fn set_threads(&mut self, _threads: &'static dyn Threads) {}
 }

@@ -1,6 +1,6 @@
 //! The particle filter.
 
-use crate::{AnglePosterior, Observer, ObserverHealth};
+use crate::{AnglePosterior, CallerOnly, Observer, ObserverHealth, Threads};
 use nalgebra::{Matrix6, Vector6};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -66,9 +66,9 @@ pub struct PfConfig {
     /// standard deviations of the angle likelihood counts as a miss (0 disables).
     pub gate_sigma: f64,
     /// Threads for the propagation of large clouds (from 1536 particles), the caller's
-    /// included: 1 keeps it on the caller's thread, 0 uses every core (a crew of spinning
-    /// helper threads, or rayon's pool when the caller is one of its workers). The result
-    /// is the same bit for bit either way.
+    /// included: 1 keeps it on the caller's thread, 0 uses every one the caller handed over
+    /// ([`ParticleFilter::set_threads`]; none by default). The result is the same bit for
+    /// bit either way.
     pub threads: usize,
     /// Consecutive misses of one axis that make the filter re-initialise that axis, or
     /// consecutive ESS collapses below two particles that make it re-initialise entirely,
@@ -185,6 +185,14 @@ pub struct ParticleFilter {
     start: crate::start::Start,
     /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
     extra_torque_nm: [f64; 3],
+    /// Where the propagation of large clouds may run ([`ParticleFilter::set_threads`]).
+    threads: &'static dyn Threads,
+}
+
+impl std::fmt::Debug for dyn Threads {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Threads")
+    }
 }
 
 /// Consecutive updates whose measured rate is outside the gate ([`PfConfig::gate_sigma`]
@@ -233,7 +241,15 @@ impl ParticleFilter {
             recent_at: 0,
             start: crate::start::Start::default(),
             extra_torque_nm: [0.0; 3],
+            threads: &CallerOnly,
         })
+    }
+
+    /// Hands over the threads the propagation of large clouds (from
+    /// [`PARALLEL_MIN_PARTICLES`]) may also run on, as many as [`PfConfig::threads`] asks for;
+    /// the result is the same bit for bit on any.
+    pub fn set_threads(&mut self, threads: &'static dyn Threads) {
+        self.threads = threads;
     }
 
     /// Remembers the angles of `m` for a robust re-initialisation.
@@ -380,6 +396,7 @@ impl ParticleFilter {
                 c2,
             })
         };
+        let threads = self.threads;
         let [x0, x1, x2, x3, x4, x5] = &mut self.x;
         let ch = PARALLEL_CHUNK;
         let mut chunks = self
@@ -409,7 +426,7 @@ impl ParticleFilter {
                     *p = work(x, w);
                 }
             };
-            crate::crew::share_out(helpers, &drain);
+            threads.share_out(helpers, &drain);
         }
         self.finish_estimate(c0, c2);
     }
@@ -844,6 +861,10 @@ fn add_weighted<const L: usize>(
 }
 
 impl Observer for ParticleFilter {
+    fn set_threads(&mut self, threads: &'static dyn Threads) {
+        ParticleFilter::set_threads(self, threads);
+    }
+
     fn adopt_axis(&mut self, k: usize, angle: (f64, f64), rate: (f64, f64)) {
         if !self.initialized
             || k > 2
@@ -1505,40 +1526,6 @@ mod tests {
         pf.update(&roll_sample(30, 0.0));
         assert_eq!(pf.health().reinits, 0);
         assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.05);
-    }
-
-    #[test]
-    fn threads_change_nothing_bit_for_bit() {
-        let p = VehicleParams::default();
-        let fly = |threads: usize| {
-            let cfg = PfConfig {
-                particles: PARALLEL_MIN_PARTICLES + 1500,
-                threads,
-                ..Default::default()
-            };
-            let mut pf = ParticleFilter::new(p, cfg, 9).unwrap();
-            let mut out = Vec::new();
-            for k in 0..30u64 {
-                let a = 0.01 * k as f64;
-                pf.update(&Measurement {
-                    time_us: k * 4000,
-                    euler_rad: [a, -a, 0.5 * a],
-                    rates_rad_s: Some([0.1, -0.1, 0.05]),
-                });
-                pf.predict([1.3, 1.2, 1.25, 1.2], 0.004);
-                out.push(pf.estimate());
-            }
-            out
-        };
-        let alone = fly(1);
-        // On the crew (from this thread), and on rayon's pool (as a Monte-Carlo seed).
-        assert_eq!(alone, fly(0));
-        assert_eq!(alone, fly(2));
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(2)
-            .build()
-            .unwrap();
-        assert_eq!(alone, pool.install(|| fly(0)));
     }
 
     #[test]

@@ -157,6 +157,7 @@ pub fn run_observed(
 ) -> Result<RunRecord, FieldError> {
     let mut plant = plant_for(scn, seed)?;
     let mut ap = Autopilot::new(scn.autopilot_config(), derive_seed(seed, AUTOPILOT_STREAM))?;
+    ap.set_threads(&tern_crew::CREW);
     ap.arm();
     let dt_us = scn.control_period_us();
     let per_sample = scn.steps_per_sample();

@@ -150,6 +150,7 @@ pub fn measure_particle_limit(cfg: &AutopilotConfig, control_period: Duration) -
     let Ok(mut pf) = ParticleFilter::new(cfg.model, pf_cfg, 1) else {
         return tern_estimate::MAX_PARTICLES;
     };
+    pf.set_threads(&tern_crew::CREW);
     let dt = control_period.as_secs_f64();
     let hover = [cfg.model.hover_thrust_n() / 4.0; 4];
     let sample = |k: u64| Measurement {
@@ -319,6 +320,7 @@ impl WorkTimes {
 pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
     let mut vehicle = Vehicle::new(opts.config, opts.settings, opts.seed)
         .map_err(|e| DaemonError::Input(e.to_string()))?;
+    vehicle.set_threads(&tern_crew::CREW);
     if let Some(path) = &opts.params_file {
         let n = load_params(&mut vehicle, path).map_err(DaemonError::Input)?;
         tracing::info!(n, "parameters loaded from {}", path.display());

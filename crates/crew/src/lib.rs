@@ -1,6 +1,12 @@
-//! A crew of helper threads for the propagation of large clouds: persistent threads that
-//! keep spinning for a while after each job, so that a filter stepped every few hundred
-//! microseconds finds its helpers awake.
+//! # tern-crew: the threads a particle filter's large clouds are propagated on
+//!
+//! `tern-estimate` is pure: it spawns no thread and reads no clock. A caller that wants a
+//! large cloud propagated on more than its own thread hands the filter a
+//! [`tern_estimate::Threads`]; this crate's [`CREW`] is the one the simulator and the
+//! daemons hand over. It is a crew of helper threads for the propagation: persistent
+//! threads that keep spinning for a while after each job, so that a filter stepped every
+//! few hundred microseconds finds its helpers awake (rayon's pool instead when the caller
+//! is one of its workers).
 //!
 //! Why not rayon alone: a job handed to rayon from outside its pool wakes a worker (and the
 //! worker wakes another, and the caller is woken at the end), and rayon's workers sleep
@@ -147,6 +153,20 @@ impl Drop for Close {
     }
 }
 
+/// The process's threads for particle filters: [`share_out`] behind
+/// [`tern_estimate::Threads`].
+pub static CREW: CrewThreads = CrewThreads;
+
+/// [`share_out`] as a filter's [`tern_estimate::Threads`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CrewThreads;
+
+impl tern_estimate::Threads for CrewThreads {
+    fn share_out(&self, helpers: usize, job: &(dyn Fn() + Sync)) {
+        share_out(helpers, job);
+    }
+}
+
 /// Calls `job` on this thread and on up to `helpers` more at once (`usize::MAX`: every
 /// core), returning when every call has: on the [`Crew`] from an ordinary thread, on
 /// rayon's pool from one of its workers (a Monte-Carlo run's seeds keep the cores busy
@@ -225,6 +245,44 @@ fn wait_for_job(s: &Shared, last: u64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tern_estimate::{Observer, ParticleFilter, PfConfig, PARALLEL_MIN_PARTICLES};
+    use tern_model::{Measurement, VehicleParams};
+
+    #[test]
+    fn threads_change_nothing_bit_for_bit() {
+        let p = VehicleParams::default();
+        let fly = |threads: usize| {
+            let cfg = PfConfig {
+                particles: PARALLEL_MIN_PARTICLES + 1500,
+                threads,
+                ..Default::default()
+            };
+            let mut pf = ParticleFilter::new(p, cfg, 9).unwrap();
+            pf.set_threads(&CREW);
+            let mut out = Vec::new();
+            for k in 0..30u64 {
+                let a = 0.01 * k as f64;
+                pf.update(&Measurement {
+                    time_us: k * 4000,
+                    euler_rad: [a, -a, 0.5 * a],
+                    rates_rad_s: Some([0.1, -0.1, 0.05]),
+                });
+                pf.predict([1.3, 1.2, 1.25, 1.2], 0.004);
+                out.push(pf.estimate());
+            }
+            out
+        };
+        let alone = fly(1);
+        // On the crew (from this thread), and on rayon's pool (as a Monte-Carlo seed).
+        assert_eq!(alone, fly(0));
+        assert_eq!(alone, fly(2));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        assert_eq!(alone, pool.install(|| fly(0)));
+    }
+
     use std::sync::atomic::AtomicU32;
 
     #[test]
