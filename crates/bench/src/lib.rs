@@ -277,6 +277,7 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
     let (mut answers, mut echoes) = (Trips::default(), Trips::default());
     let mut unanswered = 0;
     let start = Instant::now();
+    let mut out = tern_link::outbox::Outbox::new(tern_link::PLANT_SYSID, tern_link::PLANT_COMPID);
     for k in 0..samples.max(250) {
         if k == 50 {
             // Force-arm once the filter has started, so the answers are real control.
@@ -302,7 +303,7 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
             euler_rad: [0.1, -0.05, 0.2],
             rates_rad_s: Some([0.0; 3]),
         };
-        let d = codec::encode(250, 1, k as u8, &convert::attitude_from_measurement(&m));
+        let d = out.encode(&convert::attitude_from_measurement(&m));
         plant
             .send_to(&d, plant_addr)
             .await

@@ -130,6 +130,31 @@ pub fn decode_with(datagram: &[u8], mut signing: Option<&mut SigningState>, now:
     out
 }
 
+/// How many CRC-valid MAVLink frames `bytes` holds, if it is nothing but whole frames end to
+/// end; else what is wrong (for the fuzz targets' and tests' checks of what a node sends).
+pub fn whole_frames(bytes: &[u8]) -> Result<usize, String> {
+    let mut reader = mavlink::MavlinkReader::new(bytes);
+    let (mut covered, mut frames) = (0, 0);
+    loop {
+        match reader.read_any_raw_message::<MavMessage>() {
+            Ok(raw) => {
+                frames += 1;
+                covered += match &raw {
+                    mavlink::MAVLinkMessageRaw::V1(r) => r.raw_bytes().len(),
+                    mavlink::MAVLinkMessageRaw::V2(r) => r.raw_bytes().len(),
+                }
+            }
+            Err(MessageReadError::Io(_)) => break,
+            Err(e) => return Err(format!("a broken frame: {e}")),
+        }
+    }
+    if covered == bytes.len() {
+        Ok(frames)
+    } else {
+        Err(format!("{} bytes outside any frame", bytes.len() - covered))
+    }
+}
+
 /// Encodes one MAVLink 2 frame, appending it to `buf`.
 pub fn encode_into(buf: &mut Vec<u8>, sysid: u8, compid: u8, seq: u8, msg: &MavMessage) {
     let header = MavHeader {

@@ -23,6 +23,8 @@
 //!   CURRENT_MODE), so every ground station shows them by name.
 //! - [`services`]: file transfer, missions and home position, which an attitude-only
 //!   vehicle does not offer, answered so that a station moves on at once.
+//! - [`outbox`]: every frame a sender sends, its ids, sequence and signature
+//!   ([`outbox::Outbox`]); nothing outside this crate builds a header.
 //! - [`tlog`]: MAVLink telemetry logs (`.tlog`: an 8-byte big-endian µs stamp before each
 //!   raw frame), written and read.
 
@@ -32,14 +34,22 @@ pub mod convert;
 pub mod fuzz;
 pub mod gcs;
 pub mod modes;
+pub mod outbox;
 pub mod peers;
 pub mod plantlink;
 pub mod services;
 pub mod signing;
 pub mod tlog;
 
-pub use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, COMMAND_LONG_DATA};
+/// The common dialect's messages and enums, for code that builds telemetry logs and tests
+/// (through this crate: no other crate depends on `mavlink`).
+pub use mavlink::dialects::common as dialect;
+pub use mavlink::dialects::common::{
+    MavAutopilot, MavCmd, MavMessage, MavResult, COMMAND_LONG_DATA,
+};
+pub use mavlink::types::CharArray;
 pub use mavlink::MavHeader;
+pub use mavlink::Message;
 
 /// Our MAVLink system id (the vehicle).
 pub const VEHICLE_SYSID: u8 = 1;
@@ -47,3 +57,5 @@ pub const VEHICLE_SYSID: u8 = 1;
 pub const AUTOPILOT_COMPID: u8 = 1;
 /// The plant's system id on the plant link (a simulator, not a vehicle).
 pub const PLANT_SYSID: u8 = 250;
+/// The plant's component id on the plant link.
+pub const PLANT_COMPID: u8 = 1;

@@ -9,11 +9,11 @@
 //! and [`record_from_tlog`] rebuilds the samples so that `tern report` scores a log exactly
 //! as `tern sim` scores a run.
 
-use mavlink::dialects::common::*;
-use mavlink::Message;
 use std::collections::BTreeMap;
 use std::path::Path;
+use tern_link::dialect::*;
 use tern_link::tlog::{TlogEntry, TlogWriter};
+use tern_link::Message;
 use tern_link::{codec, convert, AUTOPILOT_COMPID, PLANT_SYSID, VEHICLE_SYSID};
 use tern_model::{Measurement, State};
 use tern_sim::{RunRecord, Sample, Scenario};
@@ -105,7 +105,7 @@ pub fn write_tlog(
     };
     let header = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
         severity: MavSeverity::MAV_SEVERITY_INFO,
-        text: mavlink::types::CharArray::from(info.text().as_str()),
+        text: tern_link::CharArray::from(info.text().as_str()),
         id: 0,
         chunk_seq: 0,
     });

@@ -16,6 +16,7 @@ use std::net::SocketAddr;
 use tern_autopilot::{StepOutput, Vehicle};
 use tern_link::codec::{self, Decoded, Frame};
 use tern_link::gcs::GcsEndpoint;
+use tern_link::outbox::Outbox;
 use tern_link::peers::{PeerKind, PeerTable};
 use tern_link::plantlink::{PlantLink, SampleVerdict, TickVerdict};
 use tern_link::signing::{SigningSnapshot, SigningState};
@@ -102,8 +103,9 @@ pub struct AutopilotNode {
     params_offered: u64,
     mode: Mode,
     arm_on_start: bool,
-    gcs_seq: u8,
-    plant_seq: u8,
+    /// Our frames to ground stations, and to the plant.
+    gcs_out: Outbox,
+    plant_out: Outbox,
     /// Lockstep: the sample waiting for its tick.
     pending: Option<Measurement>,
     /// Lockstep: the last tick answered and its answer, re-sent on a duplicate tick.
@@ -146,9 +148,9 @@ impl AutopilotNode {
     /// A node around `vehicle`.
     pub fn new(vehicle: Vehicle, o: NodeOptions) -> Self {
         let autopilot_type = if o.generic {
-            mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_GENERIC
+            tern_link::MavAutopilot::MAV_AUTOPILOT_GENERIC
         } else {
-            mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4
+            tern_link::MavAutopilot::MAV_AUTOPILOT_PX4
         };
         let mut gcs = GcsEndpoint::new(autopilot_type).with_system_id(o.system_id);
         gcs.set_value("DL_MISS", 0.0);
@@ -165,8 +167,8 @@ impl AutopilotNode {
             sign_reject_logged_at: 0,
             mode: o.mode,
             arm_on_start: o.arm_on_start,
-            gcs_seq: 0,
-            plant_seq: 0,
+            gcs_out: Outbox::new(o.system_id, AUTOPILOT_COMPID),
+            plant_out: Outbox::new(o.system_id, AUTOPILOT_COMPID),
             pending: None,
             last_tick: None,
             last_stamp: 0,
@@ -386,13 +388,7 @@ impl AutopilotNode {
             replies.extend(self.gcs.handle(&mut self.vehicle, f, now_us));
         }
         for ack in self.gcs.take_unsupported_acks() {
-            let d = codec::encode_unsupported_ack(
-                self.gcs.system_id(),
-                AUTOPILOT_COMPID,
-                self.gcs_seq,
-                &ack,
-            );
-            self.gcs_seq = self.gcs_seq.wrapping_add(1);
+            let d = self.gcs_out.encode_unsupported_ack(&ack);
             self.push(Link::Gcs, Target::One(from), d);
         }
         self.send_gcs(&replies, sign_now);
@@ -418,12 +414,12 @@ impl AutopilotNode {
     /// signing state to save whatever its age.
     pub fn shutdown(&mut self, now_us: u64, sign_now: u64) {
         if let Some(to) = self.plant_from.peer() {
-            let d = codec::encode(
-                self.gcs.system_id(),
-                AUTOPILOT_COMPID,
-                self.plant_seq,
-                &convert::actuator_controls(u64::MAX, [0.0; 4], false, false),
-            );
+            let d = self.plant_out.encode(&convert::actuator_controls(
+                u64::MAX,
+                [0.0; 4],
+                false,
+                false,
+            ));
             self.push(Link::Plant, Target::One(to), d);
         }
         self.vehicle.disarm();
@@ -477,24 +473,8 @@ impl AutopilotNode {
         let mut d = Vec::with_capacity(msgs.len() * 40);
         let mut frames = 0;
         for (i, m) in msgs.iter().enumerate() {
-            match &mut self.signing {
-                Some(st) => {
-                    let h = mavlink::MavHeader {
-                        system_id: u32::from(self.gcs.system_id()),
-                        component_id: AUTOPILOT_COMPID,
-                        sequence: self.gcs_seq,
-                    };
-                    st.sign_into(&mut d, h, m, sign_now);
-                }
-                None => codec::encode_into(
-                    &mut d,
-                    self.gcs.system_id(),
-                    AUTOPILOT_COMPID,
-                    self.gcs_seq,
-                    m,
-                ),
-            }
-            self.gcs_seq = self.gcs_seq.wrapping_add(1);
+            let signing = self.signing.as_mut().map(|st| (st, sign_now));
+            self.gcs_out.encode_into(&mut d, m, signing);
             frames += 1;
             // Within what a receiver takes from one datagram (ours included).
             if d.len() > GCS_DATAGRAM_BYTES
@@ -546,9 +526,7 @@ impl AutopilotNode {
     /// HIL_ACTUATOR_CONTROLS for one step's output, stamped `stamp` (µs), as one datagram.
     fn actuator_datagram(&mut self, stamp: u64, out: &StepOutput, lockstep: bool) -> Vec<u8> {
         let msg = convert::actuator_controls(stamp, out.controls, out.armed, lockstep);
-        let d = codec::encode(self.gcs.system_id(), AUTOPILOT_COMPID, self.plant_seq, &msg);
-        self.plant_seq = self.plant_seq.wrapping_add(1);
-        d
+        self.plant_out.encode(&msg)
     }
 
     /// The time stamp of an actuator output in real time: now in the plant's clock (our
@@ -610,7 +588,14 @@ pub fn fuzz_input(data: &[u8]) {
                 &convert::attitude(t_ms, [0.1, -0.1, 0.2], [0.0; 3]),
             )
         };
-        let tick = |t_us: u64| codec::encode(tern_link::PLANT_SYSID, 1, 0, &convert::tick(t_us));
+        let tick = |t_us: u64| {
+            codec::encode(
+                tern_link::PLANT_SYSID,
+                tern_link::PLANT_COMPID,
+                0,
+                &convert::tick(t_us),
+            )
+        };
         node.handle_plant(&sample(0), plant_addr, 0);
         node.handle_plant(&tick(0), plant_addr, 0);
         node.handle_gcs(data, gcs_addr, 1_000, 0);
@@ -667,27 +652,13 @@ pub fn fuzz_input(data: &[u8]) {
 /// Panics unless `bytes` is CRC-valid MAVLink frames end to end, no more than a receiver
 /// takes from one datagram.
 fn assert_whole_frames(bytes: &[u8]) {
-    let mut reader = mavlink::MavlinkReader::new(bytes);
-    let mut covered = 0;
-    let mut frames = 0;
-    loop {
-        match reader.read_any_raw_message::<MavMessage>() {
-            Ok(raw) => {
-                frames += 1;
-                covered += match &raw {
-                    mavlink::MAVLinkMessageRaw::V1(r) => r.raw_bytes().len(),
-                    mavlink::MAVLinkMessageRaw::V2(r) => r.raw_bytes().len(),
-                }
-            }
-            Err(mavlink::error::MessageReadError::Io(_)) => break,
-            Err(e) => panic!("a datagram to a ground station with a broken frame: {e}"),
-        }
+    match codec::whole_frames(bytes) {
+        Ok(frames) => assert!(
+            frames <= codec::MAX_FRAMES_PER_DATAGRAM,
+            "{frames} frames in one datagram"
+        ),
+        Err(e) => panic!("a datagram to a ground station that is not whole frames: {e}"),
     }
-    assert_eq!(covered, bytes.len(), "bytes outside any frame");
-    assert!(
-        frames <= codec::MAX_FRAMES_PER_DATAGRAM,
-        "{frames} frames in one datagram"
-    );
 }
 
 #[cfg(test)]
@@ -727,7 +698,12 @@ mod tests {
     }
 
     fn tick(t_us: u64) -> Vec<u8> {
-        codec::encode(tern_link::PLANT_SYSID, 1, 0, &convert::tick(t_us))
+        codec::encode(
+            tern_link::PLANT_SYSID,
+            tern_link::PLANT_COMPID,
+            0,
+            &convert::tick(t_us),
+        )
     }
 
     /// However many messages go out at once, each datagram holds no more frames than a
@@ -736,7 +712,7 @@ mod tests {
     fn telemetry_datagrams_hold_at_most_the_frames_a_receiver_takes() {
         let mut node = lockstep_node();
         let hb = node.gcs.autopilot_version();
-        let small = MavMessage::SYSTEM_TIME(mavlink::dialects::common::SYSTEM_TIME_DATA {
+        let small = MavMessage::SYSTEM_TIME(tern_link::dialect::SYSTEM_TIME_DATA {
             time_unix_usec: 0,
             time_boot_ms: 0,
         });

@@ -11,15 +11,16 @@
 
 use crate::args::ScenarioArgs;
 use crate::truth::{Row, TruthMsg, MAX_DATAGRAM};
-use mavlink::dialects::common::{MavCmd, MavResult, COMMAND_LONG_DATA};
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 use tern_link::codec::{self, Frame};
+use tern_link::outbox::Outbox;
 use tern_link::signing::{SigningKey, SigningState};
 use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
+use tern_link::{MavCmd, MavResult, COMMAND_LONG_DATA};
 use tern_model::{Measurement, State};
 use tern_sim::{ControlRow, RunRecord, Sample, Scenario};
 use tokio::io::{AsyncBufReadExt, BufReader};
@@ -124,7 +125,7 @@ pub struct GcsClient {
     pub sock: UdpSocket,
     /// The vehicle's GCS address.
     pub vehicle: SocketAddr,
-    seq: u8,
+    out: Outbox,
     signing: Option<SigningState>,
 }
 
@@ -143,7 +144,7 @@ impl GcsClient {
         Self {
             sock,
             vehicle,
-            seq: 0,
+            out: Outbox::new(GCS_SYSID, GCS_COMPID),
             signing: None,
         }
     }
@@ -159,18 +160,8 @@ impl GcsClient {
         let mut d = Vec::new();
         let now = signing_now();
         for m in msgs {
-            match &mut self.signing {
-                Some(st) => {
-                    let h = mavlink::MavHeader {
-                        system_id: u32::from(GCS_SYSID),
-                        component_id: GCS_COMPID,
-                        sequence: self.seq,
-                    };
-                    st.sign_into(&mut d, h, m, now);
-                }
-                None => codec::encode_into(&mut d, GCS_SYSID, GCS_COMPID, self.seq, m),
-            }
-            self.seq = self.seq.wrapping_add(1);
+            let signing = self.signing.as_mut().map(|st| (st, now));
+            self.out.encode_into(&mut d, m, signing);
         }
         self.sock
             .send_to(&d, self.vehicle)

@@ -6,7 +6,8 @@ use std::net::SocketAddr;
 use std::time::Duration;
 use tern_link::codec::{self, Frame};
 use tern_link::convert;
-use tern_link::{MavHeader, MavMessage, PLANT_SYSID, VEHICLE_SYSID};
+use tern_link::outbox::Outbox;
+use tern_link::{MavHeader, MavMessage, PLANT_COMPID, PLANT_SYSID, VEHICLE_SYSID};
 use tern_model::Measurement;
 use tern_plant::{Plant, Truth};
 use tern_sim::Scenario;
@@ -339,7 +340,7 @@ async fn lockstep(
     let mut pace = opts.speed.map(Pace::new);
     let mut horizon_us = if opts.gated { 0 } else { u64::MAX };
     let mut retries = 0u64;
-    let mut seq = 0u8;
+    let mut out = Outbox::new(PLANT_SYSID, PLANT_COMPID);
     let mut buf = vec![0u8; 2048];
     let mut rows = Vec::with_capacity(ROWS_PER_BATCH);
     // The step's datagram (a sample and the tick), reused.
@@ -362,17 +363,9 @@ async fn lockstep(
         let meas = k.is_multiple_of(per_sample).then(|| plant.sample());
         datagram.clear();
         if let Some(m) = &meas {
-            codec::encode_into(
-                &mut datagram,
-                PLANT_SYSID,
-                1,
-                seq,
-                &convert::attitude_from_measurement(m),
-            );
-            seq = seq.wrapping_add(1);
+            out.encode_into(&mut datagram, &convert::attitude_from_measurement(m), None);
         }
-        codec::encode_into(&mut datagram, PLANT_SYSID, 1, seq, &convert::tick(t_us));
-        seq = seq.wrapping_add(1);
+        out.encode_into(&mut datagram, &convert::tick(t_us), None);
         let mut tries = 0u32;
         let controls = 'answer: loop {
             sock.tokio()
@@ -459,7 +452,7 @@ async fn realtime(
     let hover = (scn.plant.hover_thrust_n() / 4.0 / scn.plant.motor.max_force_n) as f32;
     controls.fill(hover);
     let mut intake = CommandIntake::new(opts.autopilot, opts.autopilot_sysid);
-    let mut seq = 0u8;
+    let mut out = Outbox::new(PLANT_SYSID, PLANT_COMPID);
     let mut buf = vec![0u8; 2048];
     let speed = opts.speed.unwrap_or(1.0);
     let mut tick = tokio::time::interval(Duration::from_micros(dt_us).div_f64(speed));
@@ -476,8 +469,7 @@ async fn realtime(
                     let mut d = Vec::with_capacity(64);
                     // Stamped with the simulation time of the state it measures (which the
                     // wall clock paces), so a late tick shows up as latency, not as news.
-                    codec::encode_into(&mut d, PLANT_SYSID, 1, seq, &convert::attitude_from_measurement(m));
-                    seq = seq.wrapping_add(1);
+                    out.encode_into(&mut d, &convert::attitude_from_measurement(m), None);
                     let _ = sock.send_to(&d, opts.autopilot).await;
                 }
                 truth_out.send(&TruthMsg::Row(row(t_us, &truth, meas.as_ref(), controls))).await;
