@@ -14,7 +14,7 @@ use crate::convert::{setpoint_from_target, Setpoint, SetpointReject};
 use crate::{AUTOPILOT_COMPID, VEHICLE_SYSID};
 use mavlink::dialects::common::*;
 use mavlink::types::CharArray;
-use mavlink::MavHeader;
+use mavlink::{MavHeader, MessageData};
 use std::collections::VecDeque;
 use tern_autopilot::{FlightMode, Severity, StepOutput, SystemState, Vehicle};
 use tern_model::euler_to_quat;
@@ -99,13 +99,13 @@ const STREAMS: [Stream; 7] = [
 impl Stream {
     fn message_id(self) -> u32 {
         match self {
-            Stream::Heartbeat => 0,
-            Stream::SysStatus => 1,
-            Stream::Attitude => 30,
-            Stream::AttitudeQuaternion => 31,
-            Stream::AttitudeTarget => 83,
-            Stream::ServoOutput => 36,
-            Stream::Observer => 251,
+            Stream::Heartbeat => HEARTBEAT_DATA::ID,
+            Stream::SysStatus => SYS_STATUS_DATA::ID,
+            Stream::Attitude => ATTITUDE_DATA::ID,
+            Stream::AttitudeQuaternion => ATTITUDE_QUATERNION_DATA::ID,
+            Stream::AttitudeTarget => ATTITUDE_TARGET_DATA::ID,
+            Stream::ServoOutput => SERVO_OUTPUT_RAW_DATA::ID,
+            Stream::Observer => NAMED_VALUE_FLOAT_DATA::ID,
         }
     }
 
@@ -167,6 +167,14 @@ pub struct UnsupportedAck {
 
 /// How many queued PARAM_VALUEs go out per poll (a gentle burst, as PX4 does).
 const PARAMS_PER_POLL: usize = 8;
+
+/// COMMAND_ACKs for commands the dialect cannot name, queued for the daemon at most (a
+/// flood of them is answered up to this many per datagram handled).
+const MAX_UNKNOWN_ACKS: usize = 16;
+
+/// SERVO_OUTPUT_RAW: a motor at zero, µs, and the span to full force.
+const PWM_MIN_US: u16 = 1000;
+const PWM_SPAN_US: f32 = 1000.0;
 
 fn ack(h: &MavHeader, command: MavCmd, result: MavResult) -> MavMessage {
     MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
@@ -340,7 +348,7 @@ impl GcsEndpoint {
                 self.stats.command_unsupported += 1;
                 // The dialect has no variant for this number; the daemon encodes the ACK
                 // with the raw number ([`crate::codec::encode_unsupported_ack`]).
-                if self.unknown_acks.len() < 16 {
+                if self.unknown_acks.len() < MAX_UNKNOWN_ACKS {
                     self.unknown_acks.push_back(UnsupportedAck {
                         command: *command,
                         target_system: header.system_id as u8,
@@ -698,20 +706,21 @@ impl GcsEndpoint {
             MAV_CMD_REQUEST_MESSAGE => {
                 let id = c.param1 as u32;
                 let msgs = match id {
-                    148 => vec![self.autopilot_version()],
-                    242 => vec![services::home_position(now_us)],
+                    AUTOPILOT_VERSION_DATA::ID => vec![self.autopilot_version()],
+                    HOME_POSITION_DATA::ID => vec![services::home_position(now_us)],
                     // param2: 0 for every mode, else the 1-based index of one.
-                    435 if c.param2 == 0.0 || c.param2.is_nan() => (1..=modes::MODES.len())
+                    AVAILABLE_MODES_DATA::ID if c.param2 == 0.0 || c.param2.is_nan() => (1
+                        ..=modes::MODES.len())
                         .filter_map(modes::available_mode)
                         .map(MavMessage::AVAILABLE_MODES)
                         .collect(),
-                    435 if c.param2.fract() == 0.0 && c.param2 > 0.0 => {
+                    AVAILABLE_MODES_DATA::ID if c.param2.fract() == 0.0 && c.param2 > 0.0 => {
                         modes::available_mode(c.param2 as usize)
                             .map(MavMessage::AVAILABLE_MODES)
                             .into_iter()
                             .collect()
                     }
-                    436 => vec![self.current_mode(v)],
+                    CURRENT_MODE_DATA::ID => vec![self.current_mode(v)],
                     _ => Stream::from_message_id(id)
                         .and_then(|s| self.render(v, s, now_us))
                         .into_iter()
@@ -848,7 +857,7 @@ impl GcsEndpoint {
             }
             Stream::ServoOutput => {
                 let c = self.last_output.map(|o| o.controls).unwrap_or([0.0; 4]);
-                let pwm = c.map(|x| 1000 + (x.clamp(0.0, 1.0) * 1000.0) as u16);
+                let pwm = c.map(|x| PWM_MIN_US + (x.clamp(0.0, 1.0) * PWM_SPAN_US) as u16);
                 MavMessage::SERVO_OUTPUT_RAW(SERVO_OUTPUT_RAW_DATA {
                     time_usec: (now_us & 0xFFFF_FFFF) as u32,
                     servo1_raw: pwm[0],
