@@ -62,6 +62,18 @@ class Daemon:
                 self.proc.wait(timeout=5)
 
 
+def quiet_scenario(tmp_dir):
+    """paper-1 with a tenth of its internal and external noise variances: for tests of what
+    the vehicle does, not of how well it estimates."""
+    text = SCENARIO.read_text()
+    text = text.replace("variance = 0.01\n", "variance = 0.001\n", 1)
+    text = text.replace("variance = 0.02\n", "variance = 0.002\n", 1)
+    assert "0.001" in text and "0.002" in text
+    path = tmp_dir / "quiet.toml"
+    path.write_text(text)
+    return path
+
+
 def free_udp_port():
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))

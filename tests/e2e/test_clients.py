@@ -19,7 +19,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from conftest import BIN, SCENARIO, Daemon, free_udp_port  # noqa: E402
+from conftest import BIN, SCENARIO, Daemon, free_udp_port, quiet_scenario  # noqa: E402
 from mavhelpers import COMP, SYS, arm, recv, wait_ack  # noqa: E402
 
 
@@ -27,8 +27,8 @@ class Pair:
     """The real-time autopilot (no flag but the ports, and `extra`) and plant; the
     autopilot streams to `gcs_port` when one is given (as it streams to 14550 by default)."""
 
-    def __init__(self, gcs_port=None, extra=()):
-        args = [str(BIN / "tern-autopilot"), "--scenario", str(SCENARIO), "--mode", "realtime",
+    def __init__(self, gcs_port=None, extra=(), scenario=SCENARIO):
+        args = [str(BIN / "tern-autopilot"), "--scenario", str(scenario), "--mode", "realtime",
                 "--plant", "udpin:127.0.0.1:0", "--gcs", "udpin:127.0.0.1:0", *extra]
         if gcs_port is not None:
             args += ["--gcs-peer", f"udpout:127.0.0.1:{gcs_port}"]
@@ -36,7 +36,7 @@ class Pair:
         host, port = self.ap.addr("plant")
         self.gcs_addr = self.ap.addr("gcs")
         self.plant = Daemon([
-            str(BIN / "tern-plant"), "--scenario", str(SCENARIO), "--mode", "realtime",
+            str(BIN / "tern-plant"), "--scenario", str(scenario), "--mode", "realtime",
             "--forever", "--autopilot", f"udpout:{host}:{port}", "--bind", "udpin:127.0.0.1:0",
         ])
 
@@ -338,12 +338,13 @@ def test_rate_setpoints_are_validated():
         gcs.close()
 
 
-def test_sticks_fly_the_vehicle_in_stabilized_and_silence_levels_it():
+def test_sticks_fly_the_vehicle_in_stabilized_and_silence_levels_it(tmp_path):
     """MANUAL_CONTROL as QGroundControl's virtual joystick sends it (20 Hz): in Stabilized,
     half right roll stick is (0.5 − 0.05) / 0.95 of the 30° full-stick tilt, about 14.2°;
-    sticks silent, the vehicle levels."""
+    sticks silent, the vehicle levels. (Under a tenth of the paper's noise: at its full noise
+    the estimate's own slow error, about 2° RMS, would decide a 2° criterion now and then.)"""
     gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
-    pair = Pair(gcs_port=gcs.port.getsockname()[1])
+    pair = Pair(gcs_port=gcs.port.getsockname()[1], scenario=quiet_scenario(tmp_path))
     try:
         assert recv(gcs, "HEARTBEAT", 10) is not None
         gcs.mav.command_long_send(SYS, COMP, mav.MAV_CMD_DO_SET_MODE, 0,

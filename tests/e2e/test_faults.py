@@ -26,21 +26,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from conftest import BIN, SCENARIO, Daemon  # noqa: E402
+from conftest import BIN, Daemon, quiet_scenario  # noqa: E402
 from mavhelpers import COMP, SYS, arm, quat, recv, send_setpoint, wait_heartbeat  # noqa: E402
 
 ROLL_DEG = 20.0
-
-
-def quiet_scenario(tmp_dir):
-    """paper-1 with a tenth of its internal and external noise variances."""
-    text = SCENARIO.read_text()
-    text = text.replace("variance = 0.01\n", "variance = 0.001\n", 1)
-    text = text.replace("variance = 0.02\n", "variance = 0.002\n", 1)
-    assert "0.001" in text and "0.002" in text
-    path = tmp_dir / "quiet.toml"
-    path.write_text(text)
-    return path
 
 
 class Truth:
