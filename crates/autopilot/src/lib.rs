@@ -640,7 +640,6 @@ impl Autopilot {
         let Some(c) = &self.companion else { return };
         let (b, sd) = (c.torque_bias_nm(), c.torque_bias_std_nm());
         let t = self.cfg.torque_bias;
-        let (state, cov) = (c.estimate(), c.covariance());
         // Without a gyro only where asked: from angles alone a torque is not told from
         // outliers nobody announced in time.
         let may_act = t.enabled || (t.with_gyro && self.gyro_seen);
@@ -650,7 +649,7 @@ impl Autopilot {
                 // Turning on: the observer, whose model missed the torque so far, starts
                 // this axis again from the companion's estimate, which explained it.
                 if !self.bias_on[k] {
-                    if let (Some(x), Some(p)) = (state, cov) {
+                    if let (Some(x), Some(p)) = (c.estimate(), c.covariance()) {
                         self.observer.adopt_axis(
                             k,
                             (x.euler_rad[k], p[(k, k)].max(0.0).sqrt()),
