@@ -699,7 +699,9 @@ impl Autopilot {
         if let Some(m) = measurement {
             if !m.is_valid() {
                 self.rejections.measurement_non_finite += 1;
-            } else if self.last_measurement_us.is_some_and(|t| m.time_us < t) {
+            } else if self.last_measurement_us.is_some_and(|t| m.time_us <= t) {
+                // Not newer than the last one taken: reordered, or the same sample again
+                // (no new information), as the plant link judges it too.
                 self.rejections.measurement_stale += 1;
             } else if self.is_late(now_us, m) {
                 self.rejections.measurement_late += 1;
@@ -916,6 +918,8 @@ mod tests {
         ap.step(4000, Some(&meas(10, [0.0; 3])));
         ap.step(8000, Some(&meas(20, [f64::NAN, 0.0, 0.0])));
         ap.step(9000, Some(&meas(5, [0.0; 3])));
+        // The same sample again is no news either.
+        ap.step(9500, Some(&meas(10, [0.0; 3])));
         ap.step(7000, None);
         let r = ap.rejections();
         assert_eq!(
@@ -925,7 +929,7 @@ mod tests {
                 r.measurement_stale,
                 r.time_backwards
             ),
-            (1, 1, 1, 1)
+            (1, 1, 2, 1)
         );
         assert_eq!(
             ap.set_reference([0.0, 1.6, 0.0]).unwrap(),

@@ -16,11 +16,11 @@ pub enum ModeArg {
     Realtime,
 }
 
-impl From<ModeArg> for crate::plant::Mode {
+impl From<ModeArg> for crate::Mode {
     fn from(m: ModeArg) -> Self {
         match m {
-            ModeArg::Lockstep => crate::plant::Mode::Lockstep,
-            ModeArg::Realtime => crate::plant::Mode::Realtime,
+            ModeArg::Lockstep => crate::Mode::Lockstep,
+            ModeArg::Realtime => crate::Mode::Realtime,
         }
     }
 }

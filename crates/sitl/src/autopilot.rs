@@ -1,10 +1,10 @@
 //! The `tern-autopilot` daemon.
 
 use crate::node::{AutopilotNode, Event, Link, NodeOptions, Target};
-use crate::orchestrate::signing_now;
-use crate::plant::Mode;
+use crate::signing_now;
 use crate::spin::{self, SpinSocket};
 use crate::DaemonError;
+use crate::Mode;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::net::SocketAddr;

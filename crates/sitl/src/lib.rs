@@ -72,6 +72,24 @@ impl std::fmt::Display for DaemonError {
 
 impl std::error::Error for DaemonError {}
 
+/// How a daemon's time advances (both daemons and the harness agree on it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// The simulator owns time: each step waits for the actuator answer to its tick.
+    Lockstep,
+    /// Paced by the wall clock; the latest command received is used.
+    Realtime,
+}
+
+/// Now in MAVLink signing units, from the system clock.
+pub fn signing_now() -> u64 {
+    let unix_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0);
+    tern_link::signing::timestamp_from_unix_us(unix_us)
+}
+
 /// Microseconds of a monotonic clock since `start`.
 pub fn elapsed_us(start: std::time::Instant) -> u64 {
     start.elapsed().as_micros() as u64

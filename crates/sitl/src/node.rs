@@ -9,8 +9,8 @@
 //! [`AutopilotNode::poll_event`] asks for. The fuzz targets and the property tests drive
 //! these same methods, so what is fuzzed is what flies.
 
-use crate::plant::Mode;
 use crate::truth::{TruthMsg, ROWS_PER_BATCH};
+use crate::Mode;
 use std::collections::VecDeque;
 use std::net::SocketAddr;
 use tern_autopilot::{StepOutput, Vehicle};

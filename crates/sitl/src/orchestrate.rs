@@ -129,15 +129,6 @@ pub struct GcsClient {
     signing: Option<SigningState>,
 }
 
-/// Now in MAVLink signing units, from the system clock.
-pub fn signing_now() -> u64 {
-    let unix_us = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_micros() as u64)
-        .unwrap_or(0);
-    tern_link::signing::timestamp_from_unix_us(unix_us)
-}
-
 impl GcsClient {
     /// A client on `sock` towards `vehicle`.
     pub async fn new(sock: UdpSocket, vehicle: SocketAddr) -> Self {
@@ -158,7 +149,7 @@ impl GcsClient {
     /// Sends messages in one datagram.
     pub async fn send(&mut self, msgs: &[MavMessage]) -> Result<(), String> {
         let mut d = Vec::new();
-        let now = signing_now();
+        let now = crate::signing_now();
         for m in msgs {
             let signing = self.signing.as_mut().map(|st| (st, now));
             self.out.encode_into(&mut d, m, signing);

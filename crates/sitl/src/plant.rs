@@ -2,6 +2,7 @@
 
 use crate::spin::SpinSocket;
 use crate::truth::{Row, TruthMsg, ROWS_PER_BATCH};
+use crate::Mode;
 use std::net::SocketAddr;
 use std::time::Duration;
 use tern_link::codec::{self, Frame};
@@ -191,15 +192,6 @@ impl Pace {
             }
         }
     }
-}
-
-/// How time advances.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Mode {
-    /// The simulator owns time: each step waits for the actuator answer to its tick.
-    Lockstep,
-    /// Paced by the wall clock; the latest command received is used.
-    Realtime,
 }
 
 /// Settings of one plant run.
