@@ -157,13 +157,21 @@ def deadline_misses(pair):
     return m.value
 
 
+CONTROL_HZ = 250
+
+
 def assert_no_misses_after(pair, seconds, what):
-    """Holds the setpoint for `seconds`: no control step may miss its deadline meanwhile
-    (the fault's own window is over)."""
+    """Holds the setpoint for `seconds`: the fault left nothing behind that keeps control
+    steps late (its own window is over). A shared two-core machine makes a step late now and
+    then on its own (two in 750, twice in one CI run here, with nothing wrong), so the bound
+    is the flood test's allowance, 1 % of the steps; a vehicle still working off a fault
+    misses dozens."""
     before = deadline_misses(pair)
     hold(pair, seconds)
     after = deadline_misses(pair)
-    assert after - before <= 1, f"{what}: {after - before:.0f} deadline misses in {seconds} s"
+    allowed = 1 + int(0.01 * CONTROL_HZ * seconds)
+    assert after - before <= allowed, (
+        f"{what}: {after - before:.0f} deadline misses in {seconds} s (at most {allowed})")
 
 
 def assert_tracking(errs, what):
