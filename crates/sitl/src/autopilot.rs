@@ -553,12 +553,13 @@ impl SimClock {
                 let e = at.elapsed();
                 // Between ticks: on, but never past where the next tick will be; once
                 // the ticks are stale, on at the speed.
+                // Saturating: a tick's time is the plant's word, whatever it says.
                 self.offset_us
-                    + t
-                    + match e.checked_sub(TICKS_STALE) {
+                    .saturating_add(t)
+                    .saturating_add(match e.checked_sub(TICKS_STALE) {
                         None => self.scaled_us(e).min(self.period_us),
-                        Some(past) => self.period_us + self.scaled_us(past),
-                    }
+                        Some(past) => self.period_us.saturating_add(self.scaled_us(past)),
+                    })
             }
             _ => self.scaled_us(self.start.elapsed()),
         };
@@ -579,7 +580,7 @@ impl SimClock {
         let now = self.now_us();
         // A tick behind the clock (the first, a restarted plant, ticks after a pause):
         // the offset carries the clock on from where it is.
-        if self.offset_us + t < now {
+        if self.offset_us.saturating_add(t) < now {
             self.offset_us = now - t;
         }
         self.last = Some((t, Instant::now()));
@@ -683,6 +684,12 @@ mod tests {
         assert!(c.now_us() >= at);
         c.ticked(Some(period_us));
         assert!(c.now_us() >= at + period_us, "its ticks drive it again");
+        // A wild tick (the largest time there is) neither panics nor runs it backwards.
+        let at = c.now_us();
+        c.ticked(Some(u64::MAX));
+        assert!(c.now_us() >= at);
+        c.ticked(Some(0));
+        assert!(c.now_us() >= at);
         // Without ticks driving it, it is the wall clock times the speed (near 0 here).
         let mut f = SimClock::new(Instant::now(), 5.0, period_us, false);
         f.ticked(Some(8_000_000));
