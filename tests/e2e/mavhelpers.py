@@ -31,6 +31,18 @@ def send_setpoint(gcs, q, target=SYS, mask=0b0000_0111):
     gcs.mav.set_attitude_target_send(0, target, COMP, mask, q, 0, 0, 0, 0.5)
 
 
+def recv_holding(gcs, q, types, timeout, cond=lambda m: True):
+    """As `recv`, while streaming the setpoint `q` at 20 Hz: a wait as long as SP_TIMEOUT_S
+    without one would time the setpoint out (a failsafe of the vehicle's own)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        send_setpoint(gcs, q)
+        m = recv(gcs, types, min(0.05, max(0.0, deadline - time.monotonic())), cond)
+        if m is not None:
+            return m
+    return None
+
+
 def read_param(gcs, name, timeout=3, tries=3):
     """The value of parameter `name` (PARAM_VALUE), re-requested on silence as the parameter
     protocol has a ground station do (QGroundControl and MAVProxy retry too): `tries` requests

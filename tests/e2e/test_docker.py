@@ -1,6 +1,7 @@
 """The SITL in containers (docker/compose.yml), driven from the host through the published
 GCS port, with faults. Needs the images built by docker/build.sh (tests/run does it)."""
 
+import math
 import os
 import shutil
 import subprocess
@@ -15,7 +16,7 @@ from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from conftest import free_udp_port  # noqa: E402
 from mavhelpers import (  # noqa: E402
-    arm, download_params, fly_to, read_param, recv, wait_heartbeat,
+    arm, download_params, fly_to, quat, read_param, recv, recv_holding, wait_heartbeat,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -97,7 +98,8 @@ def test_plant_stop_is_reported_within_half_a_second_and_recovers(compose):
     back = recv(gcs, "STATUSTEXT", 10, lambda m: "sensor recovered" in m.text)
     assert back is not None, "did not recover after the plant came back"
     assert fly_to(gcs, 20.0, 2.0, 8.0) is not None, "does not fly again"
-    hb = recv(gcs, "HEARTBEAT", 3, lambda m: m.system_status == mav.MAV_STATE_ACTIVE)
+    hb = recv_holding(gcs, quat(math.radians(20.0), 0, 0), "HEARTBEAT", 3,
+                      lambda m: m.system_status == mav.MAV_STATE_ACTIVE)
     assert hb is not None, "still reports a failsafe"
 
 

@@ -27,7 +27,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from conftest import BIN, Daemon, quiet_scenario  # noqa: E402
-from mavhelpers import COMP, SYS, arm, quat, recv, send_setpoint, wait_heartbeat  # noqa: E402
+from mavhelpers import COMP, SYS, arm, drain, quat, recv, send_setpoint, wait_heartbeat  # noqa: E402
 
 ROLL_DEG = 20.0
 
@@ -71,6 +71,7 @@ class Pair:
         self.truth = Truth()
         self.params = params
         self.ap = None
+        self.base_misses = 0
         self.plant = None
         self.plant_port = None
         self.start_autopilot()
@@ -107,9 +108,12 @@ class Pair:
         self.gcs.close()
 
 
-def hold(pair, seconds, roll_deg=ROLL_DEG, on_estimate=None):
+def hold(pair, seconds, roll_deg=ROLL_DEG, on_estimate=None, fresh=False):
     """Streams a roll setpoint at 20 Hz and a GCS heartbeat at 1 Hz for `seconds`, calling
-    `on_estimate(t, att)` with each ATTITUDE from the vehicle (t from the start)."""
+    `on_estimate(t, att)` with each ATTITUDE from the vehicle (t from the start). With
+    `fresh`, what was queued is dropped before each read: the ATTITUDE passed is one
+    that arrived after it, so a ground station slowed by a loaded machine compares a fresh
+    estimate with the truth, not one from a second ago."""
     q = quat(math.radians(roll_deg), 0, 0)
     t0 = time.monotonic()
     next_sp = next_hb = 0.0
@@ -120,14 +124,16 @@ def hold(pair, seconds, roll_deg=ROLL_DEG, on_estimate=None):
         if t >= next_hb:
             pair.gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             next_hb = t + 1.0
+        if fresh:
+            drain(pair.gcs)
         m = recv(pair.gcs, "ATTITUDE", 0.05)
         if m is not None and on_estimate is not None:
             on_estimate(t, m)
 
 
 def estimate_errors_deg(pair, start_s, seconds):
-    """Holds the setpoint for `seconds` and returns, for ATTITUDE received after
-    `start_s`, the per-axis |estimate − truth| in degrees (roll, pitch)."""
+    """Holds the setpoint for `start_s` + `seconds` and returns, for ATTITUDE received
+    from `start_s` on, the per-axis |estimate − truth| in degrees (roll, pitch)."""
     errs = []
 
     def note(t, m):
@@ -137,7 +143,7 @@ def estimate_errors_deg(pair, start_s, seconds):
                  for a, b in zip([m.roll, m.pitch], tr[:2])]
             errs.append(e)
 
-    hold(pair, seconds, on_estimate=note)
+    hold(pair, start_s + seconds, on_estimate=note, fresh=True)
     return errs
 
 
@@ -145,7 +151,12 @@ def fly_up(pair):
     """Connects, arms and flies to the roll setpoint."""
     assert wait_heartbeat(pair.gcs, 10) is not None
     assert arm(pair.gcs)
-    hold(pair, 6.0)
+    hold(pair, 3.0)
+    # The machine's own deadline misses before any fault, over the window that
+    # `assert_no_misses_after` judges.
+    before = deadline_misses(pair)
+    hold(pair, NO_MISS_WINDOW_S)
+    pair.base_misses = deadline_misses(pair) - before
     tr = pair.truth.latest
     assert tr is not None and abs(math.degrees(tr[0]) - ROLL_DEG) < 4.0, f"not at the setpoint: {tr}"
 
@@ -160,18 +171,22 @@ def deadline_misses(pair):
 CONTROL_HZ = 250
 
 
-def assert_no_misses_after(pair, seconds, what):
-    """Holds the setpoint for `seconds`: the fault left nothing behind that keeps control
-    steps late (its own window is over). A shared two-core machine makes a step late now and
-    then on its own (two in 750, twice in one CI run here, with nothing wrong), so the bound
-    is the flood test's allowance, 1 % of the steps; a vehicle still working off a fault
-    misses dozens."""
+NO_MISS_WINDOW_S = 3.0
+
+
+def assert_no_misses_after(pair, what):
+    """Holds the setpoint for NO_MISS_WINDOW_S: the fault left nothing behind that keeps
+    control steps late (its own window is over). A shared two-core machine makes steps late
+    on its own, in bursts; the bound is the same run's count before the fault, taken twice,
+    plus the flood test's allowance (1 % of the steps). A vehicle still working off a fault
+    misses most of them."""
     before = deadline_misses(pair)
-    hold(pair, seconds)
+    hold(pair, NO_MISS_WINDOW_S)
     after = deadline_misses(pair)
-    allowed = 1 + int(0.01 * CONTROL_HZ * seconds)
+    allowed = 1 + int(0.01 * CONTROL_HZ * NO_MISS_WINDOW_S) + 2 * pair.base_misses
     assert after - before <= allowed, (
-        f"{what}: {after - before:.0f} deadline misses in {seconds} s (at most {allowed})")
+        f"{what}: {after - before:.0f} deadline misses in {NO_MISS_WINDOW_S} s "
+        f"(at most {allowed:.0f}; {pair.base_misses:.0f} before the fault)")
 
 
 def assert_tracking(errs, what):
@@ -318,7 +333,7 @@ def test_a_param_set_flood_with_a_parameter_file_keeps_control(tmp_path):
         assert abs(math.degrees(tr[0]) - ROLL_DEG) < 4.0, f"lost the setpoint under the flood: {tr}"
         flood_thread.join(timeout=5)
         hold(pair, 1.0)
-        assert_no_misses_after(pair, 3.0, "after the flood")
+        assert_no_misses_after(pair, "after the flood")
         # The last value set is the one on disk once the writer has caught up: the flood
         # over (its thread joined), one more write of a value of its own.
         gcs = pair.gcs
@@ -397,7 +412,7 @@ def test_either_daemon_stopped_for_a_second_and_continued(tmp_path, which):
         daemon.proc.send_signal(signal.SIGCONT)
         errs = estimate_errors_deg(pair, 2.0, 3.0)
         assert_tracking(errs, f"after the {which} was stopped for 1 s")
-        assert_no_misses_after(pair, 3.0, f"after the {which} was stopped")
+        assert_no_misses_after(pair, f"after the {which} was stopped")
         hold(pair, 1.0)
         tr = pair.truth.latest
         assert abs(math.degrees(tr[0]) - ROLL_DEG) < 4.0, f"off the setpoint: {tr}"

@@ -8,7 +8,7 @@ import time
 from pymavlink.dialects.v20 import common as mav
 
 from mavhelpers import (  # noqa: E402
-    COMP, SYS, arm, download_params, fly_to, quat, read_param, recv, send_setpoint, wait_ack,
+    COMP, SYS, arm, download_params, fly_to, quat, read_param, recv, recv_holding, send_setpoint, wait_ack,
 )
 
 
@@ -111,11 +111,5 @@ def test_setpoint_timeout_levels_the_vehicle_and_the_next_setpoint_recovers(vehi
     assert level is not None, "did not level after the setpoint stream stopped"
     # Recovery: the next setpoints fly it again, and it is no longer critical.
     assert fly_to(gcs, 20.0, 2.0, 6.0) is not None, "did not recover on new setpoints"
-    # Still streaming while waiting for the next heartbeat (1 Hz): a pause as long as
-    # SP_TIMEOUT_S would time the setpoint out again.
-    hb = None
-    deadline = time.monotonic() + 2.0
-    while hb is None and time.monotonic() < deadline:
-        send_setpoint(gcs, quat(math.radians(20.0), 0, 0))
-        hb = recv(gcs, "HEARTBEAT", 0.05)
+    hb = recv_holding(gcs, quat(math.radians(20.0), 0, 0), "HEARTBEAT", 2.0)
     assert hb is not None and hb.system_status == mav.MAV_STATE_ACTIVE
