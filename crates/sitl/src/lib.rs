@@ -38,6 +38,7 @@ pub mod flightlog;
 pub mod node;
 pub mod orchestrate;
 pub mod plant;
+pub mod plant_node;
 pub mod spin;
 pub mod stats;
 pub mod truth;

@@ -1,6 +1,6 @@
 //! Replays the `autopilot_datagram` and `plant_datagram` fuzzing corpora (`fuzz/corpus/*`,
 //! grown by `cargo fuzz run`) through the daemons' own per-datagram code,
-//! [`tern_sitl::node::fuzz_input`] and [`tern_sitl::plant::fuzz_input`], as the fuzz
+//! [`tern_sitl::node::fuzz_input`] and [`tern_sitl::plant_node::fuzz_input`], as the fuzz
 //! targets do; and arbitrary bytes and CRC-valid frames through them as a property.
 
 use proptest::prelude::*;
@@ -33,7 +33,7 @@ fn autopilot_datagram_corpus_replays_through_the_node() {
 #[test]
 fn plant_datagram_corpus_replays_through_the_plants_intake() {
     for p in corpus("plant_datagram") {
-        tern_sitl::plant::fuzz_input(&std::fs::read(p).unwrap());
+        tern_sitl::plant_node::fuzz_input(&std::fs::read(p).unwrap());
     }
 }
 
@@ -46,6 +46,6 @@ proptest! {
 
     #[test]
     fn any_bytes_through_the_plants_intake(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
-        tern_sitl::plant::fuzz_input(&bytes);
+        tern_sitl::plant_node::fuzz_input(&bytes);
     }
 }
