@@ -177,13 +177,13 @@ NO_MISS_WINDOW_S = 3.0
 def assert_no_misses_after(pair, what):
     """Holds the setpoint for NO_MISS_WINDOW_S: the fault left nothing behind that keeps
     control steps late (its own window is over). A shared two-core machine makes steps late
-    on its own, in bursts; the bound is the same run's count before the fault, taken twice,
-    plus the flood test's allowance (1 % of the steps). A vehicle still working off a fault
-    misses most of them."""
+    on its own, in bursts (15 in 750 here while a compiler ran beside it); the bound is the
+    same run's count before the fault, taken twice, plus 5 % of the steps. A vehicle still
+    working off a fault misses most of them."""
     before = deadline_misses(pair)
     hold(pair, NO_MISS_WINDOW_S)
     after = deadline_misses(pair)
-    allowed = 1 + int(0.01 * CONTROL_HZ * NO_MISS_WINDOW_S) + 2 * pair.base_misses
+    allowed = 1 + int(0.05 * CONTROL_HZ * NO_MISS_WINDOW_S) + 2 * pair.base_misses
     assert after - before <= allowed, (
         f"{what}: {after - before:.0f} deadline misses in {NO_MISS_WINDOW_S} s "
         f"(at most {allowed:.0f}; {pair.base_misses:.0f} before the fault)")

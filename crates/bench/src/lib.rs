@@ -18,16 +18,16 @@ use std::io;
 use std::net::SocketAddr;
 use std::os::fd::AsRawFd;
 use std::path::Path;
-use std::process::Stdio;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tern_autopilot::EstimatorKind;
 use tern_link::codec::{self, Frame};
 use tern_link::{convert, MavMessage};
 use tern_model::Measurement;
 use tern_sitl::args::ScenarioArgs;
-use tern_sitl::orchestrate::{fly, ready_field, Daemons, GcsClient};
+use tern_sitl::orchestrate::{fly, no_field, ready_field, spawn_ready, Daemons, GcsClient};
 pub use tern_sitl::stats::{percentiles, quantile};
-use tokio::io::{AsyncBufReadExt, BufReader, Interest};
+use tern_sitl::SitlError;
+use tokio::io::Interest;
 use tokio::net::UdpSocket;
 
 /// A lockstep speed figure.
@@ -55,7 +55,7 @@ pub async fn lockstep(
     particles: usize,
     estimator: Option<EstimatorKind>,
     tries: u32,
-) -> Result<LockstepFigure, String> {
+) -> Result<LockstepFigure, SitlError> {
     let a = ScenarioArgs {
         scenario: scenario.to_path_buf(),
         seed: None,
@@ -66,7 +66,7 @@ pub async fn lockstep(
         matched: false,
         rates: None,
     };
-    let scn = a.load().map_err(|e| e.to_string())?;
+    let scn = a.load().map_err(|e| SitlError::Input(e.to_string()))?;
     let mut best = f64::INFINITY;
     for _ in 0..tries.max(1) {
         let f = fly(daemons, &a, &scn, 1).await?;
@@ -151,9 +151,11 @@ async fn reported_work(gcs: &mut GcsClient) -> (Option<f64>, Option<f64>) {
 
 /// A thread echoing every datagram on a blocking socket, until an empty one: a round trip
 /// through an idle thread is its wake-up and the kernel's loopback, nothing of ours.
-fn echo_thread() -> Result<SocketAddr, String> {
-    let sock = std::net::UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
-    let addr = sock.local_addr().map_err(|e| e.to_string())?;
+fn echo_thread() -> Result<SocketAddr, SitlError> {
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").map_err(SitlError::io("bind the echo"))?;
+    let addr = sock
+        .local_addr()
+        .map_err(SitlError::io("the echo's address"))?;
     std::thread::Builder::new()
         .name("tern-bench-echo".into())
         .spawn(move || {
@@ -164,16 +166,17 @@ fn echo_thread() -> Result<SocketAddr, String> {
                 }
             }
         })
-        .map_err(|e| e.to_string())?;
+        .map_err(SitlError::io("start the echo thread"))?;
     Ok(addr)
 }
 
 /// A loopback socket whose datagrams carry the kernel's arrival time (`SO_TIMESTAMPNS`).
-async fn stamped_socket() -> Result<UdpSocket, String> {
+async fn stamped_socket() -> Result<UdpSocket, SitlError> {
     let s = UdpSocket::bind("127.0.0.1:0")
         .await
-        .map_err(|e| e.to_string())?;
-    setsockopt(&s, sockopt::ReceiveTimestampns, &true).map_err(|e| e.to_string())?;
+        .map_err(SitlError::io("bind a stamped socket"))?;
+    setsockopt(&s, sockopt::ReceiveTimestampns, &true)
+        .map_err(|e| SitlError::io("SO_TIMESTAMPNS")(e.into()))?;
     Ok(s)
 }
 
@@ -242,34 +245,25 @@ impl Trips {
 /// 200 are warm-up. Half a period after each sample, a datagram of the same size goes to an
 /// echo thread ([`LatencyFigure::echo_p50_us`]). At the end, the autopilot's own report of
 /// its share ([`LatencyFigure::work_p50_us`]).
-pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<LatencyFigure, String> {
-    let mut child = tokio::process::Command::new(&daemons.autopilot)
-        .args([
-            "--mode",
-            "realtime",
-            "--plant",
-            "udpin:127.0.0.1:0",
-            "--gcs",
-            "udpin:127.0.0.1:0",
-        ])
-        .args(["--gcs-peer", "udpout:127.0.0.1:9"])
-        .stdout(Stdio::piped())
-        .kill_on_drop(true)
-        .spawn()
-        .map_err(|e| format!("cannot start {}: {e}", daemons.autopilot.display()))?;
-    let stdout = child.stdout.take().ok_or("no stdout")?;
-    let mut lines = BufReader::new(stdout).lines();
-    let ready = tokio::time::timeout(Duration::from_secs(10), lines.next_line())
-        .await
-        .map_err(|_| "the autopilot did not report ready")?
-        .map_err(|e| e.to_string())?
-        .ok_or("the autopilot exited")?;
-    let plant_addr: SocketAddr = ready_field(&ready, "plant").ok_or("no plant address")?;
-    let gcs_addr: SocketAddr = ready_field(&ready, "gcs").ok_or("no gcs address")?;
+pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<LatencyFigure, SitlError> {
+    let args = [
+        "--mode",
+        "realtime",
+        "--plant",
+        "udpin:127.0.0.1:0",
+        "--gcs",
+        "udpin:127.0.0.1:0",
+        "--gcs-peer",
+        "udpout:127.0.0.1:9",
+    ]
+    .map(String::from);
+    let (mut child, ready) = spawn_ready(&daemons.autopilot, &args, "tern-autopilot").await?;
+    let plant_addr: SocketAddr = ready_field(&ready, "plant").ok_or_else(|| no_field("plant"))?;
+    let gcs_addr: SocketAddr = ready_field(&ready, "gcs").ok_or_else(|| no_field("gcs"))?;
     let plant = stamped_socket().await?;
     let gcs_sock = UdpSocket::bind("127.0.0.1:0")
         .await
-        .map_err(|e| e.to_string())?;
+        .map_err(SitlError::io("bind the GCS socket"))?;
     let mut gcs = GcsClient::new(gcs_sock, gcs_addr).await;
     let echo_addr = echo_thread()?;
     let echo = stamped_socket().await?;
@@ -307,7 +301,7 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
         plant
             .send_to(&d, plant_addr)
             .await
-            .map_err(|e| e.to_string())?;
+            .map_err(SitlError::io("send a sample"))?;
         let deadline = tokio::time::Instant::now() + Duration::from_millis(100);
         let mut answered = false;
         'wait: while let Ok(Ok((n, at))) =
@@ -336,7 +330,7 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
         let sent = (Instant::now(), SystemTime::now());
         echo.send_to(&d, echo_addr)
             .await
-            .map_err(|e| e.to_string())?;
+            .map_err(SitlError::io("send to the echo"))?;
         let echoed =
             tokio::time::timeout(Duration::from_millis(100), recv_stamped(&echo, &mut buf));
         if let Ok(Ok((_, at))) = echoed.await {
@@ -352,7 +346,7 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
     let _ = child.kill().await;
     let _ = echo.send_to(&[], echo_addr).await; // the echo thread's end
     if answers.seen_us.is_empty() || echoes.seen_us.is_empty() {
-        return Err("no answers".into());
+        return Err(SitlError::Flight("no answers".into()));
     }
     let (arrival_p50_us, arrival_p99_us) = percentiles(&mut answers.arrival_us);
     let (p50_us, p99_us) = percentiles(&mut answers.seen_us);

@@ -289,16 +289,24 @@ pub fn main(a: BenchArgs) -> ExitCode {
         let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
         let r: Result<(), String> = rt.block_on(async {
             for n in [1000usize, 100] {
-                let f =
-                    tern_bench::lockstep(&daemons, &a.scenario, n, None, LOCKSTEP_TRIES).await?;
+                let f = tern_bench::lockstep(&daemons, &a.scenario, n, None, LOCKSTEP_TRIES)
+                    .await
+                    .map_err(|e| e.to_string())?;
                 lockstep.push(f);
             }
             // The same flight without a filter: what the exchange, the plant and the rest
             // of the vehicle cost a step.
             let raw = Some(tern_autopilot::EstimatorKind::Raw);
-            lockstep
-                .push(tern_bench::lockstep(&daemons, &a.scenario, 100, raw, LOCKSTEP_TRIES).await?);
-            realtime_latency = Some(tern_bench::realtime_latency(&daemons, 1000).await?);
+            lockstep.push(
+                tern_bench::lockstep(&daemons, &a.scenario, 100, raw, LOCKSTEP_TRIES)
+                    .await
+                    .map_err(|e| e.to_string())?,
+            );
+            realtime_latency = Some(
+                tern_bench::realtime_latency(&daemons, 1000)
+                    .await
+                    .map_err(|e| e.to_string())?,
+            );
             Ok(())
         });
         if let Err(e) = r {

@@ -226,7 +226,8 @@ fn sim(args: SimArgs) -> ExitCode {
                         seed,
                         &rec,
                         tern_sitl::flightlog::unix_now_us(),
-                    )?;
+                    )
+                    .map_err(|e| e.to_string())?;
                 }
                 Ok(())
             });
@@ -284,7 +285,7 @@ fn sitl(args: SimArgs) -> ExitCode {
         for i in 0..args.seeds as u64 {
             // Ctrl-C drops the flight, and with it the daemons (killed on drop).
             let flight = tokio::select! {
-                f = tern_sitl::orchestrate::fly(&daemons, &args.scenario, &scn, seed + i) => f?,
+                f = tern_sitl::orchestrate::fly(&daemons, &args.scenario, &scn, seed + i) => f.map_err(|e| e.to_string())?,
                 _ = tern_sitl::shutdown_signal() => return Err("interrupted".to_string()),
             };
             tracing::info!(
@@ -306,7 +307,7 @@ fn sitl(args: SimArgs) -> ExitCode {
                         seed,
                         &flight.record,
                         tern_sitl::flightlog::unix_now_us(),
-                    )?;
+                    ).map_err(|e| e.to_string())?;
                 }
             }
             per_seed.push(RunMetrics::compute(&flight.record, &ideal));

@@ -262,7 +262,9 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
         }
     };
     let mut gcs = GcsClient::new(sock, vehicle).await;
-    gcs.wait_heartbeat(Duration::from_secs(10)).await?;
+    gcs.wait_heartbeat(Duration::from_secs(10))
+        .await
+        .map_err(|e| e.to_string())?;
     let arm_cmd = |p1: f32| {
         MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1: p1,
@@ -281,7 +283,8 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
         loop {
             let r = gcs
                 .request(&[arm_cmd(1.0)], MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)
-                .await?;
+                .await
+                .map_err(|e| e.to_string())?;
             if r == MavResult::MAV_RESULT_ACCEPTED {
                 break;
             }
@@ -372,7 +375,8 @@ async fn run(a: &StepArgs, steps: &[Step]) -> Result<(Vec<(f64, [f64; 3])>, f64)
             a.target_system,
             AUTOPILOT_COMPID,
         )])
-        .await?;
+        .await
+        .map_err(|e| e.to_string())?;
         sent = clock.schedule_s().map(|_| sp);
     }
     if a.arm {

@@ -20,9 +20,25 @@ impl Endpoint {
     }
 }
 
+/// Why an endpoint was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum AddrError {
+    /// The host did not resolve, or the port is not one.
+    #[error("{text}: {source}")]
+    Resolve {
+        /// The endpoint as given.
+        text: String,
+        /// What the resolver said.
+        source: std::io::Error,
+    },
+    /// It resolved to no address at all.
+    #[error("{0}: no address")]
+    NoAddress(String),
+}
+
 /// Parses `udpin:HOST:PORT`, `udpout:HOST:PORT` or `udp:HOST:PORT` (= in). A bare
 /// `HOST:PORT` takes `default_in` to choose.
-pub fn parse(s: &str, default_in: bool) -> Result<Endpoint, String> {
+pub fn parse(s: &str, default_in: bool) -> Result<Endpoint, AddrError> {
     let (kind, rest) = match s.split_once(':') {
         Some(("udpin", r)) | Some(("udp", r)) => (Some(true), r),
         Some(("udpout", r)) => (Some(false), r),
@@ -30,10 +46,13 @@ pub fn parse(s: &str, default_in: bool) -> Result<Endpoint, String> {
     };
     let addr = rest
         .to_socket_addrs()
-        .map_err(|e| format!("{s}: {e}"))?
+        .map_err(|source| AddrError::Resolve {
+            text: s.to_string(),
+            source,
+        })?
         .find(|a| a.is_ipv4())
         .or_else(|| rest.to_socket_addrs().ok().and_then(|mut i| i.next()))
-        .ok_or_else(|| format!("{s}: no address"))?;
+        .ok_or_else(|| AddrError::NoAddress(s.to_string()))?;
     Ok(if kind.unwrap_or(default_in) {
         Endpoint::In(addr)
     } else {
@@ -59,6 +78,9 @@ mod tests {
             parse("127.0.0.1:9", false).unwrap(),
             Endpoint::Out("127.0.0.1:9".parse().unwrap())
         );
-        assert!(parse("udpout:nonsense", true).is_err());
+        assert!(matches!(
+            parse("udpout:nonsense", true),
+            Err(AddrError::Resolve { .. })
+        ));
     }
 }

@@ -132,7 +132,7 @@ pub fn decode_with(datagram: &[u8], mut signing: Option<&mut SigningState>, now:
 
 /// How many CRC-valid MAVLink frames `bytes` holds, if it is nothing but whole frames end to
 /// end; else what is wrong (for the fuzz targets' and tests' checks of what a node sends).
-pub fn whole_frames(bytes: &[u8]) -> Result<usize, String> {
+pub fn whole_frames(bytes: &[u8]) -> Result<usize, NotWholeFrames> {
     let mut reader = mavlink::MavlinkReader::new(bytes);
     let (mut covered, mut frames) = (0, 0);
     loop {
@@ -145,14 +145,25 @@ pub fn whole_frames(bytes: &[u8]) -> Result<usize, String> {
                 }
             }
             Err(MessageReadError::Io(_)) => break,
-            Err(e) => return Err(format!("a broken frame: {e}")),
+            Err(e) => return Err(NotWholeFrames::Broken(e.to_string())),
         }
     }
     if covered == bytes.len() {
         Ok(frames)
     } else {
-        Err(format!("{} bytes outside any frame", bytes.len() - covered))
+        Err(NotWholeFrames::Outside(bytes.len() - covered))
     }
+}
+
+/// What is wrong with a datagram that should be whole frames ([`whole_frames`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum NotWholeFrames {
+    /// A frame that does not parse.
+    #[error("a broken frame: {0}")]
+    Broken(String),
+    /// Bytes that belong to no frame.
+    #[error("{0} bytes outside any frame")]
+    Outside(usize),
 }
 
 /// Encodes one MAVLink 2 frame, appending it to `buf`.

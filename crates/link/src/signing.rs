@@ -58,22 +58,30 @@ impl SigningKey {
     }
 
     /// A key file: exactly 32 raw bytes, or 64 hex digits (whitespace around ignored).
-    pub fn from_file_contents(b: &[u8]) -> Result<Self, String> {
+    pub fn from_file_contents(b: &[u8]) -> Result<Self, KeyFileError> {
         if let Ok(raw) = <[u8; 32]>::try_from(b) {
             return Ok(Self(raw));
         }
-        let text = std::str::from_utf8(b).map_err(|_| "key file: neither 32 bytes nor hex")?;
-        let hex = text.trim();
-        if hex.len() != 64 || !hex.bytes().all(|c| c.is_ascii_hexdigit()) {
-            return Err("key file: expected 32 raw bytes or 64 hex digits".into());
+        let hex = std::str::from_utf8(b)
+            .map_err(|_| KeyFileError)?
+            .trim()
+            .as_bytes();
+        if hex.len() != 64 {
+            return Err(KeyFileError);
         }
+        let digit = |c: u8| (c as char).to_digit(16).ok_or(KeyFileError);
         let mut k = [0u8; 32];
-        for (i, byte) in k.iter_mut().enumerate() {
-            *byte = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).map_err(|e| e.to_string())?;
+        for (byte, pair) in k.iter_mut().zip(hex.chunks_exact(2)) {
+            *byte = (digit(pair[0])? * 16 + digit(pair[1])?) as u8;
         }
         Ok(Self(k))
     }
 }
+
+/// A key file that is neither 32 raw bytes nor 64 hex digits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("key file: expected 32 raw bytes or 64 hex digits")]
+pub struct KeyFileError;
 
 /// Why a frame was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -262,7 +270,12 @@ mod tests {
         assert_eq!(hex.len(), 64);
         assert_eq!(SigningKey::from_file_contents(hex.as_bytes()).unwrap(), k);
         assert_eq!(SigningKey::from_file_contents(&k.0).unwrap(), k);
-        assert!(SigningKey::from_file_contents(b"short").is_err());
+        assert_eq!(SigningKey::from_file_contents(b"short"), Err(KeyFileError));
+        let not_hex = "g".repeat(64);
+        assert_eq!(
+            SigningKey::from_file_contents(not_hex.as_bytes()),
+            Err(KeyFileError)
+        );
         assert_eq!(format!("{k:?}"), "SigningKey(<redacted>)");
     }
 

@@ -101,6 +101,6 @@ impl ScenarioArgs {
 }
 
 /// Parses an endpoint string for clap (`udpin:`, `udpout:`, or `HOST:PORT`).
-pub fn endpoint(s: &str) -> Result<tern_link::addr::Endpoint, String> {
+pub fn endpoint(s: &str) -> Result<tern_link::addr::Endpoint, tern_link::addr::AddrError> {
     tern_link::addr::parse(s, true)
 }

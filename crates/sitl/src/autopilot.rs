@@ -3,8 +3,8 @@
 use crate::node::{AutopilotNode, Event, Link, NodeOptions, Target};
 use crate::signing_now;
 use crate::spin::{self, SpinSocket};
-use crate::DaemonError;
 use crate::Mode;
+use crate::SitlError;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::net::SocketAddr;
@@ -98,14 +98,14 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 /// Loads `NAME = value` lines (TOML) into the vehicle; returns how many applied. Values
 /// that are unknown or refused are skipped with a warning, as a real autopilot does with a
 /// stale parameter file.
-pub fn load_params(v: &mut Vehicle, path: &Path) -> Result<usize, String> {
+pub fn load_params(v: &mut Vehicle, path: &Path) -> Result<usize, SitlError> {
     let text = match tern_sim::files::read_text(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
-        Err(e) => return Err(format!("{}: {e}", path.display())),
+        Err(e) => return Err(SitlError::Input(format!("{}: {e}", path.display()))),
     };
     let table: BTreeMap<String, f64> =
-        toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+        toml::from_str(&text).map_err(|e| SitlError::Input(format!("{}: {e}", path.display())))?;
     let mut applied = 0;
     for (name, value) in table {
         match v.set_param(&name, value as f32) {
@@ -317,12 +317,12 @@ impl WorkTimes {
 }
 
 /// Runs the daemon until Ctrl-C / SIGTERM (then exits cleanly). Prints the ready line.
-pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
+pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
     let mut vehicle = Vehicle::new(opts.config, opts.settings, opts.seed)
-        .map_err(|e| DaemonError::Input(e.to_string()))?;
+        .map_err(|e| SitlError::Input(e.to_string()))?;
     vehicle.set_threads(&tern_crew::CREW);
     if let Some(path) = &opts.params_file {
-        let n = load_params(&mut vehicle, path).map_err(DaemonError::Input)?;
+        let n = load_params(&mut vehicle, path)?;
         tracing::info!(n, "parameters loaded from {}", path.display());
     }
     // The system id given wins, and the table says so; else the table's (a file's) value.
@@ -348,45 +348,45 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), DaemonError> {
                 match tern_sim::files::read_capped(path, tern_sim::files::MAX_INPUT_BYTES) {
                     Ok(b) => match serde_json::from_slice::<SigningSnapshot>(&b) {
                         Ok(snap) => st.restore(&snap, SIGNING_RESTORE_MARGIN),
-                        Err(e) => {
-                            return Err(DaemonError::Input(format!("{}: {e}", path.display())))
-                        }
+                        Err(e) => return Err(SitlError::Input(format!("{}: {e}", path.display()))),
                     },
                     Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                    Err(e) => return Err(DaemonError::Input(format!("{}: {e}", path.display()))),
+                    Err(e) => return Err(SitlError::Input(format!("{}: {e}", path.display()))),
                 }
             }
             (Some(st), so.state_file.clone())
         }
         None => (None, None),
     };
-    let plant_link = SpinSocket::bind(opts.plant_bind)
-        .map_err(|e| DaemonError::System(format!("bind plant link {}: {e}", opts.plant_bind)))?;
+    let plant_link = SpinSocket::bind(opts.plant_bind).map_err(SitlError::io(format!(
+        "bind plant link {}",
+        opts.plant_bind
+    )))?;
     let plant_sock = plant_link.tokio();
     let gcs_link = SpinSocket::bind(opts.gcs_bind)
-        .map_err(|e| DaemonError::System(format!("bind GCS link {}: {e}", opts.gcs_bind)))?;
+        .map_err(SitlError::io(format!("bind GCS link {}", opts.gcs_bind)))?;
     let gcs_sock = gcs_link.tokio();
     let record_sock = match opts.record {
         Some(to) => Some((
             UdpSocket::bind("127.0.0.1:0")
                 .await
-                .map_err(|e| DaemonError::System(e.to_string()))?,
+                .map_err(SitlError::io("bind the recorder's socket"))?,
             to,
         )),
         None => None,
     };
     let mut tlog = match &opts.tlog {
-        Some(p) => Some(crate::flightlog::DaemonLog::create(p).map_err(DaemonError::Input)?),
+        Some(p) => Some(crate::flightlog::DaemonLog::create(p)?),
         None => None,
     };
     println!(
         "tern-autopilot ready plant={} gcs={}",
         plant_sock
             .local_addr()
-            .map_err(|e| DaemonError::System(e.to_string()))?,
+            .map_err(SitlError::io("plant link address"))?,
         gcs_sock
             .local_addr()
-            .map_err(|e| DaemonError::System(e.to_string()))?
+            .map_err(SitlError::io("GCS link address"))?
     );
     let mut node = AutopilotNode::new(
         vehicle,

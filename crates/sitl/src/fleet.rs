@@ -4,7 +4,8 @@
 //! station (14550 by default), each plant with its own seed. Ready lines go to stdout once
 //! every vehicle is up; Ctrl-C, SIGTERM or any daemon exiting stops them all.
 
-use crate::orchestrate::{ready_field, spawn_ready, Daemons};
+use crate::orchestrate::{no_field, ready_field, spawn_ready, Daemons};
+use crate::SitlError;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use tokio::process::Child;
@@ -55,7 +56,7 @@ pub struct Vehicle {
 
 /// Starts the fleet, prints one line per vehicle and `fleet ready`, and runs until a
 /// signal or a daemon's exit; then stops every daemon.
-pub async fn run(daemons: &Daemons, o: &FleetOptions) -> Result<(), String> {
+pub async fn run(daemons: &Daemons, o: &FleetOptions) -> Result<(), SitlError> {
     let mut children: Vec<Child> = Vec::new();
     let mut vehicles = Vec::new();
     let scenario = o.scenario.display().to_string();
@@ -76,9 +77,8 @@ pub async fn run(daemons: &Daemons, o: &FleetOptions) -> Result<(), String> {
         }
         let (ap, ready) = spawn_ready(&daemons.autopilot, &ap_args, "tern-autopilot").await?;
         children.push(ap);
-        let plant_link =
-            ready_field(&ready, "plant").ok_or("autopilot ready line has no plant=")?;
-        let gcs = ready_field(&ready, "gcs").ok_or("autopilot ready line has no gcs=")?;
+        let plant_link = ready_field(&ready, "plant").ok_or_else(|| no_field("plant"))?;
+        let gcs = ready_field(&ready, "gcs").ok_or_else(|| no_field("gcs"))?;
         let mut plant_args: Vec<String> = mode_args(o.speed);
         plant_args.extend([
             "--scenario".into(),
@@ -114,7 +114,7 @@ pub async fn run(daemons: &Daemons, o: &FleetOptions) -> Result<(), String> {
     };
     let outcome = tokio::select! {
         _ = crate::shutdown_signal() => Ok(()),
-        (r, i) = first_exit => Err(format!("daemon {i} of the fleet exited: {r:?}")),
+        (r, i) = first_exit => Err(SitlError::Flight(format!("daemon {i} of the fleet exited: {r:?}"))),
     };
     for c in &mut children {
         let _ = c.start_kill();

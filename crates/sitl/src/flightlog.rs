@@ -9,6 +9,7 @@
 //! and [`record_from_tlog`] rebuilds the samples so that `tern report` scores a log exactly
 //! as `tern sim` scores a run.
 
+use crate::SitlError;
 use std::collections::BTreeMap;
 use std::path::Path;
 use tern_link::dialect::*;
@@ -91,13 +92,13 @@ pub fn write_tlog(
     seed: u64,
     rec: &RunRecord,
     start_unix_us: u64,
-) -> Result<u64, String> {
-    let file =
-        std::fs::File::create(path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+) -> Result<u64, SitlError> {
+    let file = std::fs::File::create(path)
+        .map_err(SitlError::io(format!("cannot write {}", path.display())))?;
     let mut w = TlogWriter::new(std::io::BufWriter::new(file));
     let mut seq = [0u8; 2];
     let mut next_heartbeat_s = 0.0;
-    let io = |e: std::io::Error| format!("cannot write {}: {e}", path.display());
+    let io = |e: std::io::Error| SitlError::io(format!("cannot write {}", path.display()))(e);
     let info = FlightInfo {
         scenario: scn.name.clone(),
         seed,
@@ -314,9 +315,9 @@ pub struct DaemonLog {
 
 impl DaemonLog {
     /// Creates (truncates) the log at `path`.
-    pub fn create(path: &Path) -> Result<Self, String> {
+    pub fn create(path: &Path) -> Result<Self, SitlError> {
         let f = std::fs::File::create(path)
-            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            .map_err(SitlError::io(format!("cannot write {}", path.display())))?;
         Ok(Self {
             w: TlogWriter::new(std::io::BufWriter::new(f)),
             failed: false,

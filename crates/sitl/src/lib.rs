@@ -25,7 +25,7 @@
 //!   links.
 //!
 //! Shared by the daemons and the CLI: [`runtime`], [`init_logging`], [`shutdown_signal`] and
-//! [`DaemonError`] (which exit code an error is).
+//! [`SitlError`] (which exit code an error is, [`exit`]).
 //!
 //! Both daemons print one line `tern-<name> ready KEY=ADDR ...` on stdout once their
 //! sockets are bound (they bind port 0 when asked), which is how the harness and the tests
@@ -43,35 +43,55 @@ pub mod spin;
 pub mod stats;
 pub mod truth;
 
-/// Why a daemon could not run: something the user gave it (exit code 2, as a bad scenario
-/// is), or the machine (exit code 1: a port taken, a socket error).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum DaemonError {
+/// Why a daemon, a flight through the daemons or a fleet could not run: something the
+/// user gave (exit code 2, as a bad scenario is), the machine (exit code 1: a port taken,
+/// a socket error, a binary that does not start), or the flight itself (exit code 1: a
+/// daemon that stopped answering).
+#[derive(Debug, thiserror::Error)]
+pub enum SitlError {
     /// A file or setting the user gave: a parameter file, a signing state, a model.
+    #[error("{0}")]
     Input(String),
-    /// The machine: binding a socket, the runtime.
-    System(String),
+    /// The machine: `what` was being done when `source` happened.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being done ("bind plant link 127.0.0.1:0").
+        what: String,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The flight: a daemon that did not come up, stopped answering or refused the run.
+    #[error("{0}")]
+    Flight(String),
 }
 
-impl DaemonError {
+impl SitlError {
     /// The process exit code for this error.
     pub fn exit_code(&self) -> u8 {
         match self {
-            DaemonError::Input(_) => 2,
-            DaemonError::System(_) => 1,
+            SitlError::Input(_) => 2,
+            SitlError::Io { .. } | SitlError::Flight(_) => 1,
         }
+    }
+
+    /// The mapping of an I/O error met while doing `what`.
+    pub fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> SitlError {
+        let what = what.into();
+        move |source| SitlError::Io { what, source }
     }
 }
 
-impl std::fmt::Display for DaemonError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            DaemonError::Input(e) | DaemonError::System(e) => f.write_str(e),
+/// A daemon's exit: success, or the error on stderr and its exit code. The one place
+/// either daemon maps an error to its exit code.
+pub fn exit(r: Result<(), SitlError>) -> std::process::ExitCode {
+    match r {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::from(e.exit_code())
         }
     }
 }
-
-impl std::error::Error for DaemonError {}
 
 /// How a daemon's time advances (both daemons and the harness agree on it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -11,6 +11,7 @@
 
 use crate::args::ScenarioArgs;
 use crate::truth::{Row, TruthMsg, MAX_DATAGRAM};
+use crate::SitlError;
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -74,31 +75,43 @@ pub fn daemon_path(name: &str) -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(name))
 }
 
-pub(crate) async fn spawn_ready(
+/// Starts `bin` with `args` and waits (up to 20 s) for its ready line, which it returns with
+/// the child; `what` names it in errors. Its stdout is drained from then on.
+pub async fn spawn_ready(
     bin: &Path,
     args: &[String],
     what: &str,
-) -> Result<(Child, String), String> {
+) -> Result<(Child, String), SitlError> {
     let mut child = Command::new(bin)
         .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .kill_on_drop(true)
         .spawn()
-        .map_err(|e| format!("cannot start {}: {e}", bin.display()))?;
-    let stdout = child.stdout.take().ok_or("no stdout")?;
+        .map_err(SitlError::io(format!("cannot start {}", bin.display())))?;
+    let stdout = child
+        .stdout
+        .take()
+        .ok_or_else(|| SitlError::Flight(format!("{what}: no stdout")))?;
     let mut lines = BufReader::new(stdout).lines();
     let line = tokio::time::timeout(Duration::from_secs(20), lines.next_line())
         .await
-        .map_err(|_| format!("{what} did not report ready within 20 s"))?
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| format!("{what} exited before it was ready"))?;
+        .map_err(|_| SitlError::Flight(format!("{what} did not report ready within 20 s")))?
+        .map_err(SitlError::io(format!("read {what}'s output")))?
+        .ok_or_else(|| SitlError::Flight(format!("{what} exited before it was ready")))?;
     if !line.contains(" ready ") {
-        return Err(format!("{what}: unexpected first line {line:?}"));
+        return Err(SitlError::Flight(format!(
+            "{what}: unexpected first line {line:?}"
+        )));
     }
     // Keep draining its stdout so the child never blocks on a full pipe.
     tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
     Ok((child, line))
+}
+
+/// A ready line without the field `key=`.
+pub fn no_field(key: &str) -> SitlError {
+    SitlError::Flight(format!("autopilot ready line has no {key}="))
 }
 
 /// The value of `key=` in a ready line.
@@ -147,7 +160,7 @@ impl GcsClient {
     }
 
     /// Sends messages in one datagram.
-    pub async fn send(&mut self, msgs: &[MavMessage]) -> Result<(), String> {
+    pub async fn send(&mut self, msgs: &[MavMessage]) -> Result<(), SitlError> {
         let mut d = Vec::new();
         let now = crate::signing_now();
         for m in msgs {
@@ -158,12 +171,16 @@ impl GcsClient {
             .send_to(&d, self.vehicle)
             .await
             .map(|_| ())
-            .map_err(|e| e.to_string())
+            .map_err(SitlError::io("send to the vehicle"))
     }
 
     /// Sends `msgs` until a COMMAND_ACK for `cmd` arrives (5 tries, 1 s each); returns
     /// its result.
-    pub async fn request(&mut self, msgs: &[MavMessage], cmd: MavCmd) -> Result<MavResult, String> {
+    pub async fn request(
+        &mut self,
+        msgs: &[MavMessage],
+        cmd: MavCmd,
+    ) -> Result<MavResult, SitlError> {
         let mut buf = vec![0u8; 4096];
         for _ in 0..5 {
             self.send(msgs).await?;
@@ -180,11 +197,11 @@ impl GcsClient {
                 }
             }
         }
-        Err(format!("no COMMAND_ACK for {cmd:?}"))
+        Err(SitlError::Flight(format!("no COMMAND_ACK for {cmd:?}")))
     }
 
     /// Waits for the vehicle's HEARTBEAT (up to `timeout`).
-    pub async fn wait_heartbeat(&mut self, timeout: Duration) -> Result<(), String> {
+    pub async fn wait_heartbeat(&mut self, timeout: Duration) -> Result<(), SitlError> {
         let mut buf = vec![0u8; 4096];
         let deadline = tokio::time::Instant::now() + timeout;
         // A heartbeat of ours makes the vehicle learn us, in case it streams nowhere yet.
@@ -199,7 +216,7 @@ impl GcsClient {
                 return Ok(());
             }
         }
-        Err("no HEARTBEAT from the vehicle".into())
+        Err(SitlError::Flight("no HEARTBEAT from the vehicle".into()))
     }
 }
 
@@ -247,11 +264,17 @@ pub async fn fly(
     args: &ScenarioArgs,
     scn: &Scenario,
     seed: u64,
-) -> Result<SitlFlight, String> {
+) -> Result<SitlFlight, SitlError> {
     let local = |_: ()| UdpSocket::bind("127.0.0.1:0");
-    let truth_sock = local(()).await.map_err(|e| e.to_string())?;
-    let record_sock = local(()).await.map_err(|e| e.to_string())?;
-    let gcs_sock = local(()).await.map_err(|e| e.to_string())?;
+    let truth_sock = local(())
+        .await
+        .map_err(SitlError::io("bind the truth socket"))?;
+    let record_sock = local(())
+        .await
+        .map_err(SitlError::io("bind the record socket"))?;
+    let gcs_sock = local(())
+        .await
+        .map_err(SitlError::io("bind the GCS socket"))?;
     let addr = |s: &UdpSocket| s.local_addr().map(|a| a.to_string()).unwrap_or_default();
     let mut ap_args = override_flags(args, false);
     ap_args.extend([
@@ -269,8 +292,8 @@ pub async fn fly(
         "lockstep".into(),
     ]);
     let (_autopilot, ready) = spawn_ready(&daemons.autopilot, &ap_args, "tern-autopilot").await?;
-    let plant_link = ready_field(&ready, "plant").ok_or("autopilot ready line has no plant=")?;
-    let gcs_addr = ready_field(&ready, "gcs").ok_or("autopilot ready line has no gcs=")?;
+    let plant_link = ready_field(&ready, "plant").ok_or_else(|| no_field("plant"))?;
+    let gcs_addr = ready_field(&ready, "gcs").ok_or_else(|| no_field("gcs"))?;
     let mut gcs = GcsClient::new(gcs_sock, gcs_addr).await;
     gcs.wait_heartbeat(Duration::from_secs(10)).await?;
     // Force-arm (21196): the flight starts at t = 0, before the first sample, as in-process.
@@ -281,7 +304,7 @@ pub async fn fly(
         )
         .await?;
     if r != MavResult::MAV_RESULT_ACCEPTED {
-        return Err(format!("arming refused: {r:?}"));
+        return Err(SitlError::Flight(format!("arming refused: {r:?}")));
     }
     let mut plant_args = override_flags(args, true);
     plant_args.extend([
@@ -300,7 +323,8 @@ pub async fn fly(
     tracing::debug!("autopilot up and armed");
     let spawned = Instant::now();
     let (_plant, ready) = spawn_ready(&daemons.plant, &plant_args, "tern-plant").await?;
-    let plant_truth = ready_field(&ready, "truth").ok_or("plant ready line has no truth=")?;
+    let plant_truth = ready_field(&ready, "truth")
+        .ok_or_else(|| SitlError::Flight("plant ready line has no truth=".into()))?;
     // The flight's wall time runs from here: the plant is up and waits for its first
     // horizon (its start-up is a fixed cost, not part of the real-time factor).
     let started = Instant::now();
@@ -351,7 +375,7 @@ pub async fn fly(
                             let res = gcs.request(&[sp, rq], MavCmd::MAV_CMD_REQUEST_MESSAGE).await?;
                             tracing::trace!(us = q0.elapsed().as_micros() as u64, "setpoint confirmed");
                             if res != MavResult::MAV_RESULT_ACCEPTED {
-                                return Err(format!("setpoint confirmation refused: {res:?}"));
+                                return Err(SitlError::Flight(format!("setpoint confirmation refused: {res:?}")));
                             }
                             let t1 = boundaries[next + 1];
                             granted = Some(t1);
@@ -373,7 +397,7 @@ pub async fn fly(
                 let Ok((n, _)) = r else { continue };
                 take_estimates(&rbuf[..n], &mut estimates);
             }
-            _ = tokio::time::sleep(stall) => return Err("SITL stalled: no truth for 30 s".into()),
+            _ = tokio::time::sleep(stall) => return Err(SitlError::Flight("SITL stalled: no truth for 30 s".into())),
         }
     }
     // Estimates may trail the last row by a datagram: take the ones still on the way, up to
@@ -394,10 +418,10 @@ pub async fn fly(
     }
     let wall_s = started.elapsed().as_secs_f64();
     if rows.len() as u64 != steps {
-        return Err(format!(
+        return Err(SitlError::Flight(format!(
             "truth channel lost rows: {} of {steps}",
             rows.len()
-        ));
+        )));
     }
     rows.sort_by_key(|r| r.t_us);
     let fmax = scn.autopilot_config().model.motor.max_force_n;

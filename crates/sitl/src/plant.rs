@@ -3,7 +3,7 @@
 
 use crate::plant_node::{PlantLink, PlantNode, PlantNodeOptions};
 use crate::spin::SpinSocket;
-use crate::Mode;
+use crate::{Mode, SitlError};
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 use tern_sim::Scenario;
@@ -47,20 +47,22 @@ pub struct PlantOptions {
 }
 
 /// Runs the plant until the scenario ends (or forever). Prints the ready line first.
-pub async fn run(opts: PlantOptions) -> Result<PlantReport, String> {
+pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
     let scn = &opts.scenario;
-    let plant = tern_sim::plant_for(scn, opts.seed).map_err(|e| e.to_string())?;
-    let sock = SpinSocket::bind(opts.bind).map_err(|e| format!("bind {}: {e}", opts.bind))?;
+    let plant = tern_sim::plant_for(scn, opts.seed).map_err(|e| SitlError::Input(e.to_string()))?;
+    let sock = SpinSocket::bind(opts.bind).map_err(SitlError::io(format!("bind {}", opts.bind)))?;
     let truth_sock = match opts.truth {
         Some(_) => Some(
             SpinSocket::bind(([127, 0, 0, 1], 0).into())
-                .map_err(|e| format!("truth socket: {e}"))?,
+                .map_err(SitlError::io("bind the truth socket"))?,
         ),
         None => None,
     };
     println!(
         "tern-plant ready link={} truth={}",
-        sock.tokio().local_addr().map_err(|e| e.to_string())?,
+        sock.tokio()
+            .local_addr()
+            .map_err(SitlError::io("plant link address"))?,
         truth_sock
             .as_ref()
             .and_then(|s| s.tokio().local_addr().ok())
@@ -106,7 +108,7 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, String> {
                 PlantLink::Autopilot => {
                     let sent = sock.tokio().send_to(&t.bytes, opts.autopilot).await;
                     if let (Err(e), Mode::Lockstep) = (sent, opts.mode) {
-                        return Err(format!("send to autopilot: {e}"));
+                        return Err(SitlError::io("send to the autopilot")(e));
                     }
                 }
                 // Awaited: a truth datagram is never dropped for a socket whose readiness
@@ -119,7 +121,7 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, String> {
             }
         }
         if let Some(r) = node.finished() {
-            return r.clone().map_err(|e| e.to_string());
+            return r.clone().map_err(|e| SitlError::Flight(e.to_string()));
         }
         let due = node.poll_timeout();
         if due.is_some_and(|d| d <= now_us()) {

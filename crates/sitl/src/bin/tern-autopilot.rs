@@ -7,6 +7,7 @@ use tern_autopilot::{AutopilotConfig, VehicleSettings};
 use tern_link::addr::Endpoint;
 use tern_sitl::args::{endpoint, ModeArg};
 use tern_sitl::autopilot::{run, AutopilotOptions};
+use tern_sitl::SitlError;
 
 /// The Tern autopilot: particle filter, FL+LQR and mixer, a MAVLink vehicle to ground
 /// stations.
@@ -191,19 +192,10 @@ async fn main() -> ExitCode {
                 link_id: a.signing_link_id,
                 state_file: a.signing_state.clone(),
             }),
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
+            Err(e) => return tern_sitl::exit(Err(e)),
         },
     };
-    match run(opts).await {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(e.exit_code())
-        }
-    }
+    tern_sitl::exit(run(opts).await)
 }
 
 async fn health(
@@ -231,7 +223,7 @@ async fn health(
     }
 }
 
-fn signing_key(a: &Args) -> Result<Option<tern_link::signing::SigningKey>, String> {
+fn signing_key(a: &Args) -> Result<Option<tern_link::signing::SigningKey>, SitlError> {
     use tern_link::signing::SigningKey;
     if let Some(p) = a.signing_passphrase.as_deref().filter(|p| !p.is_empty()) {
         return Ok(Some(SigningKey::from_passphrase(p)));
@@ -239,10 +231,10 @@ fn signing_key(a: &Args) -> Result<Option<tern_link::signing::SigningKey>, Strin
     match &a.signing_key {
         Some(path) => {
             let b = tern_sim::files::read_capped(path, tern_sim::files::MAX_INPUT_BYTES)
-                .map_err(|e| format!("{}: {e}", path.display()))?;
+                .map_err(|e| SitlError::Input(format!("{}: {e}", path.display())))?;
             SigningKey::from_file_contents(&b)
                 .map(Some)
-                .map_err(|e| format!("{}: {e}", path.display()))
+                .map_err(|e| SitlError::Input(format!("{}: {e}", path.display())))
         }
         None => Ok(None),
     }

@@ -6,6 +6,7 @@ use std::time::Duration;
 use tern_link::addr::Endpoint;
 use tern_sitl::args::{endpoint, ModeArg, ScenarioArgs};
 use tern_sitl::plant::{run, PlantOptions};
+use tern_sitl::SitlError;
 
 /// The Tern plant: attitude dynamics, motors and noisy sensors, over MAVLink.
 #[derive(Parser)]
@@ -62,10 +63,7 @@ async fn main() -> ExitCode {
     let a = Args::parse();
     let scn = match a.scenario.load() {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return tern_sitl::exit(Err(SitlError::Input(e.to_string()))),
     };
     let opts = PlantOptions {
         seed: a.scenario.seed_or(&scn),
@@ -84,17 +82,10 @@ async fn main() -> ExitCode {
         spin: Duration::from_micros(a.spin_us),
         speed: a.speed,
     };
-    tokio::select! {
-        r = run(opts) => match r {
-            Ok(rep) => {
-                tracing::info!(steps = rep.steps, retries = rep.retries, "plant done");
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::from(1)
-            }
-        },
-        _ = tern_sitl::shutdown_signal() => ExitCode::SUCCESS,
-    }
+    tern_sitl::exit(tokio::select! {
+        r = run(opts) => r.map(|rep| {
+            tracing::info!(steps = rep.steps, retries = rep.retries, "plant done");
+        }),
+        _ = tern_sitl::shutdown_signal() => Ok(()),
+    })
 }
