@@ -1,7 +1,7 @@
 //! Building blocks for fuzzing: structured frames ([`frame`], [`INTERESTING_IDS`]) and the
 //! GCS endpoint's own datagram path ([`gcs_datagram`], property-tested here). The daemons'
-//! per-datagram code is fuzzed through `tern_sitl::node::fuzz_input` (the autopilot, both
-//! links) and `tern_sitl::plant_node::fuzz_input` (the plant), which build their inputs with
+//! per-datagram code is fuzzed through `tern_node::autopilot::fuzz_input` (the autopilot, both
+//! links) and `tern_node::plant::fuzz_input` (the plant), which build their inputs with
 //! these.
 //!
 //! Each entry panics if an invariant breaks: that is what a fuzzer reports.

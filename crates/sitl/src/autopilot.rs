@@ -1,6 +1,6 @@
 //! The `tern-autopilot` daemon.
 
-use crate::node::{AutopilotNode, Event, Link, NodeOptions, Target};
+use tern_node::autopilot::{AutopilotNode, Event, Link, NodeOptions, Target};
 use crate::signing_now;
 use crate::spin::{self, SpinSocket};
 use crate::Mode;
@@ -116,14 +116,7 @@ pub fn load_params(v: &mut Vehicle, path: &Path) -> Result<usize, SitlError> {
     Ok(applied)
 }
 
-/// The parameter file's text for the vehicle's parameters now.
-pub fn params_text(v: &Vehicle) -> String {
-    let mut text = String::from("# Tern autopilot parameters (written by tern-autopilot)\n");
-    for (name, value) in v.params() {
-        text.push_str(&format!("{name} = {value:?}\n"));
-    }
-    text
-}
+pub use tern_node::autopilot::params_text;
 
 /// Writes every parameter to `path` atomically: a temporary file in the same folder,
 /// flushed to disk, then renamed over the old one (a crash leaves the old or the new file,

@@ -1,16 +1,18 @@
 //! # tern-sitl: the daemons and the SITL harness
 //!
-//! The thin shells around the pure cores. They move bytes and time, and decide nothing:
+//! The thin shells around the sans-IO nodes of `tern-node`. They move bytes and time, and
+//! decide nothing:
 //!
-//! - [`plant`]: the `tern-plant` daemon. It owns simulation time in lockstep (it sends a
-//!   tick, and a measurement when one is due, then waits for the actuator answer to that
-//!   tick before integrating; a lost answer is re-requested after a timeout), or paces
-//!   itself by the wall clock in real time. Ground truth leaves on a separate JSON channel
-//!   ([`truth`]) for scoring, never towards the autopilot.
+//! - [`plant`]: the `tern-plant` daemon, a pump of one socket (and the truth channel's)
+//!   around [`tern_node::plant::PlantNode`], which owns simulation time in lockstep (a tick,
+//!   and a measurement when one is due, then the wait for the actuator answer to that tick;
+//!   a lost answer re-requested after a timeout) or paces itself by the wall clock in real
+//!   time. Ground truth leaves on a separate JSON channel ([`tern_node::truth`]) for
+//!   scoring, never towards the autopilot.
 //! - [`autopilot`]: the `tern-autopilot` daemon, a pump of sockets and timers around
-//!   [`node::AutopilotNode`]: the [`tern_autopilot::Vehicle`] between a plant link (ATTITUDE
-//!   in, HIL_ACTUATOR_CONTROLS out) and a GCS link (a ground station's view,
-//!   [`tern_link::gcs::GcsEndpoint`]), every datagram's handling without I/O.
+//!   [`tern_node::autopilot::AutopilotNode`]: the [`tern_autopilot::Vehicle`] between a
+//!   plant link (ATTITUDE in, HIL_ACTUATOR_CONTROLS out) and a GCS link (a ground station's
+//!   view, [`tern_link::gcs::GcsEndpoint`]).
 //! - [`orchestrate`]: `tern sitl`, which starts both daemons as child processes, flies a
 //!   scenario through them in lockstep as a ground station would, and scores it with the
 //!   same metrics as `tern sim`; and [`orchestrate::GcsClient`], the small ground station
@@ -35,13 +37,10 @@ pub mod args;
 pub mod autopilot;
 pub mod fleet;
 pub mod flightlog;
-pub mod node;
 pub mod orchestrate;
 pub mod plant;
-pub mod plant_node;
 pub mod spin;
 pub mod stats;
-pub mod truth;
 
 /// Why a daemon, a flight through the daemons or a fleet could not run: something the
 /// user gave (exit code 2, as a bad scenario is), the machine (exit code 1: a port taken,
@@ -93,14 +92,7 @@ pub fn exit(r: Result<(), SitlError>) -> std::process::ExitCode {
     }
 }
 
-/// How a daemon's time advances (both daemons and the harness agree on it).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Mode {
-    /// The simulator owns time: each step waits for the actuator answer to its tick.
-    Lockstep,
-    /// Paced by the wall clock; the latest command received is used.
-    Realtime,
-}
+pub use tern_node::Mode;
 
 /// Now in MAVLink signing units, from the system clock.
 pub fn signing_now() -> u64 {

@@ -10,7 +10,7 @@
 //! keeps the setpoint stream inside the vehicle's setpoint timeout (1 s by default).
 
 use crate::args::ScenarioArgs;
-use crate::truth::{Row, TruthMsg, MAX_DATAGRAM};
+use tern_node::truth::{Row, TruthMsg, MAX_DATAGRAM};
 use crate::SitlError;
 use std::collections::HashMap;
 use std::net::SocketAddr;

@@ -1,7 +1,7 @@
 //! The autopilot daemon's protocol and timing state without I/O: what `tern-autopilot`
 //! does with each datagram on either link, each control tick and each telemetry tick.
 //!
-//! The daemon ([`crate::autopilot::run`]) only moves bytes and time: it hands every
+//! The daemon (`tern_sitl::autopilot::run`) only moves bytes and time: it hands every
 //! datagram it receives to [`AutopilotNode::handle_plant`] or
 //! [`AutopilotNode::handle_gcs`] with its source and the time, calls
 //! [`AutopilotNode::control_tick`] and [`AutopilotNode::poll_telemetry`] on its timers, sends
@@ -22,6 +22,15 @@ use tern_link::plantlink::{PlantLink, SampleVerdict, TickVerdict};
 use tern_link::signing::{SigningSnapshot, SigningState};
 use tern_link::{convert, MavMessage, AUTOPILOT_COMPID};
 use tern_model::Measurement;
+
+/// The parameter file's text for the vehicle's parameters now (TOML, `NAME = value`).
+pub fn params_text(v: &Vehicle) -> String {
+    let mut text = String::from("# Tern autopilot parameters (written by tern-autopilot)\n");
+    for (name, value) in v.params() {
+        text.push_str(&format!("{name} = {value:?}\n"));
+    }
+    text
+}
 
 /// Most learned ground stations.
 pub const MAX_PEERS: usize = 16;
@@ -400,7 +409,7 @@ impl AutopilotNode {
         if self.vehicle.param_generation() != self.params_offered {
             self.params_offered = self.vehicle.param_generation();
             self.events
-                .push_back(Event::ParamsChanged(crate::autopilot::params_text(
+                .push_back(Event::ParamsChanged(params_text(
                     &self.vehicle,
                 )));
         }

@@ -2,8 +2,8 @@
 //! sends, which actuator commands it takes, when a lockstep tick is re-sent and when a
 //! gated run pauses.
 //!
-//! The daemon ([`crate::plant::run`]) only moves bytes and time, as the autopilot's does
-//! around [`crate::node::AutopilotNode`]: it asks [`PlantNode::poll_timeout`] when the node
+//! The daemon (`tern_sitl::plant::run`) only moves bytes and time, as the autopilot's does
+//! around [`crate::autopilot::AutopilotNode`]: it asks [`PlantNode::poll_timeout`] when the node
 //! next wants to run and calls [`PlantNode::handle_timeout`] then, hands each datagram from
 //! the plant link to [`PlantNode::handle_autopilot`] and each from the truth channel to
 //! [`PlantNode::handle_truth`], sends what [`PlantNode::poll_transmit`] gives, and stops
@@ -580,23 +580,25 @@ fn row(t_us: u64, truth: &Truth, meas: Option<&Measurement>, controls: [f32; 4])
 const FUZZ_AUTOPILOT: SocketAddr =
     SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), 14560);
 
-/// A small node for [`fuzz_input`] and the tests: the paper's first scenario's plant,
-/// `steps` steps.
+/// A small node for [`fuzz_input`] and the tests: the default vehicle with the default
+/// noise at the paper's rates (1 kHz physics, 250 Hz control, 10 Hz samples), `steps` steps.
 fn fuzz_node(mode: Mode, steps: u64) -> PlantNode {
-    let scn = tern_sim::Scenario::parse(
-        include_str!("../../../sitl/scenarios/paper-1.toml"),
-        "paper-1.toml",
+    let plant = Plant::new(
+        tern_model::VehicleParams::default(),
+        tern_plant::SensorNoise::default(),
+        tern_model::State::default(),
+        1_000,
+        1,
     )
-    .expect("the paper's scenario parses");
-    let plant = tern_sim::plant_for(&scn, 1).expect("the paper's scenario builds");
+    .expect("the default plant builds");
     PlantNode::new(
         plant,
         PlantNodeOptions {
             mode,
             autopilot: FUZZ_AUTOPILOT,
             autopilot_sysid: VEHICLE_SYSID,
-            control_period_us: scn.control_period_us(),
-            steps_per_sample: scn.steps_per_sample(),
+            control_period_us: 4_000,
+            steps_per_sample: 25,
             steps,
             speed: None,
             initial_controls: [0.5; 4],

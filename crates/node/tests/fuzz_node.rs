@@ -1,6 +1,6 @@
 //! Replays the `autopilot_datagram` and `plant_datagram` fuzzing corpora (`fuzz/corpus/*`,
-//! grown by `cargo fuzz run`) through the daemons' own per-datagram code,
-//! [`tern_sitl::node::fuzz_input`] and [`tern_sitl::plant_node::fuzz_input`], as the fuzz
+//! grown by `cargo fuzz run`) through the daemons' own per-datagram code, the nodes
+//! [`tern_node::autopilot::fuzz_input`] and [`tern_node::plant::fuzz_input`], as the fuzz
 //! targets do; and arbitrary bytes and CRC-valid frames through them as a property.
 
 use proptest::prelude::*;
@@ -26,26 +26,26 @@ fn corpus(name: &str) -> Vec<PathBuf> {
 #[test]
 fn autopilot_datagram_corpus_replays_through_the_node() {
     for p in corpus("autopilot_datagram") {
-        tern_sitl::node::fuzz_input(&std::fs::read(p).unwrap());
+        tern_node::autopilot::fuzz_input(&std::fs::read(p).unwrap());
     }
 }
 
 #[test]
-fn plant_datagram_corpus_replays_through_the_plants_intake() {
+fn plant_datagram_corpus_replays_through_the_plant_node() {
     for p in corpus("plant_datagram") {
-        tern_sitl::plant_node::fuzz_input(&std::fs::read(p).unwrap());
+        tern_node::plant::fuzz_input(&std::fs::read(p).unwrap());
     }
 }
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(500))]
     #[test]
-    fn any_bytes_through_the_node(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
-        tern_sitl::node::fuzz_input(&bytes);
+    fn any_bytes_through_the_autopilot_node(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        tern_node::autopilot::fuzz_input(&bytes);
     }
 
     #[test]
-    fn any_bytes_through_the_plants_intake(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
-        tern_sitl::plant_node::fuzz_input(&bytes);
+    fn any_bytes_through_the_plant_node(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+        tern_node::plant::fuzz_input(&bytes);
     }
 }
