@@ -226,6 +226,19 @@ pub fn set_attitude_target(
     })
 }
 
+/// A COMMAND_LONG to the vehicle's autopilot (`VEHICLE_SYSID`, `AUTOPILOT_COMPID`) with its
+/// first two parameters, as a ground station sends one.
+pub fn command_long(cmd: MavCmd, param1: f32, param2: f32) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1,
+        param2,
+        command: cmd,
+        target_system: crate::VEHICLE_SYSID,
+        target_component: crate::AUTOPILOT_COMPID,
+        ..Default::default()
+    })
+}
+
 /// A ground station's HEARTBEAT (type GCS), as `tern sitl`, `tern step` and the health
 /// check send it.
 pub fn gcs_heartbeat() -> MavMessage {

@@ -59,3 +59,8 @@ pub const AUTOPILOT_COMPID: u8 = 1;
 pub const PLANT_SYSID: u8 = 250;
 /// The plant's component id on the plant link.
 pub const PLANT_COMPID: u8 = 1;
+/// The system id Tern's own ground stations send as (`tern sitl`, `tern step`, the health
+/// check, `tern sim`'s in-memory one): 255, as QGroundControl and MAVProxy.
+pub const GCS_SYSID: u8 = 255;
+/// Their component id (MAV_COMP_ID_MISSIONPLANNER).
+pub const GCS_COMPID: u8 = 190;

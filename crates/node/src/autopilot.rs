@@ -127,6 +127,8 @@ pub struct AutopilotNode {
     record_pending: Vec<(u64, [f64; 6])>,
     /// A GCS datagram whose frames wait for the signing state to be saved.
     held: Option<(Decoded, SocketAddr)>,
+    /// What the last control step produced.
+    last_output: Option<StepOutput>,
     out: VecDeque<Transmit>,
     events: VecDeque<Event>,
 }
@@ -185,9 +187,16 @@ impl AutopilotNode {
             record: o.record,
             record_pending: Vec::with_capacity(ROWS_PER_BATCH),
             held: None,
+            last_output: None,
             out: VecDeque::new(),
             events: VecDeque::new(),
         }
+    }
+
+    /// What the last control step produced (its estimate, reference, commands and what
+    /// the mixer cut), once one has run.
+    pub fn last_output(&self) -> Option<&StepOutput> {
+        self.last_output.as_ref()
     }
 
     /// The vehicle inside.
@@ -409,9 +418,7 @@ impl AutopilotNode {
         if self.vehicle.param_generation() != self.params_offered {
             self.params_offered = self.vehicle.param_generation();
             self.events
-                .push_back(Event::ParamsChanged(params_text(
-                    &self.vehicle,
-                )));
+                .push_back(Event::ParamsChanged(params_text(&self.vehicle)));
         }
         self.offer_signing(now_us, false);
         self.peers.expire(now_us);
@@ -509,6 +516,7 @@ impl AutopilotNode {
             self.arm_on_start = false;
         }
         let out = self.vehicle.step(now_us, m);
+        self.last_output = Some(out);
         self.gcs.observe(&out);
         if let (true, Some(_), Some(e)) = (self.record, m, out.estimate) {
             if self.mode == Mode::Lockstep {

@@ -315,6 +315,15 @@ impl PlantNode {
         }
     }
 
+    /// Lockstep: the truth and the measurement (if one was due) of the step waiting for
+    /// its answer, as the plant took them before the step's command.
+    pub fn waiting_step(&self) -> Option<(&Truth, Option<&Measurement>)> {
+        match (self.phase, &self.step_truth) {
+            (Phase::Waiting { .. }, Some((truth, meas))) => Some((truth, meas.as_ref())),
+            _ => None,
+        }
+    }
+
     /// How the run ended, once it has.
     pub fn finished(&self) -> Option<&Result<PlantReport, PlantFailure>> {
         self.result.as_ref()
@@ -388,7 +397,21 @@ impl PlantNode {
 
     /// A datagram from the plant link: an actuator command, if it is the autopilot's and
     /// (lockstep) answers the tick waiting, or (real time) is newer than the last.
-    pub fn handle_autopilot(&mut self, bytes: &[u8], from: SocketAddr, now_us: u64) {
+    /// (`_now_us`, the shell's time of receipt, is taken for symmetry with the other
+    /// inputs: no decision depends on it yet.)
+    pub fn handle_autopilot(&mut self, bytes: &[u8], from: SocketAddr, _now_us: u64) {
+        self.handle_autopilot_observed(bytes, from, &mut |_, _, _| {});
+    }
+
+    /// [`PlantNode::handle_autopilot`], telling `each_step(state, torque_nm, dt_s)` of
+    /// every physics step a lockstep answer makes the plant integrate
+    /// ([`Plant::advance_observed`]): what a caller watching the truth from outside needs.
+    pub fn handle_autopilot_observed(
+        &mut self,
+        bytes: &[u8],
+        from: SocketAddr,
+        each_step: &mut dyn FnMut(&tern_model::State, [f64; 3], f64),
+    ) {
         match (self.o.mode, self.phase) {
             (Mode::Realtime, _) => {
                 if let Some(c) = self.intake.realtime(bytes, from) {
@@ -398,7 +421,7 @@ impl PlantNode {
             (Mode::Lockstep, Phase::Waiting { t_us, .. }) => {
                 if let Some(c) = self.intake.lockstep(bytes, from, t_us) {
                     self.controls = c;
-                    self.finish_step(now_us);
+                    self.finish_step(each_step);
                 }
             }
             // Nothing waits for it: a late answer, or a stranger's (counted).
@@ -468,13 +491,13 @@ impl PlantNode {
                 }
                 let r = row(t_us, &truth, meas.as_ref(), self.controls);
                 self.send_truth(&TruthMsg::Row(r));
-                self.advance();
+                self.advance(&mut |_, _, _| {});
             }
         }
     }
 
     /// Lockstep: the answer came; the step is flown.
-    fn finish_step(&mut self, _now_us: u64) {
+    fn finish_step(&mut self, each_step: &mut dyn FnMut(&tern_model::State, [f64; 3], f64)) {
         if let Some((truth, meas)) = self.step_truth.take() {
             self.rows
                 .push(row(self.t_us(), &truth, meas.as_ref(), self.controls));
@@ -483,12 +506,13 @@ impl PlantNode {
             }
         }
         self.phase = Phase::Ready;
-        self.advance();
+        self.advance(each_step);
     }
 
-    fn advance(&mut self) {
+    fn advance(&mut self, each_step: &mut dyn FnMut(&tern_model::State, [f64; 3], f64)) {
         self.plant.set_controls(self.controls);
-        self.plant.advance(self.o.control_period_us);
+        self.plant
+            .advance_observed(self.o.control_period_us, |x, tq, dt| each_step(x, tq, dt));
         self.k += 1;
         if self.k >= self.o.steps {
             self.flush_rows();

@@ -1,14 +1,17 @@
 //! # tern-sim: scenarios, the in-process closed loop and the paper's tables
 //!
-//! This crate flies the plant core (`tern-plant`) and the autopilot core
-//! (`tern-autopilot`) together in one process, exactly as the SITL daemons will over UDP:
+//! This crate flies the daemons' own nodes (`tern-node`: the plant and the autopilot with
+//! their protocol and timing state) together in one process, their MAVLink datagrams
+//! passed in memory, exactly as the SITL daemons fly them over UDP:
 //!
 //! - [`Scenario`]: a TOML file (`sitl/scenarios/*.toml`) naming the initial state, the
 //!   reference schedule, the rates (physics, control, sensor), the plant, the noise and the
 //!   autopilot (with its own model copy). [`Scenario::load`] validates every field and
 //!   reports the file and the field on error;
 //! - [`run()`]: one closed-loop flight in lockstep (sample at t, autopilot step at t,
-//!   command held over [t, t + dt)); [`ideal`] derives the noise-free reference flight;
+//!   command held over [t, t + dt)), with a ground station that force-arms at t = 0 and
+//!   sends the reference at [`setpoint_times_us`]; [`ideal`] derives the noise-free
+//!   reference flight;
 //! - [`RunMetrics`] / [`ErrorStats`]: the metrics of Tables 8.2-8.4 (std, SNR dB, max abs)
 //!   for the noise (`y − x`), the estimate (`x̂ − x`) and the tracking (`x − x_ideal`);
 //! - [`monte_carlo`]: many seeds in parallel (rayon), averaged in seed order so the result
@@ -43,8 +46,8 @@ pub mod stepinfo;
 pub use metrics::{ErrorStats, RunMetrics};
 pub use montecarlo::{monte_carlo, Summary};
 pub use run::{
-    derive_seed, ideal, noise_free, plant_for, run, run_observed, ControlRow, FlightObserver,
-    RunRecord, Sample, AUTOPILOT_STREAM, PLANT_STREAM,
+    derive_seed, ideal, noise_free, plant_for, run, run_observed, setpoint_times_us, ControlRow,
+    FlightObserver, RunRecord, Sample, AUTOPILOT_STREAM, PLANT_STREAM, SETPOINT_PERIOD_US,
 };
 pub use scenario::{
     AutopilotSection, Initial, Overrides, ReferenceStep, Scenario, ScenarioError, SensorSection,

@@ -1,12 +1,16 @@
-//! The in-process closed loop: plant core + autopilot core, stepped in lockstep.
+//! The in-process closed loop: the daemons' two nodes, stepped in lockstep, their
+//! datagrams passed in memory.
 
 use crate::Scenario;
-use tern_autopilot::{Autopilot, EstimatorKind};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use tern_autopilot::{EstimatorKind, Vehicle, VehicleSettings};
 use tern_control::Saturation;
-use tern_model::{
-    euler_from_wire_quat, wire_quat_from_euler, FieldError, Measurement, NoiseSpec, RateSensor,
-    State,
-};
+use tern_link::outbox::Outbox;
+use tern_link::{convert, MavCmd, AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, VEHICLE_SYSID};
+use tern_model::{FieldError, Measurement, NoiseSpec, RateSensor, State};
+use tern_node::autopilot::{AutopilotNode, Link, NodeOptions};
+use tern_node::plant::{PlantNode, PlantNodeOptions};
+use tern_node::Mode;
 use tern_plant::{Disturbance, Plant, SensorNoise};
 
 /// One sensor sample of a run: what the metrics are computed on.
@@ -148,43 +152,147 @@ impl FlightObserver for NoObserver {
     fn physics_step(&mut self, _: &State, _: [f64; 3], _: f64) {}
 }
 
+/// Simulation time between two setpoints of a flight's ground station, µs (`tern sim`'s
+/// in-memory one and `tern sitl`'s, which grants the plant its horizons at the same times):
+/// well inside the vehicle's setpoint timeout.
+pub const SETPOINT_PERIOD_US: u64 = 500_000;
+
+/// When a flight's ground station sends its setpoint, µs: every [`SETPOINT_PERIOD_US`] and
+/// at each reference step, each at the first control step at or after it, in order, with
+/// the flight's end last.
+pub fn setpoint_times_us(scn: &Scenario) -> Vec<u64> {
+    let dt_us = scn.control_period_us();
+    let end_us = scn.control_steps() * dt_us;
+    let mut times: Vec<u64> = (0..)
+        .map(|k| (k * SETPOINT_PERIOD_US).div_ceil(dt_us) * dt_us)
+        .take_while(|t| *t < end_us)
+        .collect();
+    for r in &scn.reference {
+        // A reference step takes effect at the first control step at or after it.
+        let t = ((r.t_s * 1e6 / dt_us as f64).ceil() as u64) * dt_us;
+        if t < end_us {
+            times.push(t);
+        }
+    }
+    times.sort_unstable();
+    times.dedup();
+    times.push(end_us);
+    times
+}
+
+/// The addresses of the in-memory flight's three parties (nothing is bound to them: they
+/// only tell the nodes who sent what).
+const PLANT_ADDR: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), 1);
+const AUTOPILOT_ADDR: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), 2);
+const GCS_ADDR: SocketAddr = SocketAddr::new(IpAddr::V4(Ipv4Addr::LOCALHOST), 3);
+
 /// [`run`], telling `watch` of every sample and every physics step.
+///
+/// The flight is the daemons' own: a [`PlantNode`] and an [`AutopilotNode`] in lockstep,
+/// their MAVLink datagrams passed in memory, and a ground station that force-arms the
+/// vehicle at t = 0 and sends the scenario's reference as SET_ATTITUDE_TARGET at
+/// [`setpoint_times_us`], as `tern sitl` does over UDP (which is why the two print the
+/// same numbers).
 pub fn run_observed(
     scn: &Scenario,
     seed: u64,
     keep_rows: bool,
     watch: &mut dyn FlightObserver,
 ) -> Result<RunRecord, FieldError> {
-    let mut plant = plant_for(scn, seed)?;
-    let mut ap = Autopilot::new(scn.autopilot_config(), derive_seed(seed, AUTOPILOT_STREAM))?;
-    ap.set_threads(&tern_crew::CREW);
-    ap.arm();
     let dt_us = scn.control_period_us();
-    let per_sample = scn.steps_per_sample();
     let steps = scn.control_steps();
+    let mut plant = PlantNode::new(
+        plant_for(scn, seed)?,
+        PlantNodeOptions {
+            mode: Mode::Lockstep,
+            autopilot: AUTOPILOT_ADDR,
+            autopilot_sysid: VEHICLE_SYSID,
+            control_period_us: dt_us,
+            steps_per_sample: scn.steps_per_sample(),
+            steps,
+            speed: None,
+            initial_controls: [0.0; 4],
+            gated: false,
+            truth: false,
+            answer_timeout_us: u64::MAX,
+            max_retries: 0,
+            forever: false,
+        },
+    );
+    let mut vehicle = Vehicle::new(
+        scn.autopilot_config(),
+        VehicleSettings::default(),
+        derive_seed(seed, AUTOPILOT_STREAM),
+    )?;
+    vehicle.set_threads(&tern_crew::CREW);
+    let mut ap = AutopilotNode::new(
+        vehicle,
+        NodeOptions {
+            mode: Mode::Lockstep,
+            gcs_peers: Vec::new(),
+            plant_peer: None,
+            generic: false,
+            system_id: VEHICLE_SYSID,
+            arm_on_start: false,
+            record: false,
+            signing: None,
+            persist_signing: false,
+        },
+    );
+    let mut gcs = Outbox::new(GCS_SYSID, GCS_COMPID);
+    // Force-arm (21196): the flight starts at t = 0, before the first sample.
+    let arm = convert::command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0);
+    ap.handle_gcs(&gcs.encode(&arm), GCS_ADDR, 0, 0);
+    let setpoints = setpoint_times_us(scn);
+    let mut next_setpoint = 0;
     let mut rec = RunRecord {
-        samples: Vec::with_capacity((steps / per_sample + 1) as usize),
+        samples: Vec::with_capacity((steps / scn.steps_per_sample() + 1) as usize),
         rows: Vec::with_capacity(if keep_rows { steps as usize } else { 0 }),
     };
-    let mut reference = None;
     for k in 0..steps {
         let t_us = k * dt_us;
         let t_s = t_us as f64 * 1e-6;
         let r = scn.reference_at(t_s);
-        if reference != Some(r) {
-            // Through the same single-precision quaternion a ground station sends, so that
-            // SITL over MAVLink sees the same reference to the last bit.
-            let wire = euler_from_wire_quat(wire_quat_from_euler(r)).unwrap_or(r);
-            // Validated with the scenario; the clamp (if any) is the autopilot's business.
-            let _ = ap.set_reference(wire);
-            reference = Some(r);
+        if setpoints.get(next_setpoint) == Some(&t_us) {
+            let sp = convert::set_attitude_target(
+                (t_us / 1000) as u32,
+                r,
+                VEHICLE_SYSID,
+                AUTOPILOT_COMPID,
+            );
+            ap.handle_gcs(&gcs.encode(&sp), GCS_ADDR, t_us, 0);
+            next_setpoint += 1;
         }
-        let truth = plant.truth();
-        let measurement = (k % per_sample == 0).then(|| plant.sample());
+        plant.handle_timeout(0);
+        let Some((truth, measurement)) = plant.waiting_step().map(|(t, m)| (*t, m.copied())) else {
+            return Err(FieldError::new(
+                "flight",
+                "the plant did not start its step",
+            ));
+        };
         if measurement.is_some() {
             watch.sample_taken(k);
         }
-        let out = ap.step(t_us, measurement.as_ref());
+        while let Some(d) = plant.poll_transmit() {
+            ap.handle_plant(&d.bytes, PLANT_ADDR, t_us);
+        }
+        let Some(out) = ap.last_output().copied() else {
+            return Err(FieldError::new("flight", "the autopilot did not step"));
+        };
+        while let Some(d) = ap.poll_transmit() {
+            if d.link == Link::Plant {
+                plant.handle_autopilot_observed(&d.bytes, AUTOPILOT_ADDR, &mut |x, tq, dt| {
+                    watch.physics_step(x, tq, dt)
+                });
+            }
+        }
+        while ap.poll_event().is_some() {}
+        if plant.steps_done() != k + 1 {
+            return Err(FieldError::new(
+                "flight",
+                "the autopilot did not answer a tick",
+            ));
+        }
         if let (Some(m), Some(e)) = (measurement, out.estimate) {
             rec.samples.push(Sample {
                 t_s,
@@ -206,8 +314,87 @@ pub fn run_observed(
                 saturation: out.saturation,
             });
         }
-        plant.set_controls(out.controls);
-        plant.advance_observed(dt_us, |x, tq, dt| watch.physics_step(x, tq, dt));
     }
     Ok(rec)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scenario(extra: &str) -> Scenario {
+        let text = format!(
+            "name = \"t\"\nduration_s = 1.3\ncontrol_hz = 125\nsensor_hz = 5\n[initial]\neuler_rad = [0.0, 0.0, 0.0]\n\
+             [[reference]]\nt_s = 0.0\neuler_rad = [0.1, 0.0, 0.0]\n{extra}"
+        );
+        Scenario::parse(&text, "t.toml").unwrap()
+    }
+
+    #[test]
+    fn setpoints_every_half_second_and_at_each_step_on_the_control_grid() {
+        // 125 Hz: a period of 8 ms, so 0.5 s and 0.7 s fall between two steps.
+        let s = scenario("[[reference]]\nt_s = 0.7\neuler_rad = [0.2, 0.0, 0.0]\n");
+        let dt = s.control_period_us();
+        assert_eq!(dt, 8_000);
+        let on_grid = |t_us: u64| t_us.div_ceil(dt) * dt;
+        let end = s.control_steps() * dt;
+        assert_eq!(
+            setpoint_times_us(&s),
+            vec![
+                0,
+                on_grid(500_000),
+                on_grid(700_000),
+                on_grid(1_000_000),
+                end
+            ]
+        );
+        // The reference step takes effect where its setpoint is sent.
+        let at = on_grid(700_000);
+        assert_eq!(s.reference_at(at as f64 * 1e-6), [0.2, 0.0, 0.0]);
+        assert_eq!(s.reference_at((at - dt) as f64 * 1e-6), [0.1, 0.0, 0.0]);
+    }
+
+    /// Counts what a watcher is told.
+    #[derive(Default)]
+    struct Count {
+        samples: Vec<u64>,
+        physics: u64,
+    }
+
+    impl FlightObserver for Count {
+        fn sample_taken(&mut self, k: u64) {
+            self.samples.push(k);
+        }
+        fn physics_step(&mut self, _: &State, _: [f64; 3], dt_s: f64) {
+            assert!(dt_s > 0.0);
+            self.physics += 1;
+        }
+    }
+
+    #[test]
+    fn an_in_memory_flight_is_every_step_every_sample_and_every_physics_step() {
+        let s = scenario("");
+        let mut watch = Count::default();
+        let rec = run_observed(&s, 3, true, &mut watch).unwrap();
+        let steps = s.control_steps();
+        assert_eq!(rec.rows.len() as u64, steps);
+        let sampled: Vec<u64> = (0..steps)
+            .filter(|k| k.is_multiple_of(s.steps_per_sample()))
+            .collect();
+        assert_eq!(watch.samples, sampled);
+        assert_eq!(
+            watch.physics,
+            steps * (s.control_period_us() / s.physics_period_us())
+        );
+        // Armed from the first step: the motors are commanded, within their limits.
+        let fmax = s.plant.motor.max_force_n;
+        assert!(rec
+            .rows
+            .iter()
+            .all(|r| r.motor_cmd_n.iter().all(|f| (0.0..=fmax).contains(f))));
+        assert!(rec.rows[0].motor_cmd_n.iter().any(|f| *f > 0.0));
+        // Every sample after the observer's start has its estimate; the run repeats.
+        assert!(rec.samples.len() + 2 >= sampled.len());
+        assert_eq!(run(&s, 3, true).unwrap(), rec);
+    }
 }

@@ -1,6 +1,5 @@
 //! The `tern-autopilot` daemon.
 
-use tern_node::autopilot::{AutopilotNode, Event, Link, NodeOptions, Target};
 use crate::signing_now;
 use crate::spin::{self, SpinSocket};
 use crate::Mode;
@@ -13,6 +12,7 @@ use std::time::{Duration, Instant};
 use tern_autopilot::{AutopilotConfig, Vehicle, VehicleSettings};
 use tern_link::signing::{SigningKey, SigningSnapshot, SigningState};
 use tern_model::Measurement;
+use tern_node::autopilot::{AutopilotNode, Event, Link, NodeOptions, Target};
 use tokio::net::UdpSocket;
 
 /// Settings of the daemon.

@@ -10,7 +10,6 @@
 //! keeps the setpoint stream inside the vehicle's setpoint timeout (1 s by default).
 
 use crate::args::ScenarioArgs;
-use tern_node::truth::{Row, TruthMsg, MAX_DATAGRAM};
 use crate::SitlError;
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -21,19 +20,13 @@ use tern_link::codec::{self, Frame};
 use tern_link::outbox::Outbox;
 use tern_link::signing::{SigningKey, SigningState};
 use tern_link::{convert, MavMessage, AUTOPILOT_COMPID, VEHICLE_SYSID};
-use tern_link::{MavCmd, MavResult, COMMAND_LONG_DATA};
+use tern_link::{MavCmd, MavResult};
 use tern_model::{Measurement, State};
+use tern_node::truth::{Row, TruthMsg, MAX_DATAGRAM};
 use tern_sim::{ControlRow, RunRecord, Sample, Scenario};
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::net::UdpSocket;
 use tokio::process::{Child, Command};
-
-/// Our identity as a ground station.
-pub const GCS_SYSID: u8 = 255;
-/// Our component id (MAV_COMP_ID_MISSIONPLANNER).
-pub const GCS_COMPID: u8 = 190;
-/// Simulation time between two horizons, µs.
-pub const CHUNK_US: u64 = 500_000;
 
 /// What one SITL flight produced.
 #[derive(Debug, Clone)]
@@ -121,17 +114,6 @@ pub fn ready_field(line: &str, key: &str) -> Option<SocketAddr> {
         .and_then(|a| a.parse().ok())
 }
 
-fn command(cmd: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p1,
-        param2: p2,
-        command: cmd,
-        target_system: VEHICLE_SYSID,
-        target_component: AUTOPILOT_COMPID,
-        ..Default::default()
-    })
-}
-
 /// A ground-station socket with a sequence number, signing when given a key.
 pub struct GcsClient {
     /// The socket.
@@ -148,7 +130,7 @@ impl GcsClient {
         Self {
             sock,
             vehicle,
-            out: Outbox::new(GCS_SYSID, GCS_COMPID),
+            out: Outbox::new(tern_link::GCS_SYSID, tern_link::GCS_COMPID),
             signing: None,
         }
     }
@@ -299,7 +281,11 @@ pub async fn fly(
     // Force-arm (21196): the flight starts at t = 0, before the first sample, as in-process.
     let r = gcs
         .request(
-            &[command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0)],
+            &[convert::command_long(
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                1.0,
+                21196.0,
+            )],
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         )
         .await?;
@@ -330,24 +316,9 @@ pub async fn fly(
     let started = Instant::now();
     tracing::debug!(after_s = spawned.elapsed().as_secs_f64(), "plant up");
 
-    let dt_us = scn.control_period_us();
     let steps = scn.control_steps();
-    let end_us = steps * dt_us;
-    // Each horizon at the first control step at or after its nominal time.
-    let mut boundaries: Vec<u64> = (0..)
-        .map(|k| (k * CHUNK_US).div_ceil(dt_us) * dt_us)
-        .take_while(|t| *t < end_us)
-        .collect();
-    for r in &scn.reference {
-        // A reference step takes effect at the first control step at or after it.
-        let t = ((r.t_s * 1e6 / dt_us as f64).ceil() as u64) * dt_us;
-        if t < end_us {
-            boundaries.push(t);
-        }
-    }
-    boundaries.sort_unstable();
-    boundaries.dedup();
-    boundaries.push(end_us);
+    // The horizons: where `tern sim`'s in-memory ground station sends its setpoints.
+    let boundaries = tern_sim::setpoint_times_us(scn);
 
     let mut rows: Vec<Row> = Vec::with_capacity(steps as usize);
     let mut estimates: HashMap<u64, [f64; 6]> = HashMap::new();
@@ -370,7 +341,7 @@ pub async fn fly(
                             let t0 = boundaries[next];
                             let reference = scn.reference_at(t0 as f64 * 1e-6);
                             let sp = convert::set_attitude_target((t0 / 1000) as u32, reference, VEHICLE_SYSID, AUTOPILOT_COMPID);
-                            let rq = command(MavCmd::MAV_CMD_REQUEST_MESSAGE, 83.0, 0.0);
+                            let rq = convert::command_long(MavCmd::MAV_CMD_REQUEST_MESSAGE, 83.0, 0.0);
                             let q0 = Instant::now();
                             let res = gcs.request(&[sp, rq], MavCmd::MAV_CMD_REQUEST_MESSAGE).await?;
                             tracing::trace!(us = q0.elapsed().as_micros() as u64, "setpoint confirmed");

@@ -1,11 +1,11 @@
 //! The `tern-plant` daemon: a socket-and-timer pump around [`PlantNode`], which holds
 //! the plant and all its protocol and timing state.
 
-use tern_node::plant::{PlantLink, PlantNode, PlantNodeOptions};
 use crate::spin::SpinSocket;
 use crate::{Mode, SitlError};
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
+use tern_node::plant::{PlantLink, PlantNode, PlantNodeOptions};
 use tern_sim::Scenario;
 
 pub use tern_node::plant::PlantReport;
