@@ -129,6 +129,7 @@ pub struct AutopilotNode {
     held: Option<(Decoded, SocketAddr)>,
     /// What the last control step produced.
     last_output: Option<StepOutput>,
+    timers: Timers,
     out: VecDeque<Transmit>,
     events: VecDeque<Event>,
 }
@@ -153,6 +154,40 @@ pub struct NodeOptions {
     pub signing: Option<SigningState>,
     /// Whether the signing state is persisted (a state file is set).
     pub persist_signing: bool,
+    /// Real time: the control period (µs of the node's clock); a control step runs every
+    /// period between samples ([`AutopilotNode::poll_timeout`]).
+    pub control_period_us: u64,
+    /// Telemetry runs this often (µs of the node's clock).
+    pub telemetry_period_us: u64,
+    /// Real time faster than the wall clock: a late control step keeps its place on the
+    /// grid and the next one follows at once (simulated time must not lose steps); at the
+    /// wall clock's own pace a late step starts the grid again from now.
+    pub catch_up: bool,
+}
+
+/// The node's timers (all in µs of its clock): what [`AutopilotNode::poll_timeout`] reports.
+#[derive(Debug, Clone, Copy)]
+struct Timers {
+    control_period_us: u64,
+    telemetry_period_us: u64,
+    catch_up: bool,
+    /// Real time: the next control step's time on the grid.
+    next_control_us: Option<u64>,
+    next_telemetry_us: u64,
+    /// The latest time the vehicle stepped at: a grid step behind it is superseded.
+    last_step_us: u64,
+}
+
+impl Timers {
+    /// The next due time after one due at `due_us` ran at `now_us`: on the grid when on
+    /// time (or catching up), else a period from now.
+    fn next(due_us: u64, now_us: u64, period_us: u64, catch_up: bool) -> u64 {
+        if catch_up || now_us <= due_us.saturating_add(period_us) {
+            due_us.saturating_add(period_us)
+        } else {
+            now_us.saturating_add(period_us)
+        }
+    }
 }
 
 impl AutopilotNode {
@@ -188,8 +223,48 @@ impl AutopilotNode {
             record_pending: Vec::with_capacity(ROWS_PER_BATCH),
             held: None,
             last_output: None,
+            timers: Timers {
+                control_period_us: o.control_period_us.max(1),
+                telemetry_period_us: o.telemetry_period_us.max(1),
+                catch_up: o.catch_up,
+                next_control_us: (o.mode == Mode::Realtime).then_some(0),
+                next_telemetry_us: 0,
+                last_step_us: 0,
+            },
             out: VecDeque::new(),
             events: VecDeque::new(),
+        }
+    }
+
+    /// When (µs of the node's clock) [`AutopilotNode::handle_timeout`] is next due: the next
+    /// telemetry, or in real time the next control step between samples.
+    pub fn poll_timeout(&self) -> u64 {
+        let t = &self.timers;
+        t.next_control_us
+            .map_or(t.next_telemetry_us, |c| c.min(t.next_telemetry_us))
+    }
+
+    /// Runs what is due at `now_us` (µs of the node's clock; `sign_now` in signing units):
+    /// a real-time control step (counted as a deadline miss when it starts more than one
+    /// period late), then telemetry.
+    pub fn handle_timeout(&mut self, now_us: u64, sign_now: u64) {
+        let t = self.timers;
+        if let Some(due) = t.next_control_us.filter(|d| *d <= now_us) {
+            if now_us - due > t.control_period_us {
+                self.note_deadline_miss();
+            }
+            let step_us = if t.catch_up { due } else { now_us };
+            if step_us > self.timers.last_step_us {
+                self.control_tick(step_us);
+                self.timers.last_step_us = step_us;
+            }
+            self.timers.next_control_us =
+                Some(Timers::next(due, now_us, t.control_period_us, t.catch_up));
+        }
+        if t.next_telemetry_us <= now_us {
+            self.poll_telemetry(now_us, sign_now);
+            self.timers.next_telemetry_us =
+                Timers::next(t.next_telemetry_us, now_us, t.telemetry_period_us, false);
         }
     }
 
@@ -280,6 +355,12 @@ impl AutopilotNode {
                     let stamp = self.plant_stamp(now_us);
                     self.send_actuators(stamp, &out, false, from);
                     outcome.answered_sample = true;
+                    // The control grid starts again half a period from here: a sensor whose
+                    // period is a multiple of the control period then never finds a control
+                    // step just begun ahead of its sample.
+                    self.timers.last_step_us = self.timers.last_step_us.max(now_us);
+                    self.timers.next_control_us =
+                        Some(now_us.saturating_add(self.timers.control_period_us / 2));
                 }
                 MavMessage::SYSTEM_TIME(t) if self.mode == Mode::Lockstep => {
                     match self.plant_from.offer_tick(from, h.system_id, now_us) {
@@ -595,6 +676,9 @@ pub fn fuzz_input(data: &[u8]) {
                 record: true,
                 signing: None,
                 persist_signing: false,
+                control_period_us: 4_000,
+                telemetry_period_us: 10_000,
+                catch_up: false,
             },
         );
         let sample = |t_ms: u32| {
@@ -684,6 +768,10 @@ mod tests {
     use tern_autopilot::{AutopilotConfig, EstimatorKind, VehicleSettings};
 
     fn lockstep_node() -> AutopilotNode {
+        node(Mode::Lockstep, false)
+    }
+
+    fn node(mode: Mode, catch_up: bool) -> AutopilotNode {
         let cfg = AutopilotConfig {
             estimator: EstimatorKind::Raw,
             ..Default::default()
@@ -692,7 +780,7 @@ mod tests {
         AutopilotNode::new(
             v,
             NodeOptions {
-                mode: Mode::Lockstep,
+                mode,
                 gcs_peers: vec![],
                 plant_peer: None,
                 generic: false,
@@ -701,8 +789,87 @@ mod tests {
                 record: false,
                 signing: None,
                 persist_signing: false,
+                control_period_us: 4_000,
+                telemetry_period_us: 10_000,
+                catch_up,
             },
         )
+    }
+
+    /// Runs every timeout due up to `until_us`, at the times they are due (a shell that
+    /// is never late); returns the times the vehicle stepped at.
+    fn run_timers(node: &mut AutopilotNode, until_us: u64) -> Vec<u64> {
+        let mut steps = Vec::new();
+        while node.poll_timeout() <= until_us {
+            let before = node.timers.last_step_us;
+            node.handle_timeout(node.poll_timeout(), 0);
+            if node.timers.last_step_us != before {
+                steps.push(node.timers.last_step_us);
+            }
+        }
+        steps
+    }
+
+    #[test]
+    fn real_time_steps_on_its_grid_and_starts_it_again_half_a_period_after_a_sample() {
+        let mut n = node(Mode::Realtime, false);
+        assert_eq!(n.poll_timeout(), 0, "control and telemetry at once");
+        n.handle_timeout(1, 0);
+        assert_eq!(n.timers.last_step_us, 1);
+        assert_eq!(run_timers(&mut n, 12_000), vec![4_000, 8_000, 12_000]);
+        assert_eq!(n.poll_timeout(), 16_000);
+        // A sample at 13 ms is answered at once; the grid restarts at 15 ms.
+        let plant = SocketAddr::from(([127, 0, 0, 1], 40000));
+        assert!(
+            n.handle_plant(&sample(13, 0.1), plant, 13_000)
+                .answered_sample
+        );
+        assert_eq!(n.poll_timeout(), 15_000);
+        assert_eq!(run_timers(&mut n, 23_000), vec![15_000, 19_000, 23_000]);
+        assert_eq!(n.deadline_misses, 0);
+    }
+
+    #[test]
+    fn a_late_step_is_a_deadline_miss_and_restarts_the_grid_unless_catching_up() {
+        // At the wall clock's pace: the late step runs now, and the grid starts from it.
+        let mut n = node(Mode::Realtime, false);
+        n.handle_timeout(1, 0);
+        n.handle_timeout(4_000 + 4_001, 0);
+        assert_eq!((n.deadline_misses, n.timers.last_step_us), (1, 8_001));
+        assert_eq!(n.timers.next_control_us, Some(12_001));
+        // Late by less than a period: no miss, and the grid holds.
+        n.handle_timeout(12_001 + 3_999, 0);
+        assert_eq!(n.deadline_misses, 1);
+        assert_eq!(n.timers.next_control_us, Some(16_001));
+        // Faster than real time: each late step keeps its grid time, one a call, until
+        // the node has caught up.
+        let mut f = node(Mode::Realtime, true);
+        f.handle_timeout(0, 0);
+        f.handle_timeout(20_000, 0);
+        assert_eq!((f.deadline_misses, f.timers.last_step_us), (1, 4_000));
+        let mut steps = vec![];
+        while f.poll_timeout() <= 20_000 {
+            f.handle_timeout(20_000, 0);
+            steps.push(f.timers.last_step_us);
+        }
+        assert_eq!(steps, vec![8_000, 12_000, 16_000, 20_000]);
+        assert_eq!(f.deadline_misses, 3, "the steps more than a period late");
+    }
+
+    #[test]
+    fn lockstep_times_only_its_telemetry() {
+        let mut n = lockstep_node();
+        assert_eq!(n.poll_timeout(), 0);
+        n.handle_timeout(0, 0);
+        assert_eq!(n.poll_timeout(), 10_000);
+        assert!(n.last_output().is_none(), "no control step of its own");
+        // Telemetry went out (to nobody yet: no ground station known).
+        n.handle_timeout(25_000, 0);
+        assert_eq!(
+            n.poll_timeout(),
+            35_000,
+            "late by more than a period: from now"
+        );
     }
 
     fn sample(t_ms: u32, roll_rad: f64) -> Vec<u8> {

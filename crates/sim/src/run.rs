@@ -237,6 +237,9 @@ pub fn run_observed(
             record: false,
             signing: None,
             persist_signing: false,
+            control_period_us: dt_us,
+            telemetry_period_us: 10_000,
+            catch_up: false,
         },
     );
     let mut gcs = Outbox::new(GCS_SYSID, GCS_COMPID);

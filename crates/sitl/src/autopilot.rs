@@ -309,8 +309,10 @@ impl WorkTimes {
     }
 }
 
-/// Runs the daemon until Ctrl-C / SIGTERM (then exits cleanly). Prints the ready line.
-pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
+/// The vehicle the options describe: its parameter file loaded, the system id given
+/// written into its table (else the table's own), its particles bounded by what fits
+/// the wall-clock control period on this machine.
+fn vehicle(opts: &AutopilotOptions) -> Result<(Vehicle, u8), SitlError> {
     let mut vehicle = Vehicle::new(opts.config, opts.settings, opts.seed)
         .map_err(|e| SitlError::Input(e.to_string()))?;
     vehicle.set_threads(&tern_crew::CREW);
@@ -318,7 +320,6 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
         let n = load_params(&mut vehicle, path)?;
         tracing::info!(n, "parameters loaded from {}", path.display());
     }
-    // The system id given wins, and the table says so; else the table's (a file's) value.
     let system_id = match opts.system_id {
         Some(id) => {
             if vehicle.settings().system_id != id {
@@ -328,29 +329,41 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
         }
         None => vehicle.settings().system_id,
     };
-    // The wall-clock control period: what one step's work must fit.
-    let speed = opts.speed.unwrap_or(1.0);
-    let wall_period = opts.control_period.div_f64(speed);
+    let wall_period = opts.control_period.div_f64(opts.speed.unwrap_or(1.0));
     let max_particles = measure_particle_limit(&opts.config, wall_period);
     vehicle.set_max_particles(max_particles);
     tracing::info!(max_particles, "particles that fit the control period");
-    let (signing, signing_file) = match &opts.signing {
-        Some(so) => {
-            let mut st = SigningState::new(so.key.clone(), so.link_id);
-            if let Some(path) = &so.state_file {
-                match tern_sim::files::read_capped(path, tern_sim::files::MAX_INPUT_BYTES) {
-                    Ok(b) => match serde_json::from_slice::<SigningSnapshot>(&b) {
-                        Ok(snap) => st.restore(&snap, SIGNING_RESTORE_MARGIN),
-                        Err(e) => return Err(SitlError::Input(format!("{}: {e}", path.display()))),
-                    },
-                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                    Err(e) => return Err(SitlError::Input(format!("{}: {e}", path.display()))),
-                }
-            }
-            (Some(st), so.state_file.clone())
-        }
-        None => (None, None),
+    Ok((vehicle, system_id))
+}
+
+/// The GCS link's signing state, restored from its state file where one exists, and
+/// that file.
+fn signing(opts: &AutopilotOptions) -> Result<(Option<SigningState>, Option<PathBuf>), SitlError> {
+    let Some(so) = &opts.signing else {
+        return Ok((None, None));
     };
+    let mut st = SigningState::new(so.key.clone(), so.link_id);
+    if let Some(path) = &so.state_file {
+        let refused =
+            |e: &dyn std::fmt::Display| SitlError::Input(format!("{}: {e}", path.display()));
+        match tern_sim::files::read_capped(path, tern_sim::files::MAX_INPUT_BYTES) {
+            Ok(b) => {
+                let snap =
+                    serde_json::from_slice::<SigningSnapshot>(&b).map_err(|e| refused(&e))?;
+                st.restore(&snap, SIGNING_RESTORE_MARGIN);
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(refused(&e)),
+        }
+    }
+    Ok((Some(st), so.state_file.clone()))
+}
+
+/// Runs the daemon until Ctrl-C / SIGTERM (then exits cleanly). Prints the ready line.
+pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
+    let (vehicle, system_id) = vehicle(&opts)?;
+    let speed = opts.speed.unwrap_or(1.0);
+    let (signing, signing_file) = signing(&opts)?;
     let plant_link = SpinSocket::bind(opts.plant_bind).map_err(SitlError::io(format!(
         "bind plant link {}",
         opts.plant_bind
@@ -393,6 +406,14 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
             record: record_sock.is_some(),
             persist_signing: signing_file.is_some(),
             signing,
+            control_period_us: opts.control_period.as_micros() as u64,
+            // Every 10 ms of wall time, at most every 500 µs of it faster than real time.
+            telemetry_period_us: ((TELEMETRY_PERIOD.as_secs_f64() * 1e6) as u64)
+                .max((TELEMETRY_MIN_WALL.as_secs_f64() * 1e6 * speed) as u64),
+            // Faster than real time the wall control period falls near the timers'
+            // millisecond: late steps keep their grid time, so the control rate in
+            // simulated time holds.
+            catch_up: speed != 1.0,
         },
     );
     let mut pump = Pump {
@@ -410,27 +431,6 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
         opts.control_period.as_micros() as u64,
         opts.mode == Mode::Lockstep && opts.speed.is_some(),
     );
-    let mut telemetry = tokio::time::interval(
-        Duration::from_millis(10)
-            .div_f64(speed)
-            .max(Duration::from_micros(500)),
-    );
-    telemetry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut control = tokio::time::interval(wall_period);
-    // Faster than real time the wall control period falls near the timers' millisecond:
-    // keep the ticks on their grid (late ones run at once) and step each at its grid time,
-    // so the control rate in simulated time holds.
-    control.set_missed_tick_behavior(if speed == 1.0 {
-        tokio::time::MissedTickBehavior::Delay
-    } else {
-        tokio::time::MissedTickBehavior::Burst
-    });
-    let tokio_start = tokio::time::Instant::from_std(start);
-    let grid_us = |at: tokio::time::Instant| {
-        (at.saturating_duration_since(tokio_start).as_micros() as f64 * speed) as u64
-    };
-    // The latest time the node stepped at: a grid tick behind it is superseded.
-    let mut last_step_us = 0u64;
     let mut plant_buf = vec![0u8; 2048];
     let mut gcs_buf = vec![0u8; 2048];
     let mut work = WorkTimes::default();
@@ -444,47 +444,36 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
             node.flush_record();
             pump.drain(&mut node, clock.now_us()).await;
         }
+        // The node's timers first: a due control step or telemetry runs before any ground
+        // station's datagram, so a flood on the GCS port can delay neither.
+        let now_us = clock.now_us();
+        let due_us = node.poll_timeout();
+        if due_us <= now_us {
+            node.handle_timeout(now_us, signing_now());
+            pump.drain(&mut node, clock.now_us()).await;
+            continue;
+        }
+        let wake =
+            tokio::time::Instant::now() + Duration::from_micros(due_us - now_us).div_f64(speed);
         tokio::select! {
-            // Priorities: samples, then the control step, then telemetry, then ground
-            // stations, so a flood on the GCS port can delay neither control nor
-            // telemetry (each GCS datagram's work is bounded by the decoder).
+            // Priorities: samples, then the node's timers, then ground stations (each GCS
+            // datagram's work is bounded by the decoder).
             biased;
             _ = &mut shutdown => break,
             r = plant_sock.recv_from(&mut plant_buf) => {
                 let received = Instant::now();
                 let Ok((n, from)) = r else { continue };
                 pump.log(&plant_buf[..n]);
-                let t_us = clock.now_us();
-                let outcome = node.handle_plant(&plant_buf[..n], from, t_us);
+                let outcome = node.handle_plant(&plant_buf[..n], from, clock.now_us());
                 clock.ticked(node.last_tick_us());
                 pump.drain(&mut node, clock.now_us()).await;
                 if outcome.answered_sample {
-                    last_step_us = last_step_us.max(t_us);
                     if let Some((p50, p99)) = work.push(received.elapsed().as_secs_f64() * 1e6) {
                         node.report_work(p50, p99);
                     }
-                    // Restart the control period half a period from here: a sensor whose
-                    // period is a multiple of the control period then never finds a
-                    // control step just begun ahead of its sample.
-                    control.reset_at(tokio::time::Instant::now() + wall_period / 2);
                 }
             }
-            scheduled = control.tick(), if opts.mode == Mode::Realtime => {
-                // A step that starts more than one period late missed its deadline.
-                if scheduled.elapsed() > wall_period {
-                    node.note_deadline_miss();
-                }
-                let t_us = if speed == 1.0 { clock.now_us() } else { grid_us(scheduled) };
-                if t_us > last_step_us {
-                    node.control_tick(t_us);
-                    last_step_us = t_us;
-                }
-                pump.drain(&mut node, clock.now_us()).await;
-            }
-            _ = telemetry.tick() => {
-                node.poll_telemetry(clock.now_us(), signing_now());
-                pump.drain(&mut node, clock.now_us()).await;
-            }
+            _ = tokio::time::sleep_until(wake) => {}
             r = gcs_sock.recv_from(&mut gcs_buf) => {
                 let Ok((n, from)) = r else { continue };
                 pump.log(&gcs_buf[..n]);
@@ -497,6 +486,11 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
     pump.drain(&mut node, clock.now_us()).await;
     Ok(())
 }
+
+/// Telemetry's period in wall time ...
+const TELEMETRY_PERIOD: Duration = Duration::from_millis(10);
+/// ... and at the most, faster than real time, this often in wall time.
+const TELEMETRY_MIN_WALL: Duration = Duration::from_micros(500);
 
 /// The daemon's clock in simulated µs: the wall clock times the speed, or, in lockstep
 /// paced by its plant, the plant's ticks (between two ticks it runs on, at most one control
