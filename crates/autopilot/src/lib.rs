@@ -79,14 +79,18 @@ impl EstimatorKind {
 }
 
 impl std::str::FromStr for EstimatorKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = tern_model::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "pf" => Ok(Self::Pf),
             "raw" => Ok(Self::Raw),
             "ekf" => Ok(Self::Ekf),
             "ekf_gated" | "ekf-gated" => Ok(Self::EkfGated),
-            _ => Err(format!("unknown estimator {s:?} (pf, raw, ekf, ekf_gated)")),
+            _ => Err(tern_model::UnknownName::new(
+                "estimator",
+                s,
+                "pf, raw, ekf, ekf_gated",
+            )),
         }
     }
 }

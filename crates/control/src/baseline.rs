@@ -39,13 +39,17 @@ impl ControllerKind {
 }
 
 impl std::str::FromStr for ControllerKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = tern_model::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "fl_lqr" | "fl-lqr" => Ok(Self::FlLqr),
             "lqr_hover" | "lqr-hover" => Ok(Self::LqrHover),
             "pid" => Ok(Self::Pid),
-            _ => Err(format!("unknown controller {s:?} (fl_lqr, lqr_hover, pid)")),
+            _ => Err(tern_model::UnknownName::new(
+                "controller",
+                s,
+                "fl_lqr, lqr_hover, pid",
+            )),
         }
     }
 }

@@ -56,6 +56,6 @@ pub use noise::{
 };
 pub use params::{
     exact_array, require_in, require_non_negative, require_positive, require_step, FieldError,
-    MotorParams, VehicleParams, MAX_STEP_S, MIN_STEP_S,
+    MotorParams, UnknownName, VehicleParams, MAX_STEP_S, MIN_STEP_S,
 };
 pub use sensor::{Measurement, RateSensor};

@@ -3,6 +3,30 @@
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
+/// A name that is none of the ones a setting knows (an estimator, a controller, a noise
+/// family), with the ones it knows.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {kind} {given:?} ({known})")]
+pub struct UnknownName {
+    /// What was being named ("estimator").
+    pub kind: &'static str,
+    /// The name given.
+    pub given: String,
+    /// The names known, as a user types them.
+    pub known: &'static str,
+}
+
+impl UnknownName {
+    /// `given` is not a `kind`; the known names are `known`.
+    pub fn new(kind: &'static str, given: &str, known: &'static str) -> Self {
+        Self {
+            kind,
+            given: given.to_string(),
+            known,
+        }
+    }
+}
+
 /// A configuration value that failed validation: which field, and why.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FieldError {

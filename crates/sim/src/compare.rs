@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use tern_autopilot::EstimatorKind;
 use tern_control::ControllerKind;
-use tern_model::{FieldError, NoiseFamily};
+use tern_model::{FieldError, NoiseFamily, UnknownName};
 
 /// Version of the shard file format.
 pub const SHARD_VERSION: u32 = 1;
@@ -325,22 +325,81 @@ fn step_figures(scn: &Scenario, rec: &crate::RunRecord) -> Option<StepFigures> {
     })
 }
 
+/// Why shards do not make one sweep ([`merge`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MergeError {
+    /// Nothing to merge.
+    #[error("no shard files")]
+    NoShards,
+    /// A shard written by another version of the format.
+    #[error("shard {}/{}: format version {version} (this tern reads {SHARD_VERSION})", shard[0], shard[1])]
+    Version {
+        /// Its `K/N`.
+        shard: [u32; 2],
+        /// Its format version.
+        version: u32,
+    },
+    /// A shard of another sweep.
+    #[error("shard {}/{} belongs to another sweep (its matrix differs)", shard[0], shard[1])]
+    OtherSweep {
+        /// Its `K/N`.
+        shard: [u32; 2],
+    },
+    /// A unit index beyond the sweep.
+    #[error("unit {unit} is outside the sweep")]
+    Outside {
+        /// The unit's index.
+        unit: u64,
+    },
+    /// A unit given twice.
+    #[error("unit {unit} appears twice (a shard given twice?)")]
+    Twice {
+        /// The unit's index.
+        unit: u64,
+    },
+    /// Flights of the sweep that no shard holds.
+    #[error("{}", missing_text(*total, absent, shards))]
+    Missing {
+        /// Flights in the sweep.
+        total: u64,
+        /// The flights missing, by index.
+        absent: Vec<usize>,
+        /// The shards (`K/N`) that sent nothing.
+        shards: Vec<String>,
+    },
+}
+
+/// What [`MergeError::Missing`] says: how many, the first few, and which shards to fly.
+fn missing_text(total: u64, absent: &[usize], shards: &[String]) -> String {
+    let first_few: Vec<String> = absent.iter().take(5).map(|i| i.to_string()).collect();
+    format!(
+        "{} of {total} flights missing (flights {}{}): shard{} {} absent; fly {} and merge again",
+        absent.len(),
+        first_few.join(", "),
+        if absent.len() > 5 { ", ..." } else { "" },
+        if shards.len() == 1 { "" } else { "s" },
+        if shards.is_empty() {
+            "none".to_string()
+        } else {
+            shards.join(", ")
+        },
+        if shards.len() == 1 { "it" } else { "them" },
+    )
+}
+
 /// Joins shards of one sweep: they must share the matrix, and together hold every unit
 /// exactly once.
-pub fn merge(shards: &[ShardFile]) -> Result<Merged, String> {
-    let first = shards.first().ok_or("no shard files")?;
+pub fn merge(shards: &[ShardFile]) -> Result<Merged, MergeError> {
+    let first = shards.first().ok_or(MergeError::NoShards)?;
     for s in shards {
         if s.version != SHARD_VERSION {
-            return Err(format!(
-                "shard {}/{}: format version {} (this tern reads {SHARD_VERSION})",
-                s.shard[0], s.shard[1], s.version
-            ));
+            return Err(MergeError::Version {
+                shard: s.shard,
+                version: s.version,
+            });
         }
         if s.matrix != first.matrix {
-            return Err(format!(
-                "shard {}/{} belongs to another sweep (its matrix differs)",
-                s.shard[0], s.shard[1]
-            ));
+            return Err(MergeError::OtherSweep { shard: s.shard });
         }
     }
     let total = first.matrix.unit_count();
@@ -350,12 +409,9 @@ pub fn merge(shards: &[ShardFile]) -> Result<Merged, String> {
         for u in &s.units {
             let slot = seen
                 .get_mut(u.index as usize)
-                .ok_or_else(|| format!("unit {} is outside the sweep", u.index))?;
+                .ok_or(MergeError::Outside { unit: u.index })?;
             if *slot {
-                return Err(format!(
-                    "unit {} appears twice (a shard given twice?)",
-                    u.index
-                ));
+                return Err(MergeError::Twice { unit: u.index });
             }
             *slot = true;
             units.push(u.clone());
@@ -369,16 +425,11 @@ pub fn merge(shards: &[ShardFile]) -> Result<Merged, String> {
             .filter(|k| !shards.iter().any(|s| s.shard == [*k, n]))
             .map(|k| format!("{k}/{n}"))
             .collect();
-        let first_few: Vec<String> = absent.iter().take(5).map(|i| i.to_string()).collect();
-        return Err(format!(
-            "{} of {total} flights missing (flights {}{}): shard{} {} absent; fly {} and merge again",
-            absent.len(),
-            first_few.join(", "),
-            if absent.len() > 5 { ", ..." } else { "" },
-            if missing.len() == 1 { "" } else { "s" },
-            if missing.is_empty() { "none".to_string() } else { missing.join(", ") },
-            if missing.len() == 1 { "it" } else { "them" },
-        ));
+        return Err(MergeError::Missing {
+            total,
+            absent,
+            shards: missing,
+        });
     }
     units.sort_by_key(|u| u.index);
     Ok(Merged {
@@ -519,14 +570,16 @@ fn family_name(f: NoiseFamily) -> &'static str {
 }
 
 /// Parses a noise-family name as the scenario files spell it.
-pub fn parse_family(s: &str) -> Result<NoiseFamily, String> {
+pub fn parse_family(s: &str) -> Result<NoiseFamily, UnknownName> {
     match s {
         "gaussian" => Ok(NoiseFamily::Gaussian),
         "student_t" | "student-t" => Ok(NoiseFamily::StudentT),
         "uniform" => Ok(NoiseFamily::Uniform),
         "outliers" => Ok(NoiseFamily::Outliers),
-        _ => Err(format!(
-            "unknown noise family {s:?} (gaussian, student_t, uniform, outliers)"
+        _ => Err(UnknownName::new(
+            "noise family",
+            s,
+            "gaussian, student_t, uniform, outliers",
         )),
     }
 }
@@ -701,17 +754,27 @@ mod tests {
         // A missing shard, a duplicated one, another sweep's: refused, with the reason.
         // 40 flights over 3 shards: shard 2/3 holds flights 2, 5, 8, ... (13 of them).
         let e = merge(&shards[..2]).unwrap_err();
+        assert!(
+            matches!(&e, MergeError::Missing { total: 40, absent, shards }
+                if absent.len() == 13 && absent[..3] == [2, 5, 8] && shards == &["2/3"]),
+            "{e:?}"
+        );
+        let e = e.to_string();
         assert!(e.contains("13 of 40 flights missing"), "{e}");
         assert!(e.contains("flights 2, 5, 8, 11, 14, ..."), "{e}");
-        assert!(e.contains("shard 2/3 absent"), "{e}");
-        let e = merge(&shards[..1]).unwrap_err();
-        assert!(e.contains("shards 1/3, 2/3 absent"), "{e}");
+        assert!(e.contains("shard 2/3 absent; fly it"), "{e}");
+        let e = merge(&shards[..1]).unwrap_err().to_string();
+        assert!(e.contains("shards 1/3, 2/3 absent; fly them"), "{e}");
         let mut dup = shards.clone();
         dup.push(shards[1].clone());
-        assert!(merge(&dup).unwrap_err().contains("twice"));
+        assert!(matches!(merge(&dup), Err(MergeError::Twice { .. })));
         let mut other = shards.clone();
         other[2].matrix.seeds = 6;
-        assert!(merge(&other).unwrap_err().contains("another sweep"));
+        assert_eq!(
+            merge(&other).unwrap_err(),
+            MergeError::OtherSweep { shard: [2, 3] }
+        );
+        assert_eq!(merge(&[]).unwrap_err(), MergeError::NoShards);
     }
 
     #[test]
