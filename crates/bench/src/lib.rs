@@ -24,7 +24,9 @@ use tern_link::codec::{self, Frame};
 use tern_link::{convert, MavMessage};
 use tern_model::Measurement;
 use tern_sitl::args::ScenarioArgs;
-use tern_sitl::orchestrate::{fly, no_field, ready_field, spawn_ready, Daemons, GcsClient};
+use tern_sitl::orchestrate::{
+    fly, no_field, ready_field, spawn_ready, Daemons, GcsClient, LOOPBACK_AUTOPILOT,
+};
 pub use tern_sitl::stats::{percentiles, quantile};
 use tern_sitl::SitlError;
 use tokio::io::Interest;
@@ -246,17 +248,11 @@ impl Trips {
 /// echo thread ([`LatencyFigure::echo_p50_us`]). At the end, the autopilot's own report of
 /// its share ([`LatencyFigure::work_p50_us`]).
 pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<LatencyFigure, SitlError> {
-    let args = [
-        "--mode",
-        "realtime",
-        "--plant",
-        "udpin:127.0.0.1:0",
-        "--gcs",
-        "udpin:127.0.0.1:0",
-        "--gcs-peer",
-        "udpout:127.0.0.1:9",
-    ]
-    .map(String::from);
+    let args: Vec<String> = ["--mode", "realtime"]
+        .iter()
+        .chain(LOOPBACK_AUTOPILOT.iter())
+        .map(|a| a.to_string())
+        .collect();
     let (mut child, ready) = spawn_ready(&daemons.autopilot, &args, "tern-autopilot").await?;
     let plant_addr: SocketAddr = ready_field(&ready, "plant").ok_or_else(|| no_field("plant"))?;
     let gcs_addr: SocketAddr = ready_field(&ready, "gcs").ok_or_else(|| no_field("gcs"))?;

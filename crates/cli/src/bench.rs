@@ -1,10 +1,10 @@
 //! `tern bench`: the speed figures, measured on this machine in one session
 //! (never asserted anywhere: machines are shared and noisy; compare ratios).
 
+use crate::failure::{Failure, Outcome};
 use crate::write_text;
 use serde::Serialize;
 use std::path::PathBuf;
-use std::process::ExitCode;
 use std::time::Instant;
 use tern_estimate::{Observer, ParticleFilter, PfConfig};
 use tern_model::{Dynamics, Measurement, VehicleParams};
@@ -227,7 +227,7 @@ fn numpy_peer(
 const LOCKSTEP_TRIES: u32 = 3;
 
 /// Runs `tern bench`.
-pub fn main(a: BenchArgs) -> ExitCode {
+pub fn main(a: BenchArgs) -> Outcome {
     let sizes = [100usize, 1000, 10_000, 100_000];
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut pf: Vec<PfFigure> = sizes
@@ -251,68 +251,45 @@ pub fn main(a: BenchArgs) -> ExitCode {
                 }
                 numpy = Some(version);
             }
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::from(1);
-            }
+            Err(e) => return Err(Failure::run(e)),
         }
     }
     let (rk4_reference_updates_per_s, rk4_fast_updates_per_s) =
         (kernel_rate(false, a.seconds), kernel_rate(true, a.seconds));
     let scn = match tern_sim::Scenario::load(&a.scenario) {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return Err(Failure::input(e)),
     };
     let t0 = Instant::now();
     if let Err(e) = tern_sim::run(&scn, scn.seed, false) {
-        eprintln!("error: {e}");
-        return ExitCode::from(1);
+        return Err(Failure::run(e));
     }
     let sim_realtime_factor = scn.duration_s / t0.elapsed().as_secs_f64();
     // As `tern sim --seeds N` flies: seeds in parallel on every core.
     let seeds = (2 * threads) as u32;
     let t0 = Instant::now();
     if let Err(e) = tern_sim::monte_carlo(&scn, scn.seed, seeds, &|| {}) {
-        eprintln!("error: {e}");
-        return ExitCode::from(1);
+        return Err(Failure::run(e));
     }
     let sim_seeds_realtime_factor = f64::from(seeds) * scn.duration_s / t0.elapsed().as_secs_f64();
     let (mut lockstep, mut realtime_latency) = (Vec::new(), None);
     if !a.no_sitl {
-        let rt = match tern_sitl::runtime() {
-            Ok(rt) => rt,
-            Err(code) => return code,
-        };
+        let rt = tern_sitl::runtime()?;
         let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
-        let r: Result<(), String> = rt.block_on(async {
+        rt.block_on(async {
             for n in [1000usize, 100] {
-                let f = tern_bench::lockstep(&daemons, &a.scenario, n, None, LOCKSTEP_TRIES)
-                    .await
-                    .map_err(|e| e.to_string())?;
+                let f =
+                    tern_bench::lockstep(&daemons, &a.scenario, n, None, LOCKSTEP_TRIES).await?;
                 lockstep.push(f);
             }
             // The same flight without a filter: what the exchange, the plant and the rest
             // of the vehicle cost a step.
             let raw = Some(tern_autopilot::EstimatorKind::Raw);
-            lockstep.push(
-                tern_bench::lockstep(&daemons, &a.scenario, 100, raw, LOCKSTEP_TRIES)
-                    .await
-                    .map_err(|e| e.to_string())?,
-            );
-            realtime_latency = Some(
-                tern_bench::realtime_latency(&daemons, 1000)
-                    .await
-                    .map_err(|e| e.to_string())?,
-            );
-            Ok(())
-        });
-        if let Err(e) = r {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
-        }
+            lockstep
+                .push(tern_bench::lockstep(&daemons, &a.scenario, 100, raw, LOCKSTEP_TRIES).await?);
+            realtime_latency = Some(tern_bench::realtime_latency(&daemons, 1000).await?);
+            Ok::<(), tern_sitl::SitlError>(())
+        })?;
     }
     let report = Report {
         pf,

@@ -1,9 +1,9 @@
 //! `tern compare`: the comparison matrix, on all cores or as one shard of a batch job.
 
+use crate::failure::{Failure, Outcome};
 use crate::progress::Progress;
 use crate::write_text;
 use std::path::PathBuf;
-use std::process::ExitCode;
 use tern_autopilot::EstimatorKind;
 use tern_control::ControllerKind;
 use tern_sim::compare::{self, Matrix, ShardFile};
@@ -101,21 +101,21 @@ struct MergeArgs {
 }
 
 /// Runs the command.
-pub fn main(cmd: CompareCmd) -> ExitCode {
+pub fn main(cmd: CompareCmd) -> Outcome {
     match cmd.action {
         Some(Action::Merge(m)) => merge(m),
         None => run(cmd.run),
     }
 }
 
-fn run(a: RunArgs) -> ExitCode {
+fn run(a: RunArgs) -> Outcome {
     if a.scenarios.is_empty() {
-        eprintln!("error: give at least one --scenario");
-        return ExitCode::from(2);
+        return Err(Failure::Input("give at least one --scenario".into()));
     }
     if a.out.is_some() && a.shard.is_none() {
-        eprintln!("error: --out is for shard results; use --json/--csv/--md for a report");
-        return ExitCode::from(2);
+        return Err(Failure::Input(
+            "--out is for shard results; use --json/--csv/--md for a report".into(),
+        ));
     }
     let overrides = Overrides {
         sensor_hz: a.sensor_hz,
@@ -127,18 +127,14 @@ fn run(a: RunArgs) -> ExitCode {
     for path in &a.scenarios {
         match Scenario::load_with(path, &overrides) {
             Ok(s) if scenarios.iter().any(|o| o.name == s.name) => {
-                eprintln!(
-                    "error: {}: scenario name {:?} given twice",
+                return Err(Failure::Input(format!(
+                    "{}: scenario name {:?} given twice",
                     path.display(),
                     s.name
-                );
-                return ExitCode::from(2);
+                )));
             }
             Ok(s) => scenarios.push(s),
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
+            Err(e) => return Err(Failure::input(e)),
         }
     }
     let matrix = Matrix {
@@ -154,8 +150,7 @@ fn run(a: RunArgs) -> ExitCode {
     for base in &scenarios {
         for cell in matrix.cells().iter().filter(|c| c.scenario == base.name) {
             if let Err(e) = compare::cell_scenario(base, cell, matrix.matched).validate() {
-                eprintln!("error: cell {cell:?}: {e}");
-                return ExitCode::from(2);
+                return Err(Failure::Input(format!("cell {cell:?}: {e}")));
             }
         }
     }
@@ -167,18 +162,12 @@ fn run(a: RunArgs) -> ExitCode {
     bar.finish();
     let file = match result {
         Ok(f) => f,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
-        }
+        Err(e) => return Err(Failure::run(e)),
     };
     if a.shard.is_some() {
         let text = match serde_json::to_string(&file) {
             Ok(t) => t + "\n",
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::from(1);
-            }
+            Err(e) => return Err(Failure::run(e)),
         };
         return match &a.out {
             Some(p) => write_text(p, &text),
@@ -230,37 +219,30 @@ fn shard_files(given: &[PathBuf]) -> Result<Vec<PathBuf>, String> {
     Ok(out)
 }
 
-fn merge(m: MergeArgs) -> ExitCode {
+fn merge(m: MergeArgs) -> Outcome {
     let files = match shard_files(&m.files) {
         Ok(f) => f,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return Err(Failure::input(e)),
     };
     let mut shards: Vec<ShardFile> = Vec::new();
     for p in &files {
         let text = match tern_sim::files::read_text(p) {
             Ok(t) => t,
-            Err(e) => {
-                eprintln!("error: {}: {e}", p.display());
-                return ExitCode::from(2);
-            }
+            Err(e) => return Err(Failure::Input(format!("{}: {e}", p.display()))),
         };
         match serde_json::from_str(&text) {
             Ok(s) => shards.push(s),
             Err(e) => {
-                eprintln!("error: {}: not a shard file: {e}", p.display());
-                return ExitCode::from(2);
+                return Err(Failure::Input(format!(
+                    "{}: not a shard file: {e}",
+                    p.display()
+                )))
             }
         }
     }
     match compare::merge(&shards) {
         Ok(all) => report(&all.matrix, &all.units, &all.bounds, &all.steps, &m.outputs),
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(2)
-        }
+        Err(e) => Err(Failure::input(e)),
     }
 }
 
@@ -270,7 +252,7 @@ fn report(
     bounds: &[Option<[f64; 3]>],
     steps: &[Option<compare::StepFigures>],
     out: &Outputs,
-) -> ExitCode {
+) -> Outcome {
     let rows = compare::summarize(matrix, units, bounds, steps);
     let mut md = compare::markdown(matrix, &rows);
     if matrix.controllers.len() > 1 {
@@ -289,16 +271,12 @@ fn report(
         writes.push((p.clone(), compare::json(matrix, &rows).to_string() + "\n"));
     }
     for (p, text) in writes {
-        let code = write_text(&p, &text);
-        if code != ExitCode::SUCCESS {
-            return code;
-        }
+        write_text(&p, &text)?;
     }
     if let Some(dir) = &out.plot {
         if let Err(e) = crate::plot::comparison(dir, matrix, &rows) {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
+            return Err(Failure::run(e));
         }
     }
-    ExitCode::SUCCESS
+    Ok(())
 }

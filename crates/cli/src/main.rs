@@ -20,11 +20,13 @@
 
 mod bench;
 mod compare;
+mod failure;
 mod plot;
 mod progress;
 mod step;
 
 use clap::{Parser, Subcommand};
+use failure::{Failure, Outcome};
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -141,7 +143,7 @@ struct SimArgs {
 }
 
 /// Writes `text` to `path` (`-` is stdout); exit code 1 with the reason on failure.
-pub(crate) fn write_text(path: &std::path::Path, text: &str) -> ExitCode {
+pub(crate) fn write_text(path: &std::path::Path, text: &str) -> Outcome {
     let result = if path.as_os_str() == "-" {
         let mut out = std::io::stdout().lock();
         out.write_all(text.as_bytes()).and_then(|_| out.flush())
@@ -149,24 +151,23 @@ pub(crate) fn write_text(path: &std::path::Path, text: &str) -> ExitCode {
         std::fs::write(path, text)
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: cannot write {}: {e}", path.display());
-            ExitCode::from(1)
-        }
+        Ok(()) => Ok(()),
+        Err(e) => Err(Failure::Run(format!(
+            "cannot write {}: {e}",
+            path.display()
+        ))),
     }
 }
 
-fn write_csv(path: &PathBuf, rec: &RunRecord) -> Result<(), String> {
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(path).map_err(|e| format!("cannot write {}: {e}", path.display()))?,
-    );
+fn write_csv(path: &PathBuf, rec: &RunRecord) -> Outcome {
+    let cannot = |e: std::io::Error| Failure::Run(format!("cannot write {}: {e}", path.display()));
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(cannot)?);
     report::write_csv(rec, &mut f)
         .and_then(|_| f.flush())
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+        .map_err(cannot)
 }
 
-fn print_summary(summary: &Summary, json: bool) -> ExitCode {
+fn print_summary(summary: &Summary, json: bool) -> Outcome {
     let text = if json {
         report::summary_json(summary).to_string() + "\n"
     } else {
@@ -178,77 +179,61 @@ fn print_summary(summary: &Summary, json: bool) -> ExitCode {
         .and_then(|_| out.flush())
         .is_err()
     {
-        return ExitCode::from(1);
+        return Err(Failure::Quiet);
     }
-    ExitCode::SUCCESS
+    Ok(())
 }
 
-/// The scenario with its overrides, or exit code 2 (bad input) after printing why.
-fn load(args: &ScenarioArgs) -> Result<tern_sim::Scenario, ExitCode> {
-    args.load().map_err(|e| {
-        eprintln!("error: {e}");
-        ExitCode::from(2)
-    })
+/// The scenario with its overrides (bad input: exit code 2).
+fn load(args: &ScenarioArgs) -> Result<tern_sim::Scenario, Failure> {
+    args.load().map_err(Failure::input)
 }
 
-fn sim(args: SimArgs) -> ExitCode {
-    let scn = match load(&args.scenario) {
-        Ok(s) => s,
-        Err(code) => return code,
-    };
+fn sim(args: SimArgs) -> Outcome {
+    let scn = load(&args.scenario)?;
     let seed = args.scenario.seed_or(&scn);
     let bar = progress::Progress::new(u64::from(args.seeds), &scn.name, "seeds", args.quiet);
     let tick = || bar.inc();
     let summary = match monte_carlo(&scn, seed, args.seeds, &tick) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: {}: {e}", args.scenario.scenario.display());
-            return ExitCode::from(2);
+            return Err(Failure::Input(format!(
+                "{}: {e}",
+                args.scenario.scenario.display()
+            )))
         }
     };
     bar.finish();
     if args.csv.is_some() || args.plot.is_some() || args.tlog.is_some() {
-        let written = run(&scn, seed, args.csv.is_some() || args.tlog.is_some())
-            .map_err(|e| e.to_string())
-            .and_then(|rec| {
-                if let Some(path) = &args.csv {
-                    write_csv(path, &rec)?;
-                }
-                if let Some(dir) = &args.plot {
-                    let ideal =
-                        run(&tern_sim::ideal(&scn), seed, false).map_err(|e| e.to_string())?;
-                    plot::run_figures(dir, &scn.name, &rec, &ideal)?;
-                }
-                if let Some(path) = &args.tlog {
-                    tern_sitl::flightlog::write_tlog(
-                        path,
-                        &scn,
-                        seed,
-                        &rec,
-                        tern_sitl::flightlog::unix_now_us(),
-                    )
-                    .map_err(|e| e.to_string())?;
-                }
-                Ok(())
-            });
-        if let Err(e) = written {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
+        // The scenario flew in the sweep above: a failure here is the run's.
+        let rec =
+            run(&scn, seed, args.csv.is_some() || args.tlog.is_some()).map_err(Failure::run)?;
+        if let Some(path) = &args.csv {
+            write_csv(path, &rec)?;
+        }
+        if let Some(dir) = &args.plot {
+            let ideal = run(&tern_sim::ideal(&scn), seed, false).map_err(Failure::run)?;
+            plot::run_figures(dir, &scn.name, &rec, &ideal).map_err(Failure::Run)?;
+        }
+        if let Some(path) = &args.tlog {
+            tern_sitl::flightlog::write_tlog(
+                path,
+                &scn,
+                seed,
+                &rec,
+                tern_sitl::flightlog::unix_now_us(),
+            )?;
         }
     }
     print_summary(&summary, args.json)
 }
 
-fn fleet(a: FleetArgs) -> ExitCode {
+fn fleet(a: FleetArgs) -> Outcome {
     // Validate the scenario here, with the field named, before any daemon starts.
     if let Err(e) = tern_sim::Scenario::load(&a.scenario) {
-        eprintln!("error: {e}");
-        return ExitCode::from(2);
+        return Err(Failure::input(e));
     }
-    let rt = match tern_sitl::runtime() {
-        Ok(rt) => rt,
-        Err(code) => return code,
-    };
+    let rt = tern_sitl::runtime()?;
     let opts = tern_sitl::fleet::FleetOptions {
         count: a.count,
         scenario: a.scenario,
@@ -258,35 +243,24 @@ fn fleet(a: FleetArgs) -> ExitCode {
         speed: a.speed,
     };
     let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
-    match rt.block_on(tern_sitl::fleet::run(&daemons, &opts)) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(1)
-        }
-    }
+    rt.block_on(tern_sitl::fleet::run(&daemons, &opts))
+        .map_err(Failure::run)
 }
 
-fn sitl(args: SimArgs) -> ExitCode {
-    let scn = match load(&args.scenario) {
-        Ok(s) => s,
-        Err(code) => return code,
-    };
+fn sitl(args: SimArgs) -> Outcome {
+    let scn = load(&args.scenario)?;
     let seed = args.scenario.seed_or(&scn);
-    let rt = match tern_sitl::runtime() {
-        Ok(rt) => rt,
-        Err(code) => return code,
-    };
+    let rt = tern_sitl::runtime()?;
     let daemons = tern_sitl::orchestrate::Daemons::beside_current_exe();
     let bar = progress::Progress::new(u64::from(args.seeds), &scn.name, "seeds", args.quiet);
-    let result: Result<Summary, String> = rt.block_on(async {
-        let ideal = run(&tern_sim::ideal(&scn), seed, false).map_err(|e| e.to_string())?;
+    let result: Result<Summary, Failure> = rt.block_on(async {
+        let ideal = run(&tern_sim::ideal(&scn), seed, false).map_err(Failure::run)?;
         let mut per_seed = Vec::new();
         for i in 0..args.seeds as u64 {
             // Ctrl-C drops the flight, and with it the daemons (killed on drop).
             let flight = tokio::select! {
-                f = tern_sitl::orchestrate::fly(&daemons, &args.scenario, &scn, seed + i) => f.map_err(|e| e.to_string())?,
-                _ = tern_sitl::shutdown_signal() => return Err("interrupted".to_string()),
+                f = tern_sitl::orchestrate::fly(&daemons, &args.scenario, &scn, seed + i) => f?,
+                _ = tern_sitl::shutdown_signal() => return Err(Failure::Run("interrupted".into())),
             };
             tracing::info!(
                 wall_s = flight.wall_s,
@@ -298,7 +272,8 @@ fn sitl(args: SimArgs) -> ExitCode {
                     write_csv(path, &flight.record)?;
                 }
                 if let Some(dir) = &args.plot {
-                    plot::run_figures(dir, &scn.name, &flight.record, &ideal)?;
+                    plot::run_figures(dir, &scn.name, &flight.record, &ideal)
+                        .map_err(Failure::Run)?;
                 }
                 if let Some(path) = &args.tlog {
                     tern_sitl::flightlog::write_tlog(
@@ -307,7 +282,7 @@ fn sitl(args: SimArgs) -> ExitCode {
                         seed,
                         &flight.record,
                         tern_sitl::flightlog::unix_now_us(),
-                    ).map_err(|e| e.to_string())?;
+                    )?;
                 }
             }
             per_seed.push(RunMetrics::compute(&flight.record, &ideal));
@@ -316,25 +291,18 @@ fn sitl(args: SimArgs) -> ExitCode {
         Ok(Summary::from_runs(&scn, seed, per_seed))
     });
     bar.finish();
-    match result {
-        Ok(s) => print_summary(&s, args.json),
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(1)
-        }
-    }
+    print_summary(&result?, args.json)
 }
 
-fn bound(args: BoundArgs) -> ExitCode {
-    let scn = match load(&args.scenario) {
-        Ok(s) => s,
-        Err(code) => return code,
-    };
+fn bound(args: BoundArgs) -> Outcome {
+    let scn = load(&args.scenario)?;
     let b = match tern_sim::bound::crlb(&scn) {
         Ok(b) => b,
         Err(e) => {
-            eprintln!("error: {}: {e}", args.scenario.scenario.display());
-            return ExitCode::from(2);
+            return Err(Failure::Input(format!(
+                "{}: {e}",
+                args.scenario.scenario.display()
+            )))
         }
     };
     let first = tern_sim::bound::first_scored_sample(&scn);
@@ -381,13 +349,10 @@ fn bound(args: BoundArgs) -> ExitCode {
     write_text(std::path::Path::new("-"), &text)
 }
 
-fn report(args: ReportArgs) -> ExitCode {
+fn report(args: ReportArgs) -> Outcome {
     let bytes = match tern_sim::files::read_capped(&args.file, tern_sim::files::MAX_LOG_BYTES) {
         Ok(b) => b,
-        Err(e) => {
-            eprintln!("error: {}: {e}", args.file.display());
-            return ExitCode::from(2);
-        }
+        Err(e) => return Err(Failure::Input(format!("{}: {e}", args.file.display()))),
     };
     let entries = tern_link::tlog::read(&bytes);
     let log = tern_sitl::flightlog::record_from_tlog(&entries);
@@ -403,14 +368,11 @@ fn report(args: ReportArgs) -> ExitCode {
         // reference, which is what a GCS can judge.
         return match tern_sitl::flightlog::reference_tracking(&entries) {
             Some(t) => reference_report(&args, &t),
-            None => {
-                eprintln!(
-                    "error: {}: neither plant samples nor the vehicle's ATTITUDE and ATTITUDE_TARGET in {} messages",
-                    args.file.display(),
-                    log.counts.values().sum::<u64>()
-                );
-                ExitCode::from(2)
-            }
+            None => Err(Failure::Input(format!(
+                "{}: neither plant samples nor the vehicle's ATTITUDE and ATTITUDE_TARGET in {} messages",
+                args.file.display(),
+                log.counts.values().sum::<u64>()
+            ))),
         };
     }
     match &log.flight {
@@ -432,17 +394,15 @@ fn report(args: ReportArgs) -> ExitCode {
     let scn = match &args.scenario {
         Some(p) => match tern_sim::Scenario::load(p) {
             Ok(s) => Some(s),
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::from(2);
-            }
+            Err(e) => return Err(Failure::input(e)),
         },
         None => None,
     };
     let Some(scn) = scn else {
         if args.plot.is_some() {
-            eprintln!("error: --plot needs --scenario (the ideal response)");
-            return ExitCode::from(2);
+            return Err(Failure::Input(
+                "--plot needs --scenario (the ideal response)".into(),
+            ));
         }
         // No scenario: noise and estimate errors only.
         let m = RunMetrics::compute(&log.record, &log.record);
@@ -478,15 +438,11 @@ fn report(args: ReportArgs) -> ExitCode {
     // The ideal response is noise-free, hence the same for any seed.
     let ideal = match run(&tern_sim::ideal(&scn), scn.seed, false) {
         Ok(r) => r,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+        Err(e) => return Err(Failure::input(e)),
     };
     if let Some(dir) = &args.plot {
         if let Err(e) = plot::run_figures(dir, &scn.name, &log.record, &ideal) {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
+            return Err(Failure::run(e));
         }
     }
     if let Some(f) = &log.flight {
@@ -503,7 +459,7 @@ fn report(args: ReportArgs) -> ExitCode {
     print_summary(&summary, args.json)
 }
 
-fn reference_report(args: &ReportArgs, t: &tern_sitl::flightlog::ReferenceTracking) -> ExitCode {
+fn reference_report(args: &ReportArgs, t: &tern_sitl::flightlog::ReferenceTracking) -> Outcome {
     eprintln!(
         "note: {} has no plant samples (a ground station's recording?): the estimate against the reference",
         args.file.display()
@@ -532,7 +488,7 @@ fn reference_report(args: &ReportArgs, t: &tern_sitl::flightlog::ReferenceTracki
 
 fn main() -> ExitCode {
     tern_sitl::init_logging();
-    match Cli::parse().command {
+    failure::exit(match Cli::parse().command {
         Command::Sim(args) => sim(args),
         Command::Sitl(args) => sitl(args),
         Command::Step(args) => step::main(args),
@@ -541,5 +497,5 @@ fn main() -> ExitCode {
         Command::Bound(args) => bound(args),
         Command::Report(args) => report(args),
         Command::Bench(args) => bench::main(args),
-    }
+    })
 }

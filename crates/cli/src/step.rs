@@ -6,10 +6,10 @@
 //! and reports per step and axis
 //! the rise time, overshoot, settling time (2 % band, at least 0.5°) and steady-state error.
 
+use crate::failure::{Failure, Outcome};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::PathBuf;
-use std::process::ExitCode;
 use std::time::{Duration, Instant};
 use tern_link::addr::Endpoint;
 use tern_link::codec::{self, Frame};
@@ -440,7 +440,7 @@ fn fmt_opt(v: Option<f64>, unit: &str) -> String {
 }
 
 /// Runs `tern step`.
-pub fn main(a: StepArgs) -> ExitCode {
+pub fn main(a: StepArgs) -> Outcome {
     let mut steps = a.at.clone();
     if let Some(p) = &a.steps {
         match tern_sim::files::read_text(p)
@@ -448,26 +448,16 @@ pub fn main(a: StepArgs) -> ExitCode {
             .and_then(|t| toml::from_str::<StepFile>(&t).map_err(|e| e.to_string()))
         {
             Ok(f) => steps.extend(f.step),
-            Err(e) => {
-                eprintln!("error: {}: {e}", p.display());
-                return ExitCode::from(2);
-            }
+            Err(e) => return Err(Failure::Input(format!("{}: {e}", p.display()))),
         }
     }
     if let Err(e) = validate_schedule(&steps, a.duration, a.rate_hz) {
-        eprintln!("error: {e}");
-        return ExitCode::from(2);
+        return Err(Failure::input(e));
     }
-    let rt = match tern_sitl::runtime() {
-        Ok(rt) => rt,
-        Err(code) => return code,
-    };
+    let rt = tern_sitl::runtime()?;
     let (log, end_s) = match rt.block_on(run(&a, &steps)) {
         Ok(x) => x,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
-        }
+        Err(e) => return Err(Failure::run(e)),
     };
     let reports = analyse(&steps, &log, end_s);
     if a.json {
@@ -496,7 +486,7 @@ pub fn main(a: StepArgs) -> ExitCode {
             }
         }
     }
-    ExitCode::SUCCESS
+    Ok(())
 }
 
 #[cfg(test)]

@@ -108,16 +108,12 @@ pub fn elapsed_us(start: std::time::Instant) -> u64 {
     start.elapsed().as_micros() as u64
 }
 
-/// A single-threaded tokio runtime for a command; on failure the error is printed and the
-/// exit code (1) returned, ready to be handed back from `main`.
-pub fn runtime() -> Result<tokio::runtime::Runtime, std::process::ExitCode> {
+/// A single-threaded tokio runtime for a command.
+pub fn runtime() -> Result<tokio::runtime::Runtime, SitlError> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
-        .map_err(|e| {
-            eprintln!("error: {e}");
-            std::process::ExitCode::from(1)
-        })
+        .map_err(SitlError::io("start the runtime"))
 }
 
 /// Installs the `tracing` subscriber for a daemon or the CLI (stderr, `RUST_LOG`, default

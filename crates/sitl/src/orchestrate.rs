@@ -28,6 +28,17 @@ use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::net::UdpSocket;
 use tokio::process::{Child, Command};
 
+/// An autopilot's links on loopback, any ports, streaming to a discard port: the
+/// arguments of an autopilot started for a measurement or a test.
+pub const LOOPBACK_AUTOPILOT: [&str; 6] = [
+    "--plant",
+    "udpin:127.0.0.1:0",
+    "--gcs",
+    "udpin:127.0.0.1:0",
+    "--gcs-peer",
+    "udpout:127.0.0.1:9",
+];
+
 /// What one SITL flight produced.
 #[derive(Debug, Clone)]
 pub struct SitlFlight {

@@ -77,30 +77,20 @@ mod wire {
     //! The lockstep exchange itself, with the test playing the other side.
 
     use std::net::SocketAddr;
-    use std::process::Stdio;
     use std::time::Duration;
     use tern_link::codec::{self, Frame};
     use tern_link::{convert, MavMessage};
     use tern_model::Measurement;
-    use tern_sitl::orchestrate::ready_field;
-    use tokio::io::{AsyncBufReadExt, BufReader};
+    use tern_sitl::orchestrate::{ready_field, spawn_ready, LOOPBACK_AUTOPILOT};
+
     use tokio::net::UdpSocket;
-    use tokio::process::{Child, Command};
+    use tokio::process::Child;
 
     async fn start(bin: &str, args: &[&str]) -> (Child, String) {
-        let mut child = Command::new(bin)
-            .args(args)
-            .stdout(Stdio::piped())
-            .kill_on_drop(true)
-            .spawn()
-            .unwrap();
-        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-        let ready = tokio::time::timeout(Duration::from_secs(20), lines.next_line())
+        let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        spawn_ready(std::path::Path::new(bin), &args, bin)
             .await
             .expect("ready in time")
-            .unwrap()
-            .unwrap();
-        (child, ready)
     }
 
     fn tick_datagram(t_us: u64, with_sample: bool) -> Vec<u8> {
@@ -143,17 +133,8 @@ mod wire {
             .build()
             .unwrap();
         rt.block_on(async {
-            let args = [
-                "--plant",
-                "udpin:127.0.0.1:0",
-                "--gcs",
-                "udpin:127.0.0.1:0",
-                "--gcs-peer",
-                "udpout:127.0.0.1:9",
-                "--particles",
-                "200",
-                "--arm-on-start",
-            ];
+            let mut args = LOOPBACK_AUTOPILOT.to_vec();
+            args.extend(["--particles", "200", "--arm-on-start"]);
             let mut answers = Vec::new();
             for duplicate in [false, true] {
                 let (_ap, ready) = start(env!("CARGO_BIN_EXE_tern-autopilot"), &args).await;
