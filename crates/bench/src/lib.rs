@@ -271,14 +271,11 @@ pub async fn realtime_latency(daemons: &Daemons, samples: u64) -> Result<Latency
     for k in 0..samples.max(250) {
         if k == 50 {
             // Force-arm once the filter has started, so the answers are real control.
-            let arm = MavMessage::COMMAND_LONG(tern_link::COMMAND_LONG_DATA {
-                param1: 1.0,
-                param2: 21196.0,
-                command: tern_link::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                target_system: 1,
-                target_component: 1,
-                ..Default::default()
-            });
+            let arm = convert::command_long(
+                tern_link::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                1.0,
+                tern_link::FORCE_ARM_MAGIC,
+            );
             gcs.request(&[arm], tern_link::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)
                 .await?;
         }

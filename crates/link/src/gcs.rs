@@ -628,7 +628,7 @@ impl GcsEndpoint {
         match c.command {
             MAV_CMD_COMPONENT_ARM_DISARM => {
                 if c.param1 == 1.0 {
-                    match v.arm(c.param2 == 21196.0) {
+                    match v.arm(c.param2 == crate::FORCE_ARM_MAGIC) {
                         Ok(()) => vec![ack(h, c.command, MAV_RESULT_ACCEPTED)],
                         Err(why) => vec![
                             ack(h, c.command, MAV_RESULT_TEMPORARILY_REJECTED),
@@ -678,7 +678,7 @@ impl GcsEndpoint {
                     Some(0.0)
                 } else if interval == 0.0 {
                     Some(stream.map(default_hz).unwrap_or(0.0))
-                } else if interval >= 1000.0 {
+                } else if interval >= crate::MIN_MESSAGE_INTERVAL_US {
                     Some(1e6 / interval)
                 } else {
                     None

@@ -59,6 +59,11 @@ pub const AUTOPILOT_COMPID: u8 = 1;
 pub const PLANT_SYSID: u8 = 250;
 /// The plant's component id on the plant link.
 pub const PLANT_COMPID: u8 = 1;
+/// MAV_CMD_COMPONENT_ARM_DISARM's param2 that forces arming past the pre-arm checks (the
+/// magic number PX4 and ArduPilot take).
+pub const FORCE_ARM_MAGIC: f32 = 21196.0;
+/// The fastest message interval SET_MESSAGE_INTERVAL takes, µs (1 kHz).
+pub const MIN_MESSAGE_INTERVAL_US: f32 = 1000.0;
 /// The system id Tern's own ground stations send as (`tern sitl`, `tern step`, the health
 /// check, `tern sim`'s in-memory one): 255, as QGroundControl and MAVProxy.
 pub const GCS_SYSID: u8 = 255;

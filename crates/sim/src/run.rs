@@ -6,7 +6,9 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use tern_autopilot::{EstimatorKind, Vehicle, VehicleSettings};
 use tern_control::Saturation;
 use tern_link::outbox::Outbox;
-use tern_link::{convert, MavCmd, AUTOPILOT_COMPID, GCS_COMPID, GCS_SYSID, VEHICLE_SYSID};
+use tern_link::{
+    convert, MavCmd, AUTOPILOT_COMPID, FORCE_ARM_MAGIC, GCS_COMPID, GCS_SYSID, VEHICLE_SYSID,
+};
 use tern_model::{FieldError, Measurement, NoiseSpec, RateSensor, State};
 use tern_node::autopilot::{AutopilotNode, Link, NodeOptions};
 use tern_node::plant::{PlantNode, PlantNodeOptions};
@@ -243,8 +245,8 @@ pub fn run_observed(
         },
     );
     let mut gcs = Outbox::new(GCS_SYSID, GCS_COMPID);
-    // Force-arm (21196): the flight starts at t = 0, before the first sample.
-    let arm = convert::command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 21196.0);
+    // Force-arm: the flight starts at t = 0, before the first sample.
+    let arm = convert::command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, FORCE_ARM_MAGIC);
     ap.handle_gcs(&gcs.encode(&arm), GCS_ADDR, 0, 0);
     let setpoints = setpoint_times_us(scn);
     let mut next_setpoint = 0;

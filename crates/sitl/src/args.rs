@@ -100,6 +100,16 @@ impl ScenarioArgs {
     }
 }
 
+/// The autopilot's plant link of fleet instance 0 (instance N: this + N), as PX4's SITL.
+pub const PLANT_LINK_PORT: u16 = 14560;
+/// The autopilot's GCS link of fleet instance 0 (instance N: this + N), as PX4's SITL.
+pub const GCS_LINK_PORT: u16 = 18570;
+
+/// The address of fleet instance `n`'s link on `ip`: `base + n`.
+pub fn instance_addr(ip: [u8; 4], base: u16, n: u8) -> std::net::SocketAddr {
+    std::net::SocketAddr::from((ip, base + u16::from(n)))
+}
+
 /// Parses an endpoint string for clap (`udpin:`, `udpout:`, or `HOST:PORT`).
 pub fn endpoint(s: &str) -> Result<tern_link::addr::Endpoint, tern_link::addr::AddrError> {
     tern_link::addr::parse(s, true)

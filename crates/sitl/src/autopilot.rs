@@ -431,8 +431,8 @@ pub async fn run(opts: AutopilotOptions) -> Result<(), SitlError> {
         opts.control_period.as_micros() as u64,
         opts.mode == Mode::Lockstep && opts.speed.is_some(),
     );
-    let mut plant_buf = vec![0u8; 2048];
-    let mut gcs_buf = vec![0u8; 2048];
+    let mut plant_buf = vec![0u8; crate::DATAGRAM_BYTES];
+    let mut gcs_buf = vec![0u8; crate::DATAGRAM_BYTES];
     let mut work = WorkTimes::default();
     let shutdown = crate::shutdown_signal();
     tokio::pin!(shutdown);

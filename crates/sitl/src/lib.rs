@@ -94,6 +94,11 @@ pub fn exit(r: Result<(), SitlError>) -> std::process::ExitCode {
 
 pub use tern_node::Mode;
 
+/// The largest datagram the daemons read, bytes: above a typical MTU (1500) and the GCS
+/// datagrams Tern sends (about 1200); a longer one is cut, and its cut frame counted as
+/// malformed.
+pub const DATAGRAM_BYTES: usize = 2048;
+
 /// Now in MAVLink signing units, from the system clock.
 pub fn signing_now() -> u64 {
     let unix_us = std::time::SystemTime::now()

@@ -289,13 +289,13 @@ pub async fn fly(
     let gcs_addr = ready_field(&ready, "gcs").ok_or_else(|| no_field("gcs"))?;
     let mut gcs = GcsClient::new(gcs_sock, gcs_addr).await;
     gcs.wait_heartbeat(Duration::from_secs(10)).await?;
-    // Force-arm (21196): the flight starts at t = 0, before the first sample, as in-process.
+    // Force-arm: the flight starts at t = 0, before the first sample, as in-process.
     let r = gcs
         .request(
             &[convert::command_long(
                 MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
                 1.0,
-                21196.0,
+                tern_link::FORCE_ARM_MAGIC,
             )],
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
         )

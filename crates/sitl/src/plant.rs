@@ -46,6 +46,10 @@ pub struct PlantOptions {
     pub spin: Duration,
 }
 
+/// With nothing due (a run that only a datagram moves on), the loop still wakes this often
+/// (µs): an hour.
+const IDLE_WAKE_US: u64 = 3_600_000_000;
+
 /// Runs the plant until the scenario ends (or forever). Prints the ready line first.
 pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
     let scn = &opts.scenario;
@@ -94,8 +98,8 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
     );
     let start = Instant::now();
     let now_us = || start.elapsed().as_micros() as u64;
-    let mut buf = vec![0u8; 2048];
-    let mut truth_buf = vec![0u8; 1024];
+    let mut buf = vec![0u8; crate::DATAGRAM_BYTES];
+    let mut truth_buf = vec![0u8; crate::DATAGRAM_BYTES];
     let spin = if opts.mode == Mode::Lockstep {
         opts.spin
     } else {
@@ -130,7 +134,7 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
         }
         // An answer or a horizon is usually microseconds away: poll a while before sleeping.
         crate::spin::wait_any(&socks, spin);
-        let wake = start + Duration::from_micros(due.unwrap_or_else(|| now_us() + 3_600_000_000));
+        let wake = start + Duration::from_micros(due.unwrap_or_else(|| now_us() + IDLE_WAKE_US));
         let truth_recv = async {
             match &truth_sock {
                 Some(s) => s.tokio().recv_from(&mut truth_buf).await,

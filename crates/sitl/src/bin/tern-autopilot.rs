@@ -6,6 +6,7 @@ use std::time::Duration;
 use tern_autopilot::{AutopilotConfig, VehicleSettings};
 use tern_link::addr::Endpoint;
 use tern_sitl::args::{endpoint, ModeArg};
+use tern_sitl::args::{instance_addr, GCS_LINK_PORT, PLANT_LINK_PORT};
 use tern_sitl::autopilot::{run, AutopilotOptions};
 use tern_sitl::SitlError;
 
@@ -166,15 +167,14 @@ async fn main() -> ExitCode {
         config,
         settings: VehicleSettings::default(),
         seed: tern_sim::derive_seed(seed, tern_sim::AUTOPILOT_STREAM),
-        plant_bind: a
-            .plant
-            .map(|e| e.addr())
-            .unwrap_or_else(|| instance_addr([127, 0, 0, 1], 14560, a.instance.unwrap_or(0))),
+        plant_bind: a.plant.map(|e| e.addr()).unwrap_or_else(|| {
+            instance_addr([127, 0, 0, 1], PLANT_LINK_PORT, a.instance.unwrap_or(0))
+        }),
         plant_peer: a.plant_peer.map(|e| e.addr()),
         gcs_bind: a
             .gcs
             .map(|e| e.addr())
-            .unwrap_or_else(|| instance_addr([0, 0, 0, 0], 18570, a.instance.unwrap_or(0))),
+            .unwrap_or_else(|| instance_addr([0, 0, 0, 0], GCS_LINK_PORT, a.instance.unwrap_or(0))),
         system_id: a.sysid.or(a.instance.map(|n| n + 1)),
         gcs_peers: a.gcs_peers.iter().map(|e| e.addr()).collect(),
         mode: a.mode.into(),
@@ -238,9 +238,4 @@ fn signing_key(a: &Args) -> Result<Option<tern_link::signing::SigningKey>, SitlE
         }
         None => Ok(None),
     }
-}
-
-/// The default address of instance `n` of a fleet: `base + n` on `ip`.
-fn instance_addr(ip: [u8; 4], base: u16, n: u8) -> std::net::SocketAddr {
-    std::net::SocketAddr::from((ip, base + u16::from(n)))
 }

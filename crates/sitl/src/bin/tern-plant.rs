@@ -69,7 +69,11 @@ async fn main() -> ExitCode {
         seed: a.scenario.seed_or(&scn),
         scenario: scn,
         autopilot: a.autopilot.map(|e| e.addr()).unwrap_or_else(|| {
-            std::net::SocketAddr::from(([127, 0, 0, 1], 14560 + u16::from(a.instance)))
+            tern_sitl::args::instance_addr(
+                [127, 0, 0, 1],
+                tern_sitl::args::PLANT_LINK_PORT,
+                a.instance,
+            )
         }),
         autopilot_sysid: a.sysid.unwrap_or(a.instance + 1),
         bind: a.bind.addr(),
