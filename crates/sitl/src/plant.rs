@@ -134,7 +134,10 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
         }
         // An answer or a horizon is usually microseconds away: poll a while before sleeping.
         crate::spin::wait_any(&socks, spin);
-        let wake = start + Duration::from_micros(due.unwrap_or_else(|| now_us() + IDLE_WAKE_US));
+        // Capped: a deadline past what the clock can hold (a huge --answer-timeout-ms) is
+        // an idle wake.
+        let idle = now_us().saturating_add(IDLE_WAKE_US);
+        let wake = start + Duration::from_micros(due.unwrap_or(idle).min(idle));
         let truth_recv = async {
             match &truth_sock {
                 Some(s) => s.tokio().recv_from(&mut truth_buf).await,
