@@ -184,15 +184,23 @@ pub fn encode(sysid: u8, compid: u8, seq: u8, msg: &MavMessage) -> Vec<u8> {
     v
 }
 
+/// A COMMAND_ACK (UNSUPPORTED) owed for a command number the dialect does not know
+/// ([`Frame::UnknownCommand`]; the GCS endpoint queues them, [`encode_unsupported_ack`]
+/// frames them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnsupportedAck {
+    /// The MAV_CMD number.
+    pub command: u16,
+    /// Whom to answer.
+    pub target_system: u8,
+    /// Whom to answer.
+    pub target_component: u8,
+}
+
 /// A COMMAND_ACK with result UNSUPPORTED for a command number the dialect cannot name:
 /// encoded with a known command, then the command field (payload bytes 0..2) patched and
 /// the CRC recomputed.
-pub fn encode_unsupported_ack(
-    sysid: u8,
-    compid: u8,
-    seq: u8,
-    ack: &crate::gcs::UnsupportedAck,
-) -> Vec<u8> {
+pub fn encode_unsupported_ack(sysid: u8, compid: u8, seq: u8, ack: &UnsupportedAck) -> Vec<u8> {
     use mavlink::dialects::common::{MavCmd, MavResult, COMMAND_ACK_DATA};
     let msg = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
         command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
@@ -301,7 +309,7 @@ mod tests {
 
     #[test]
     fn unsupported_ack_carries_the_raw_command_number() {
-        let ack = crate::gcs::UnsupportedAck {
+        let ack = UnsupportedAck {
             command: 31999,
             target_system: 255,
             target_component: 190,

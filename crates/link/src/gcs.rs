@@ -9,7 +9,7 @@
 // REQUEST_AUTOPILOT_CAPABILITIES; a vehicle must still answer them.
 #![allow(deprecated)]
 
-use crate::codec::Frame;
+use crate::codec::{Frame, UnsupportedAck};
 use crate::convert::{setpoint_from_target, Setpoint, SetpointReject};
 use crate::{AUTOPILOT_COMPID, VEHICLE_SYSID};
 use mavlink::dialects::common::*;
@@ -153,17 +153,6 @@ const CURRENT_MODE_INTERVAL_US: u64 = 2_000_000;
 const MAX_SETPOINT_SENDERS: usize = 16;
 /// A setpoint this far (ms) behind its sender's newest is a restarted sender, not a stale one.
 const SENDER_RESTART_MS: u32 = 10_000;
-
-/// A COMMAND_ACK (UNSUPPORTED) owed for a command number the dialect does not know.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct UnsupportedAck {
-    /// The MAV_CMD number.
-    pub command: u16,
-    /// Whom to answer.
-    pub target_system: u8,
-    /// Whom to answer.
-    pub target_component: u8,
-}
 
 /// How many queued PARAM_VALUEs go out per poll (a gentle burst, as PX4 does).
 const PARAMS_PER_POLL: usize = 8;

@@ -62,7 +62,7 @@ impl Outbox {
 
     /// A COMMAND_ACK UNSUPPORTED for a command number the dialect cannot name
     /// ([`crate::codec::encode_unsupported_ack`]), as one unsigned frame.
-    pub fn encode_unsupported_ack(&mut self, ack: &crate::gcs::UnsupportedAck) -> Vec<u8> {
+    pub fn encode_unsupported_ack(&mut self, ack: &crate::codec::UnsupportedAck) -> Vec<u8> {
         let d = crate::codec::encode_unsupported_ack(
             self.system_id,
             self.component_id,
