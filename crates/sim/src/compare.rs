@@ -168,21 +168,29 @@ impl Matrix {
     }
 }
 
+/// A `--shard K/N` refused: what was given, and what is wrong with it.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("shard {given:?}: {why}")]
+pub struct BadShard {
+    /// As given.
+    pub given: String,
+    /// What is wrong.
+    pub why: &'static str,
+}
+
 /// Parses `K/N` (K from 0, K < N).
-pub fn parse_shard(s: &str) -> Result<[u32; 2], String> {
+pub fn parse_shard(s: &str) -> Result<[u32; 2], BadShard> {
+    let bad = |why| BadShard {
+        given: s.to_string(),
+        why,
+    };
     let (k, n) = s
         .split_once('/')
-        .ok_or_else(|| format!("shard {s:?}: expected K/N, e.g. 0/4"))?;
-    let k: u32 = k
-        .trim()
-        .parse()
-        .map_err(|_| format!("shard {s:?}: K is not a number"))?;
-    let n: u32 = n
-        .trim()
-        .parse()
-        .map_err(|_| format!("shard {s:?}: N is not a number"))?;
+        .ok_or_else(|| bad("expected K/N, e.g. 0/4"))?;
+    let k: u32 = k.trim().parse().map_err(|_| bad("K is not a number"))?;
+    let n: u32 = n.trim().parse().map_err(|_| bad("N is not a number"))?;
     if n == 0 || k >= n {
-        return Err(format!("shard {s:?}: need 0 <= K < N"));
+        return Err(bad("need 0 <= K < N"));
     }
     Ok([k, n])
 }
@@ -810,9 +818,13 @@ mod tests {
     #[test]
     fn shard_syntax() {
         assert_eq!(parse_shard("2/8").unwrap(), [2, 8]);
-        assert!(parse_shard("8/8").is_err());
-        assert!(parse_shard("1/0").is_err());
-        assert!(parse_shard("x").is_err());
+        assert_eq!(parse_shard("8/8").unwrap_err().why, "need 0 <= K < N");
+        assert_eq!(parse_shard("1/0").unwrap_err().why, "need 0 <= K < N");
+        assert_eq!(parse_shard("x").unwrap_err().why, "expected K/N, e.g. 0/4");
+        assert_eq!(
+            parse_shard("a/4").unwrap_err().to_string(),
+            "shard \"a/4\": K is not a number"
+        );
     }
 
     #[test]

@@ -59,22 +59,33 @@ pub struct ScenarioArgs {
 /// The fastest simulated time may run against the wall clock (`--speed`).
 pub const MAX_SPEED: f64 = 100.0;
 
+/// A speed factor refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BadSpeed {
+    /// Not a number at all.
+    #[error("not a number: {0:?}")]
+    NotANumber(String),
+    /// Outside (0, [`MAX_SPEED`]].
+    #[error("must be in (0, {MAX_SPEED}] (got {0})")]
+    OutOfRange(f64),
+}
+
 /// Parses a speed factor for clap: simulated time over wall time, in (0, [`MAX_SPEED`]].
-pub fn speed(s: &str) -> Result<f64, String> {
-    let f: f64 = s.parse().map_err(|_| format!("not a number: {s:?}"))?;
+pub fn speed(s: &str) -> Result<f64, BadSpeed> {
+    let f: f64 = s.parse().map_err(|_| BadSpeed::NotANumber(s.to_string()))?;
     if f.is_finite() && f > 0.0 && f <= MAX_SPEED {
         Ok(f)
     } else {
-        Err(format!("must be in (0, {MAX_SPEED}] (got {f})"))
+        Err(BadSpeed::OutOfRange(f))
     }
 }
 
 /// Parses a sensor set for clap (`gyro` or `none`).
-pub fn rate_sensor(s: &str) -> Result<RateSensor, String> {
+pub fn rate_sensor(s: &str) -> Result<RateSensor, tern_model::UnknownName> {
     match s {
         "gyro" => Ok(RateSensor::Gyro),
         "none" => Ok(RateSensor::None),
-        _ => Err(format!("unknown sensor set {s:?} (gyro, none)")),
+        _ => Err(tern_model::UnknownName::new("sensor set", s, "gyro, none")),
     }
 }
 
