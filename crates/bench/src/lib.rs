@@ -112,7 +112,7 @@ pub struct LatencyFigure {
     /// 99th percentile of the echo to the plant's hands, µs.
     pub echo_p99_us: f64,
     /// The autopilot's own time from a sample's receipt to its answer's send, median over
-    /// its last [`tern_sitl::autopilot::WORK_WINDOW`] samples, as it reports it (`WORK_P50`), µs.
+    /// its last [`tern_sitl::timing::WORK_WINDOW`] samples, as it reports it (`WORK_P50`), µs.
     pub work_p50_us: Option<f64>,
     /// The same, 99th percentile (`WORK_P99`), µs.
     pub work_p99_us: Option<f64>,

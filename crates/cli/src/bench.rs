@@ -402,7 +402,7 @@ fn text(r: &Report) -> String {
                 o,
                 "  of which the autopilot's own work, receipt to send (WORK_P50/99, its last {} samples): \
                  p50 {w50:.0} µs, p99 {w99:.0} µs",
-                tern_sitl::autopilot::WORK_WINDOW
+                tern_sitl::timing::WORK_WINDOW
             );
         }
         let _ = writeln!(

@@ -17,7 +17,9 @@
 //!   scenario through them in lockstep as a ground station would, and scores it with the
 //!   same metrics as `tern sim`; and [`orchestrate::GcsClient`], the small ground station
 //!   that `tern sitl` and `tern step` speak through.
-//! - [`stats`]: the order statistics the autopilot reports of its own work.
+//! - [`persist`]: the autopilot's disk state (its parameter file, written off the control
+//!   path; its signing state); [`timing`]: its clock, its particle budget and the handling
+//!   times it reports; [`stats`]: the order statistics behind those.
 //!
 //! The SITL speed measurements behind `cargo bench` and `tern bench` drive these daemons
 //! from the outside and live in their own crate, `tern-bench`.
@@ -38,9 +40,11 @@ pub mod autopilot;
 pub mod fleet;
 pub mod flightlog;
 pub mod orchestrate;
+pub mod persist;
 pub mod plant;
 pub mod spin;
 pub mod stats;
+pub mod timing;
 
 /// Why a daemon, a flight through the daemons or a fleet could not run: something the
 /// user gave (exit code 2, as a bad scenario is), the machine (exit code 1: a port taken,

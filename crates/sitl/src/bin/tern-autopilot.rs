@@ -187,7 +187,7 @@ async fn main() -> ExitCode {
         tlog: a.tlog.clone(),
         spin: Duration::from_micros(a.spin_us),
         signing: match signing_key(&a) {
-            Ok(k) => k.map(|key| tern_sitl::autopilot::SigningOptions {
+            Ok(k) => k.map(|key| tern_sitl::persist::SigningOptions {
                 key,
                 link_id: a.signing_link_id,
                 state_file: a.signing_state.clone(),
