@@ -43,7 +43,7 @@ mod run;
 mod scenario;
 pub mod stepinfo;
 
-pub use metrics::{ErrorStats, RunMetrics};
+pub use metrics::{ErrorStats, RunMetrics, STEADY_STATE_S};
 pub use montecarlo::{monte_carlo, Summary};
 pub use run::{
     derive_seed, ideal, noise_free, plant_for, run, run_observed, setpoint_times_us, ControlRow,

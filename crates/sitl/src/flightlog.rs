@@ -68,7 +68,7 @@ impl FlightInfo {
         FlightInfo::parse(&other.text()).is_some_and(|o| o.scenario == self.scenario)
     }
 
-    /// Reads a STATUSTEXT text written by [`FlightInfo::text`].
+    /// Reads a STATUSTEXT text written by `FlightInfo::text`.
     pub fn parse(text: &str) -> Option<Self> {
         let rest = text.trim_end_matches('\0').strip_prefix(Self::PREFIX)?;
         let mut parts = rest.split(' ');

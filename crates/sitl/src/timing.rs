@@ -53,7 +53,7 @@ pub fn measure_particle_limit(cfg: &AutopilotConfig, control_period: Duration) -
 pub const WORK_WINDOW: usize = 512;
 
 /// Samples between two reports of the handling time.
-const WORK_REPORT_EVERY: usize = 25;
+pub const WORK_REPORT_EVERY: usize = 25;
 
 /// The daemon's own time from a real-time sample's receipt (the receive returned) to its
 /// answer's send (returned), over the last [`WORK_WINDOW`] samples: what the autopilot
