@@ -201,6 +201,32 @@ pub fn run_observed(
     keep_rows: bool,
     watch: &mut dyn FlightObserver,
 ) -> Result<RunRecord, FieldError> {
+    fly(scn, seed, keep_rows, watch, &mut |_| 1)
+}
+
+/// Which way a datagram of the in-memory flight goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Hop {
+    /// Plant to autopilot: a step's sample and tick.
+    ToAutopilot,
+    /// Autopilot to plant: the answer.
+    ToPlant,
+}
+
+/// Lockstep re-sends of one tick before an in-memory flight gives up.
+const MEMORY_RETRIES: u32 = 50;
+
+/// [`run_observed`] with `copies(hop)` saying how many times each datagram arrives now (0:
+/// lost, 2: duplicated; [`run_observed`] delivers each once), and for an answer above 2,
+/// once now and once more during the next step (a late duplicate). A tick left unanswered
+/// is re-sent by the plant as over UDP, on a clock that moves only when the flight is stuck.
+fn fly(
+    scn: &Scenario,
+    seed: u64,
+    keep_rows: bool,
+    watch: &mut dyn FlightObserver,
+    copies: &mut dyn FnMut(Hop) -> u8,
+) -> Result<RunRecord, FieldError> {
     let dt_us = scn.control_period_us();
     let steps = scn.control_steps();
     let mut plant = PlantNode::new(
@@ -216,8 +242,8 @@ pub fn run_observed(
             initial_controls: [0.0; 4],
             gated: false,
             truth: false,
-            answer_timeout_us: u64::MAX,
-            max_retries: 0,
+            answer_timeout_us: 1,
+            max_retries: MEMORY_RETRIES,
             forever: false,
         },
     );
@@ -250,6 +276,10 @@ pub fn run_observed(
     ap.handle_gcs(&gcs.encode(&arm), GCS_ADDR, 0, 0);
     let setpoints = setpoint_times_us(scn);
     let mut next_setpoint = 0;
+    // The plant's clock: only its re-sends move it.
+    let mut now_us = 0u64;
+    // Answers that arrive once more, late, during the next step.
+    let mut late: Vec<Vec<u8>> = Vec::new();
     let mut rec = RunRecord {
         samples: Vec::with_capacity((steps / scn.steps_per_sample() + 1) as usize),
         rows: Vec::with_capacity(if keep_rows { steps as usize } else { 0 }),
@@ -268,7 +298,7 @@ pub fn run_observed(
             ap.handle_gcs(&gcs.encode(&sp), GCS_ADDR, t_us, 0);
             next_setpoint += 1;
         }
-        plant.handle_timeout(0);
+        plant.handle_timeout(now_us);
         let Some((truth, measurement)) = plant.waiting_step().map(|(t, m)| (*t, m.copied())) else {
             return Err(FieldError::new(
                 "flight",
@@ -278,26 +308,52 @@ pub fn run_observed(
         if measurement.is_some() {
             watch.sample_taken(k);
         }
-        while let Some(d) = plant.poll_transmit() {
-            ap.handle_plant(&d.bytes, PLANT_ADDR, t_us);
+        for d in late.drain(..) {
+            plant.handle_autopilot_observed(&d, AUTOPILOT_ADDR, &mut |x, tq, dt| {
+                watch.physics_step(x, tq, dt)
+            });
         }
+        while plant.steps_done() == k {
+            while let Some(d) = plant.poll_transmit() {
+                for _ in 0..copies(Hop::ToAutopilot) {
+                    ap.handle_plant(&d.bytes, PLANT_ADDR, t_us);
+                }
+            }
+            while let Some(d) = ap.poll_transmit() {
+                if d.link != Link::Plant {
+                    continue;
+                }
+                let n = copies(Hop::ToPlant);
+                for _ in 0..n.min(2) {
+                    plant.handle_autopilot_observed(&d.bytes, AUTOPILOT_ADDR, &mut |x, tq, dt| {
+                        watch.physics_step(x, tq, dt)
+                    });
+                }
+                if n > 2 {
+                    late.push(d.bytes);
+                }
+            }
+            while ap.poll_event().is_some() {}
+            if plant.steps_done() == k {
+                // Lost on the way: the plant's answer timeout, then its re-send.
+                match plant.poll_timeout() {
+                    Some(due) if plant.finished().is_none() => {
+                        now_us = now_us.max(due);
+                        plant.handle_timeout(now_us);
+                    }
+                    _ => {
+                        return Err(FieldError::new(
+                            "flight",
+                            "the autopilot did not answer a tick",
+                        ))
+                    }
+                }
+            }
+        }
+        // The tick's answer: the autopilot stepped on it once, however often it came.
         let Some(out) = ap.last_output().copied() else {
             return Err(FieldError::new("flight", "the autopilot did not step"));
         };
-        while let Some(d) = ap.poll_transmit() {
-            if d.link == Link::Plant {
-                plant.handle_autopilot_observed(&d.bytes, AUTOPILOT_ADDR, &mut |x, tq, dt| {
-                    watch.physics_step(x, tq, dt)
-                });
-            }
-        }
-        while ap.poll_event().is_some() {}
-        if plant.steps_done() != k + 1 {
-            return Err(FieldError::new(
-                "flight",
-                "the autopilot did not answer a tick",
-            ));
-        }
         if let (Some(m), Some(e)) = (measurement, out.estimate) {
             rec.samples.push(Sample {
                 t_s,
@@ -357,6 +413,54 @@ mod tests {
         let at = on_grid(700_000);
         assert_eq!(s.reference_at(at as f64 * 1e-6), [0.2, 0.0, 0.0]);
         assert_eq!(s.reference_at((at - dt) as f64 * 1e-6), [0.1, 0.0, 0.0]);
+    }
+
+    /// A flight whose datagrams are lost (a fifth each way), duplicated (a tenth) and, for
+    /// answers, delivered again late, during the next step (a tenth) is the flight without
+    /// loss, bit for bit: each lost tick is re-sent as it was, the vehicle answers a
+    /// repeated tick again without a second step, a stale repeated sample is refused, and
+    /// the plant takes only the answer to the tick it waits for.
+    #[test]
+    fn lost_and_duplicated_datagrams_change_nothing_in_lockstep() {
+        for extra in ["", "[sensor]\nrates = \"gyro\"\n"] {
+            let s = scenario(extra);
+            let clean = run(&s, 5, true).unwrap();
+            let mut state = 0x9E37_79B9_7F4A_7C15u64;
+            let (mut lost, mut doubled, mut late_answers) = ([0u32; 2], [0u32; 2], 0u32);
+            let mut copies = |hop: Hop| {
+                // xorshift64*: a fixed, seeded sequence of fates.
+                state ^= state >> 12;
+                state ^= state << 25;
+                state ^= state >> 27;
+                let u =
+                    (state.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64;
+                let i = usize::from(hop == Hop::ToPlant);
+                if u < 0.2 {
+                    lost[i] += 1;
+                    0
+                } else if u < 0.3 {
+                    doubled[i] += 1;
+                    2
+                } else if u < 0.4 && hop == Hop::ToPlant {
+                    late_answers += 1;
+                    3
+                } else {
+                    1
+                }
+            };
+            let lossy = fly(&s, 5, true, &mut NoObserver, &mut copies).unwrap();
+            assert!(lost.iter().all(|n| *n > 10) && doubled.iter().all(|n| *n > 5));
+            assert!(late_answers > 5);
+            assert_eq!(lossy, clean, "{extra}: lost {lost:?}, doubled {doubled:?}");
+        }
+    }
+
+    #[test]
+    fn a_vehicle_that_never_answers_ends_the_flight_with_an_error() {
+        let s = scenario("");
+        let mut copies = |hop: Hop| u8::from(hop == Hop::ToAutopilot);
+        let e = fly(&s, 5, false, &mut NoObserver, &mut copies).unwrap_err();
+        assert_eq!(e.field, "flight");
     }
 
     /// Counts what a watcher is told.
