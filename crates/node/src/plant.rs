@@ -150,9 +150,9 @@ pub struct PlantNodeOptions {
     pub initial_controls: [f32; 4],
     /// Lockstep: advance only up to horizons received on the truth channel.
     pub gated: bool,
-    /// Whether a truth channel is set (rows and pauses go to it; a gated plant without
-    /// one runs on).
-    pub truth: bool,
+    /// The truth channel's scorer, if one is set: rows and pauses go to it, and only its
+    /// horizons are taken (a gated plant without one runs on).
+    pub truth: Option<SocketAddr>,
     /// Lockstep: re-send a tick after this long (µs of wall time) without its answer.
     pub answer_timeout_us: u64,
     /// Lockstep: give up after this many re-sends of one tick (never when `forever`).
@@ -170,13 +170,22 @@ pub enum PlantLink {
     Truth,
 }
 
-/// One datagram to send.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct PlantTransmit {
+/// One datagram to send, borrowed from the node until the next call.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlantTransmit<'a> {
     /// Its socket and destination.
     pub link: PlantLink,
     /// The bytes.
-    pub bytes: Vec<u8>,
+    pub bytes: &'a [u8],
+}
+
+/// What a queued datagram holds.
+#[derive(Debug)]
+enum Payload {
+    /// The lockstep step's datagram, as kept for its re-sends (no copy per step).
+    Step,
+    /// Bytes of their own.
+    Owned(Vec<u8>),
 }
 
 /// How a run ended.
@@ -255,17 +264,18 @@ pub struct PlantNode {
     /// Lockstep: the step's datagram (its sample and the tick), re-sent as it is.
     datagram: Vec<u8>,
     rows: Vec<Row>,
-    /// When the run's wall clock started (µs of the shell's clock) and when it last
-    /// checked its pace.
+    /// When (shell µs) the pace was last checked.
     lag_checked_us: u64,
-    transmits: VecDeque<PlantTransmit>,
+    transmits: VecDeque<(PlantLink, Payload)>,
+    /// The owned datagram [`PlantNode::poll_transmit`] last handed out.
+    handed: Vec<u8>,
     result: Option<Result<PlantReport, PlantFailure>>,
 }
 
 impl PlantNode {
     /// A node around `plant`, its run starting at the shell's time 0.
     pub fn new(plant: Plant, o: PlantNodeOptions) -> Self {
-        let gated = o.gated && o.truth && o.mode == Mode::Lockstep;
+        let gated = o.gated && o.truth.is_some() && o.mode == Mode::Lockstep;
         Self {
             plant,
             intake: CommandIntake::new(o.autopilot, o.autopilot_sysid),
@@ -284,6 +294,7 @@ impl PlantNode {
             rows: Vec::with_capacity(ROWS_PER_BATCH),
             lag_checked_us: 0,
             transmits: VecDeque::new(),
+            handed: Vec::new(),
             result: (o.steps == 0).then_some(Ok(PlantReport {
                 steps: 0,
                 retries: 0,
@@ -330,8 +341,16 @@ impl PlantNode {
     }
 
     /// The next datagram to send.
-    pub fn poll_transmit(&mut self) -> Option<PlantTransmit> {
-        self.transmits.pop_front()
+    pub fn poll_transmit(&mut self) -> Option<PlantTransmit<'_>> {
+        let (link, payload) = self.transmits.pop_front()?;
+        let bytes = match payload {
+            Payload::Step => &self.datagram,
+            Payload::Owned(v) => {
+                self.handed = v;
+                &self.handed
+            }
+        };
+        Some(PlantTransmit { link, bytes })
     }
 
     /// When (the shell's µs) [`PlantNode::handle_timeout`] is next due; `None` when only
@@ -384,7 +403,8 @@ impl PlantNode {
                     self.fail(PlantFailure::NoAnswer { t_us, tries });
                     return;
                 }
-                self.send_to_autopilot(self.datagram.clone());
+                self.transmits
+                    .push_back((PlantLink::Autopilot, Payload::Step));
                 self.phase = Phase::Waiting {
                     t_us,
                     deadline_us: now_us.saturating_add(self.o.answer_timeout_us),
@@ -431,8 +451,12 @@ impl PlantNode {
         }
     }
 
-    /// A datagram from the truth channel: a paused plant's next horizon.
-    pub fn handle_truth(&mut self, bytes: &[u8]) {
+    /// A datagram from the truth channel, from `from`: a paused plant's next horizon, if
+    /// it comes from the scorer the rows go to (anyone else's is ignored).
+    pub fn handle_truth(&mut self, bytes: &[u8], from: SocketAddr) {
+        if self.o.truth != Some(from) {
+            return;
+        }
         if let (Phase::Paused { .. }, Some(TruthMsg::RunUntil { t_us })) =
             (self.phase, TruthMsg::from_bytes(bytes))
         {
@@ -472,7 +496,8 @@ impl PlantNode {
                 }
                 self.out
                     .encode_into(&mut self.datagram, &convert::tick(t_us), None);
-                self.send_to_autopilot(self.datagram.clone());
+                self.transmits
+                    .push_back((PlantLink::Autopilot, Payload::Step));
                 self.step_truth = Some((truth, meas));
                 self.phase = Phase::Waiting {
                     t_us,
@@ -487,7 +512,8 @@ impl PlantNode {
                     let mut d = Vec::with_capacity(64);
                     self.out
                         .encode_into(&mut d, &convert::attitude_from_measurement(m), None);
-                    self.send_to_autopilot(d);
+                    self.transmits
+                        .push_back((PlantLink::Autopilot, Payload::Owned(d)));
                 }
                 let r = row(t_us, &truth, meas.as_ref(), self.controls);
                 self.send_truth(&TruthMsg::Row(r));
@@ -520,8 +546,7 @@ impl PlantNode {
                 steps: self.k,
                 retries: self.retries,
             });
-            self.phase = Phase::Finished;
-            self.result = Some(Ok(PlantReport {
+            self.finish(Ok(PlantReport {
                 steps: self.k,
                 retries: self.retries,
             }));
@@ -529,8 +554,13 @@ impl PlantNode {
     }
 
     fn fail(&mut self, why: PlantFailure) {
+        self.finish(Err(why));
+    }
+
+    /// The one place a run ends: the phase and the result together.
+    fn finish(&mut self, result: Result<PlantReport, PlantFailure>) {
         self.phase = Phase::Finished;
-        self.result = Some(Err(why));
+        self.result = Some(result);
     }
 
     fn report_pause(&mut self, now_us: u64, reports: u32) {
@@ -559,19 +589,10 @@ impl PlantNode {
         }
     }
 
-    fn send_to_autopilot(&mut self, bytes: Vec<u8>) {
-        self.transmits.push_back(PlantTransmit {
-            link: PlantLink::Autopilot,
-            bytes,
-        });
-    }
-
     fn send_truth(&mut self, msg: &TruthMsg) {
-        if self.o.truth {
-            self.transmits.push_back(PlantTransmit {
-                link: PlantLink::Truth,
-                bytes: msg.to_bytes(),
-            });
+        if self.o.truth.is_some() {
+            self.transmits
+                .push_back((PlantLink::Truth, Payload::Owned(msg.to_bytes())));
         }
     }
 
@@ -600,6 +621,10 @@ fn row(t_us: u64, truth: &Truth, meas: Option<&Measurement>, controls: [f32; 4])
     }
 }
 
+/// The truth channel's scorer in [`fuzz_input`] and the tests.
+const FUZZ_SCORER: SocketAddr =
+    SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), 9000);
+
 /// The autopilot's address in [`fuzz_input`] and the tests.
 const FUZZ_AUTOPILOT: SocketAddr =
     SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), 14560);
@@ -627,7 +652,7 @@ fn fuzz_node(mode: Mode, steps: u64) -> PlantNode {
             speed: None,
             initial_controls: [0.5; 4],
             gated: false,
-            truth: true,
+            truth: Some(FUZZ_SCORER),
             answer_timeout_us: 1_000,
             max_retries: 2,
             forever: false,
@@ -735,8 +760,8 @@ mod tests {
         let (mut ap, mut truth) = (Vec::new(), Vec::new());
         while let Some(t) = node.poll_transmit() {
             match t.link {
-                PlantLink::Autopilot => ap.push(t.bytes),
-                PlantLink::Truth => truth.push(TruthMsg::from_bytes(&t.bytes).unwrap()),
+                PlantLink::Autopilot => ap.push(t.bytes.to_vec()),
+                PlantLink::Truth => truth.push(TruthMsg::from_bytes(t.bytes).unwrap()),
             }
         }
         (ap, truth)
@@ -850,9 +875,13 @@ mod tests {
         assert!(ap.is_empty());
         assert_eq!(truth, vec![TruthMsg::Paused { t_us: 0 }]);
         // A horizon not past the pause changes nothing; one past it lets two steps run.
-        node.handle_truth(&TruthMsg::RunUntil { t_us: 0 }.to_bytes());
+        node.handle_truth(&TruthMsg::RunUntil { t_us: 0 }.to_bytes(), FUZZ_SCORER);
         assert_eq!(node.poll_timeout(), Some(HORIZON_REPORT_US));
-        node.handle_truth(&TruthMsg::RunUntil { t_us: 8_000 }.to_bytes());
+        // A horizon from anyone but the scorer is ignored.
+        let other = SocketAddr::from(([127, 0, 0, 1], 9001));
+        node.handle_truth(&TruthMsg::RunUntil { t_us: 8_000 }.to_bytes(), other);
+        assert_eq!(node.poll_timeout(), Some(HORIZON_REPORT_US));
+        node.handle_truth(&TruthMsg::RunUntil { t_us: 8_000 }.to_bytes(), FUZZ_SCORER);
         for k in 0..2 {
             node.handle_timeout(10);
             node.handle_autopilot(&answer(k * 4_000, [0.5; 4]), FUZZ_AUTOPILOT, 10);

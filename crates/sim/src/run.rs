@@ -241,7 +241,7 @@ fn fly(
             speed: None,
             initial_controls: [0.0; 4],
             gated: false,
-            truth: false,
+            truth: None,
             answer_timeout_us: 1,
             max_retries: MEMORY_RETRIES,
             forever: false,
@@ -316,7 +316,7 @@ fn fly(
         while plant.steps_done() == k {
             while let Some(d) = plant.poll_transmit() {
                 for _ in 0..copies(Hop::ToAutopilot) {
-                    ap.handle_plant(&d.bytes, PLANT_ADDR, t_us);
+                    ap.handle_plant(d.bytes, PLANT_ADDR, t_us);
                 }
             }
             while let Some(d) = ap.poll_transmit() {

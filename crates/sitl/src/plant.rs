@@ -90,8 +90,8 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
             speed: opts.speed,
             initial_controls: [hover; 4],
             gated: opts.gated,
-            truth: opts.truth.is_some(),
-            answer_timeout_us: opts.answer_timeout.as_micros() as u64,
+            truth: opts.truth,
+            answer_timeout_us: u64::try_from(opts.answer_timeout.as_micros()).unwrap_or(u64::MAX),
             max_retries: opts.max_retries,
             forever: opts.forever,
         },
@@ -110,7 +110,7 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
         while let Some(t) = node.poll_transmit() {
             match t.link {
                 PlantLink::Autopilot => {
-                    let sent = sock.tokio().send_to(&t.bytes, opts.autopilot).await;
+                    let sent = sock.tokio().send_to(t.bytes, opts.autopilot).await;
                     if let (Err(e), Mode::Lockstep) = (sent, opts.mode) {
                         return Err(SitlError::io("send to the autopilot")(e));
                     }
@@ -119,7 +119,7 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
                 // is not known yet.
                 PlantLink::Truth => {
                     if let (Some(s), Some(to)) = (&truth_sock, opts.truth) {
-                        let _ = s.tokio().send_to(&t.bytes, to).await;
+                        let _ = s.tokio().send_to(t.bytes, to).await;
                     }
                 }
             }
@@ -152,8 +152,8 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
                 }
             }
             r = truth_recv => {
-                if let Ok((n, _)) = r {
-                    node.handle_truth(&truth_buf[..n]);
+                if let Ok((n, from)) = r {
+                    node.handle_truth(&truth_buf[..n], from);
                 }
             }
             _ = tokio::time::sleep_until(wake.into()) => {}

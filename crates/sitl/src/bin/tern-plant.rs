@@ -41,7 +41,8 @@ struct Args {
     /// the achieved factor is reported.
     #[arg(long, value_parser = tern_sitl::args::speed)]
     speed: Option<f64>,
-    /// Lockstep: advance only up to horizons received on the truth channel.
+    /// Lockstep: advance only up to horizons received on the truth channel (from the
+    /// `--truth` address only).
     #[arg(long)]
     gated: bool,
     /// Lockstep: re-send a tick after this many ms without its answer.
