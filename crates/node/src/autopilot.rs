@@ -4,7 +4,7 @@
 //! The daemon (`tern_sitl::autopilot::run`) only moves bytes and time: it hands every
 //! datagram it receives to [`AutopilotNode::handle_plant`] or
 //! [`AutopilotNode::handle_gcs`] with its source and the time, calls
-//! [`AutopilotNode::control_tick`] and [`AutopilotNode::poll_telemetry`] on its timers, sends
+//! [`AutopilotNode::handle_timeout`] when [`AutopilotNode::poll_timeout`] says, sends
 //! what [`AutopilotNode::poll_transmit`] gives, and persists what
 //! [`AutopilotNode::poll_event`] asks for. The fuzz targets and the property tests drive
 //! these same methods, so what is fuzzed is what flies.
@@ -311,7 +311,7 @@ impl AutopilotNode {
     }
 
     /// Counts a control step that started more than one period late (`DL_MISS`).
-    pub fn note_deadline_miss(&mut self) {
+    fn note_deadline_miss(&mut self) {
         self.deadline_misses += 1;
         self.gcs.set_value("DL_MISS", self.deadline_misses as f64);
     }
@@ -409,7 +409,7 @@ impl AutopilotNode {
 
     /// Real time: one control step at `now_us` between samples; its output goes to the
     /// plant link's peer, once known.
-    pub fn control_tick(&mut self, now_us: u64) {
+    fn control_tick(&mut self, now_us: u64) {
         let out = self.step(now_us, None);
         if let Some(to) = self.plant_from.peer() {
             let stamp = self.plant_stamp(now_us);
@@ -495,7 +495,7 @@ impl AutopilotNode {
 
     /// Telemetry due at `now_us`, the parameter table if it changed, the signing state
     /// every second if it changed.
-    pub fn poll_telemetry(&mut self, now_us: u64, sign_now: u64) {
+    fn poll_telemetry(&mut self, now_us: u64, sign_now: u64) {
         if self.vehicle.param_generation() != self.params_offered {
             self.params_offered = self.vehicle.param_generation();
             self.events

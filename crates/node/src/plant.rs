@@ -303,11 +303,6 @@ impl PlantNode {
         }
     }
 
-    /// The plant inside.
-    pub fn plant(&self) -> &Plant {
-        &self.plant
-    }
-
     /// Control steps flown so far.
     pub fn steps_done(&self) -> u64 {
         self.k
