@@ -130,6 +130,13 @@ pub async fn run(opts: PlantOptions) -> Result<PlantReport, SitlError> {
         let due = node.poll_timeout();
         if due.is_some_and(|d| d <= now_us()) {
             node.handle_timeout(now_us());
+            // A late plant catching up step by step still takes the commands that came
+            // meanwhile, between its steps, as a plant running on time would.
+            if opts.mode == Mode::Realtime {
+                while let Ok((n, from)) = sock.tokio().try_recv_from(&mut buf) {
+                    node.handle_autopilot(&buf[..n], from, now_us());
+                }
+            }
             continue;
         }
         // An answer or a horizon is usually microseconds away: poll a while before sleeping.
