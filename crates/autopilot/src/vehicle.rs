@@ -102,6 +102,7 @@ pub struct Vehicle {
     param_generation: u64,
     last_gcs_heartbeat_us: Option<u64>,
     observer_reinits: u64,
+    observer_relocks: u64,
     max_particles: usize,
 }
 
@@ -127,6 +128,7 @@ impl Vehicle {
             param_generation: 0,
             last_gcs_heartbeat_us: None,
             observer_reinits: 0,
+            observer_relocks: 0,
             max_particles: tern_estimate::MAX_PARTICLES,
         })
     }
@@ -455,6 +457,13 @@ impl Vehicle {
             self.observer_reinits = out.health.reinits;
             self.emit(Severity::Warning, "Observer diverged: re-initialised");
         }
+        if out.health.relocks > self.observer_relocks {
+            self.observer_relocks = out.health.relocks;
+            self.emit(
+                Severity::Warning,
+                "Observer moved an angle to where its samples agree",
+            );
+        }
         if self.health.sensor_lost && out.armed {
             let hover = self.ap.config().model.hover_thrust_n() / 4.0;
             out.motor_cmd_n = [hover; 4];
@@ -704,6 +713,35 @@ mod tests {
         let out = v.step(604_000, Some(&meas(604_000)));
         assert!(!v.health().sensor_lost);
         assert_ne!(out.motor_cmd_n, [hover; 4]);
+    }
+
+    /// A PF that started on two wild rolls that agreed moves onto the truth once it
+    /// outvotes them, and says so.
+    #[test]
+    fn an_observer_leaving_a_start_on_outliers_says_so() {
+        let cfg = AutopilotConfig {
+            estimator: EstimatorKind::Pf,
+            ..Default::default()
+        };
+        let mut v = Vehicle::new(cfg, VehicleSettings::default(), 3).unwrap();
+        for (i, roll) in [1.2, 0.0, 1.25, 0.02, -0.01].into_iter().enumerate() {
+            let t = i as u64 * 100_000;
+            v.step(t, Some(&Measurement::angles_only(t, [roll, 0.0, 0.0])));
+            for j in 1..25 {
+                v.step(t + j * 4000, None);
+            }
+        }
+        let texts: Vec<String> = v.drain_events().into_iter().map(|e| e.text).collect();
+        assert_eq!(
+            texts
+                .iter()
+                .filter(|t| t.contains("Observer moved an angle"))
+                .count(),
+            1,
+            "{texts:?}"
+        );
+        let roll = v.autopilot().estimate().unwrap().euler_rad[0];
+        assert!(roll.abs() < 0.1, "{roll}");
     }
 
     #[test]

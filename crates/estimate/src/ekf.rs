@@ -132,6 +132,9 @@ pub struct Ekf {
     gated_total: u64,
     /// The samples seen before the start.
     start: crate::start::Start,
+    /// Recent angle innovations, for leaving a wrong mode (the gated filter only;
+    /// [`crate::relock`]).
+    innovations: crate::relock::Innovations,
     /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
     extra_torque_nm: [f64; 3],
 }
@@ -157,6 +160,7 @@ impl Ekf {
             recent_at: 0,
             gated_total: 0,
             start: crate::start::Start::default(),
+            innovations: crate::relock::Innovations::default(),
             extra_torque_nm: [0.0; 3],
         })
     }
@@ -256,6 +260,9 @@ impl Ekf {
         });
         self.gated_score = [0.0; 6];
         self.recent_len = 0;
+        for k in 0..3 {
+            self.innovations.forget(k);
+        }
     }
 
     /// The medoid of the recent samples of component `k` (robust to a minority of
@@ -349,13 +356,38 @@ impl Observer for Ekf {
             return;
         }
         self.health.updates += 1;
+        let gated = self.cfg.gate_chi2 > 0.0;
         let Some(mut x) = self.x else {
+            self.innovations.wait(m.euler_rad);
             // Not before the angles' posterior has settled; it holds this sample already.
             if let Some(posteriors) = self.start.offer(m, &self.start_likelihood()) {
                 self.initialize_from(&posteriors, m);
+                if let Some(x) = self.x {
+                    self.innovations.started([x[0], x[1], x[2]]);
+                }
             }
             return;
         };
+        if gated {
+            // Started on the wrong mode: the recent samples agree on an angle away from
+            // the filter's. Move it there, keeping its covariance.
+            let e = std::array::from_fn(|k| {
+                let d = m.euler_rad[k] - x[k];
+                if k == 1 {
+                    d
+                } else {
+                    wrap_pi(d)
+                }
+            });
+            let moves = self.innovations.push_and_look(e, &self.start_likelihood());
+            for (k, d) in moves.into_iter().enumerate() {
+                if let Some(d) = d {
+                    x[k] = if k == 1 { x[k] + d } else { wrap_pi(x[k] + d) };
+                    self.gated_score[k] = 0.0;
+                    self.health.relocks += 1;
+                }
+            }
+        }
         let z = m.as_state_or([f64::NAN; 3]).to_array();
         let components = if m.rates_rad_s.is_some() { 6 } else { 3 };
         self.recent_at = (self.recent_at + 1) % RECENT;
@@ -385,6 +417,9 @@ impl Observer for Ekf {
                 // and forget what we knew of it.
                 self.health.reinits += 1;
                 x[k] = self.recent_median(k);
+                if k < 3 {
+                    self.innovations.forget(k);
+                }
                 for j in 0..9 {
                     self.p[(k, j)] = 0.0;
                     self.p[(j, k)] = 0.0;
@@ -433,6 +468,7 @@ impl Observer for Ekf {
     fn reset(&mut self) {
         self.x = None;
         self.start.clear();
+        self.innovations.clear();
     }
 }
 

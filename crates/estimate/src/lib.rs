@@ -25,7 +25,8 @@
 //! None starts from a scenario's true initial state. The PF and the EKFs start once each
 //! angle is corroborated by two samples that agree (`start`): under Gaussian noise at the
 //! second sample, with both in the estimate; a wild first sample is passed over. The
-//! pass-through starts from the first.
+//! pass-through starts from the first. A PF or gated EKF that started on outliers that
+//! happened to agree moves onto the angle its later samples agree on ([`relock_offset`]).
 //!
 //! Boundaries: no I/O, no clock, no thread of its own. The filter's randomness comes from a
 //! ChaCha8 generator seeded by the caller, so a run is reproducible bit for bit, on any
@@ -52,6 +53,7 @@
 mod ekf;
 mod particle;
 mod passthrough;
+mod relock;
 mod start;
 
 pub use ekf::{Ekf, EkfConfig, DEFAULT_BIAS_PROCESS_NM2_S, DEFAULT_BIAS_STD_NM};
@@ -59,6 +61,7 @@ pub use particle::{
     ParticleFilter, PfConfig, DEFAULT_RATE_VARIANCE_RAD2_S2, MAX_PARTICLES, PARALLEL_MIN_PARTICLES,
 };
 pub use passthrough::PassThrough;
+pub use relock::relock_offset;
 pub use start::{AnglePosterior, FIRST_ESTIMATE_SAMPLES};
 pub use tern_model::Measurement;
 
@@ -78,6 +81,9 @@ pub struct ObserverHealth {
     pub resamples: u64,
     /// Number of re-initialisations from a measurement (after collapse or bad input).
     pub reinits: u64,
+    /// Number of times an angle was moved onto the mode its recent samples agree on (an
+    /// observer that had started on outliers that happened to agree).
+    pub relocks: u64,
 }
 
 /// Where a filter's work may run besides the caller's thread: `share_out` calls `job` on the

@@ -181,6 +181,8 @@ pub struct ParticleFilter {
     recent: [[f64; RECENT]; 3],
     recent_len: usize,
     recent_at: usize,
+    /// Recent innovations, for leaving a wrong mode ([`crate::relock`]).
+    innovations: crate::relock::Innovations,
     /// The samples seen before the start.
     start: crate::start::Start,
     /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
@@ -239,6 +241,7 @@ impl ParticleFilter {
             recent: [[0.0; RECENT]; 3],
             recent_len: 0,
             recent_at: 0,
+            innovations: crate::relock::Innovations::default(),
             start: crate::start::Start::default(),
             extra_torque_nm: [0.0; 3],
             threads: &CallerOnly,
@@ -259,6 +262,20 @@ impl ParticleFilter {
             self.recent[k][self.recent_at] = m.euler_rad[k];
         }
         self.recent_len = (self.recent_len + 1).min(RECENT);
+    }
+
+    /// Moves angle `k` of every particle by `offset_rad` (the cloud's shape, its rates and
+    /// weights kept).
+    fn shift_axis(&mut self, k: usize, offset_rad: f64) {
+        for a in &mut self.x[k] {
+            *a = if k == 1 {
+                *a + offset_rad
+            } else {
+                wrap_pi(*a + offset_rad)
+            };
+        }
+        self.axis_misses[k] = 0;
+        self.health.relocks += 1;
     }
 
     /// The medoid of the recent samples of angle `k`: robust to a minority of outliers,
@@ -295,6 +312,7 @@ impl ParticleFilter {
             self.x[k][i] = if k == 1 { a } else { wrap_pi(a) };
             self.x[3 + k][i] = rate + sr * self.normal();
         }
+        self.innovations.forget(k);
     }
 
     /// Restarts angle `k` around `c`, the angles drawn from the angle likelihood itself
@@ -883,6 +901,7 @@ impl Observer for ParticleFilter {
         self.log_w.fill(0.0);
         self.w.fill(1.0 / self.cfg.particles as f64);
         self.axis_misses[k] = 0;
+        self.innovations.forget(k);
         self.health.reinits += 1;
         self.refresh_estimate();
     }
@@ -918,28 +937,53 @@ impl Observer for ParticleFilter {
         self.health.updates += 1;
         self.remember(m);
         if !self.initialized {
+            self.innovations.wait(m.euler_rad);
             // Not before the angles' posterior has settled; it holds this sample already.
             if let Some(posteriors) = self.start.offer(m, &self.cfg.angle_likelihood) {
                 self.initialize_from(&posteriors, m);
+                self.innovations.started(self.estimate.euler_rad);
             }
             return;
         }
         self.settle();
         self.health.innovation_rad =
             std::array::from_fn(|k| wrap_pi(m.euler_rad[k] - self.estimate.euler_rad[k]));
-        // Divergence: one axis's innovations far outside what the noise explains, several
-        // updates in a row (a lone outlier gates one update of one axis, rarely more).
         let sigma = self.cfg.angle_likelihood.variance().sqrt();
         let mut restarted = false;
+        let mut relocked = false;
+        // Pitch on the line, as the likelihood weighs it.
+        let mut e = self.health.innovation_rad;
+        e[1] = m.euler_rad[1] - self.estimate.euler_rad[1];
+        // Started on the wrong mode: the recent samples agree on an angle away from the
+        // filter's.
+        let moves = self
+            .innovations
+            .push_and_look(e, &self.cfg.angle_likelihood);
+        for (k, d) in moves.into_iter().enumerate() {
+            if let Some(offset) = d {
+                self.shift_axis(k, offset);
+                self.health.innovation_rad[k] = wrap_pi(self.health.innovation_rad[k] - offset);
+                relocked = true;
+            }
+        }
+        // Divergence: one axis's innovations far outside what the noise explains, several
+        // updates in a row (a lone outlier gates one update of one axis, rarely more).
         for k in 0..3 {
             let miss = self.cfg.gate_sigma > 0.0
                 && self.health.innovation_rad[k].abs() > self.cfg.gate_sigma * sigma;
             self.axis_misses[k] = if miss { self.axis_misses[k] + 1 } else { 0 };
             if self.axis_misses[k] >= self.cfg.gate_count {
-                self.axis_misses[k] = 0;
-                let c = self.recent_median(k);
-                self.reinit_axis_at(k, c, m);
-                restarted = true;
+                // Only where the recent samples agree on an angle: a run of outliers
+                // scatters, and a restart on it would be a guess.
+                let n = self.recent_len.max(1);
+                let at = self.recent_at;
+                let samples = (0..n).map(|j| self.recent[k][(at + RECENT - j) % RECENT]);
+                let lik = self.cfg.angle_likelihood;
+                if let Some(c) = crate::start::settled_mean(samples, k != 1, &lik) {
+                    self.axis_misses[k] = 0;
+                    self.reinit_axis_at(k, c, m);
+                    restarted = true;
+                }
             }
         }
         // The same for a measured rate: a cloud whose rates a wrong model has carried away
@@ -962,6 +1006,8 @@ impl Observer for ParticleFilter {
         }
         if restarted {
             self.health.reinits += 1;
+        }
+        if restarted || relocked {
             self.refresh_estimate();
         }
         self.add_process_noise();
@@ -1066,6 +1112,7 @@ impl Observer for ParticleFilter {
 
     fn reset(&mut self) {
         self.initialized = false;
+        self.innovations.clear();
         self.since_update_s = 0.0;
         self.resample_due = false;
         self.start.clear();
@@ -1489,21 +1536,72 @@ mod tests {
     }
 
     #[test]
-    fn a_diverged_filter_re_initialises_from_the_measurement() {
+    fn a_filter_whose_samples_agree_elsewhere_moves_there_once_they_outvote_the_rest() {
         let p = VehicleParams::default();
         let mut pf = ParticleFilter::new(p, PfConfig::default(), 4).unwrap();
         feed(&mut pf, (0..20).map(|k| (k, 0.0)));
-        assert_eq!(pf.health().reinits, 0);
-        // The attitude "jumps" by 2 rad (a sensor swap, a bad model): after six gated
-        // updates the roll axis restarts from the medoid of the last nine samples, which by
-        // then is the new attitude.
-        feed(&mut pf, (20..25).map(|k| (k, 2.0)));
-        assert_eq!(pf.health().reinits, 0, "five could be outliers");
-        feed(&mut pf, (25..26).map(|k| (k, 2.0)));
-        assert_eq!(pf.health().reinits, 1);
-        assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.2);
-        // Pitch and yaw were never off: they were not restarted.
+        assert_eq!(pf.health().relocks, 0);
+        // The attitude "jumps" by 2 rad (a sensor swap, a bad model): once the jumped
+        // samples are the majority of the nine remembered (the fifth) the roll axis moves
+        // onto them; until then they could be outliers.
+        feed(&mut pf, (20..24).map(|k| (k, 2.0)));
+        assert_eq!(pf.health().relocks, 0, "four could be outliers");
+        assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.1);
+        feed(&mut pf, (24..25).map(|k| (k, 2.0)));
+        assert_eq!(pf.health().relocks, 1);
+        assert_eq!(pf.health().reinits, 0, "moved, not restarted");
+        assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.1);
+        // Pitch and yaw were never off: they were not moved.
         assert!(pf.estimate().unwrap().euler_rad[1].abs() < 0.1);
+        feed(&mut pf, (25..35).map(|k| (k, 2.0)));
+        assert_eq!(pf.health().relocks, 1);
+        assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.05);
+    }
+
+    #[test]
+    fn a_start_on_two_agreeing_outliers_is_left_once_the_samples_agree_on_the_truth() {
+        let p = VehicleParams::default();
+        let mut pf = ParticleFilter::new(p, PfConfig::default(), 5).unwrap();
+        // Two wild rolls that agree, one true one between them: the start takes the pair.
+        feed(&mut pf, [(0, 1.2), (1, 0.0), (2, 1.25)].into_iter());
+        let started = pf.estimate().unwrap().euler_rad[0];
+        assert!((started - 1.22).abs() < 0.1, "{started}");
+        // The truth outvotes them with its second sample after the start.
+        feed(&mut pf, [(3, 0.02)].into_iter());
+        assert_eq!(pf.health().relocks, 0);
+        feed(&mut pf, [(4, -0.01)].into_iter());
+        assert_eq!(pf.health().relocks, 1);
+        assert_eq!(pf.health().reinits, 0);
+        assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.1);
+    }
+
+    #[test]
+    fn a_long_run_of_scattered_outliers_neither_moves_nor_restarts_the_default_filter() {
+        let p = VehicleParams::default();
+        let mut pf = ParticleFilter::new(p, PfConfig::default(), 6).unwrap();
+        feed(&mut pf, (0..20).map(|k| (k, 0.0)));
+        // Eight wild samples in a row, beyond the gate's six: three pairs of them agree
+        // with each other, none with most of the nine remembered.
+        let wild = [2.9, -1.1, 2.9, 2.5, -1.1, -1.3, 1.6, 1.65];
+        feed(&mut pf, (20..).zip(wild));
+        pf.update(&roll_sample(30, 0.0));
+        assert_eq!(pf.health().reinits, 0);
+        assert_eq!(pf.health().relocks, 0);
+        assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.05);
+    }
+
+    #[test]
+    fn a_diverged_filter_whose_samples_agree_at_rest_re_initialises_there() {
+        // The innovations drift (the filter's rates are wrong), so no constant offset
+        // explains them, but the vehicle's samples agree: six gated updates restart the
+        // axis on them.
+        let p = VehicleParams::default();
+        let mut pf = ParticleFilter::new(p, PfConfig::default(), 7).unwrap();
+        feed(&mut pf, (0..20).map(|k| (k, 0.0)));
+        pf.adopt_axis(0, (-1.5, 0.01), (3.0, 0.01));
+        feed(&mut pf, (20..26).map(|k| (k, 0.0)));
+        assert!(pf.health().reinits >= 2, "{:?}", pf.health());
+        assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.2);
     }
 
     #[test]

@@ -152,20 +152,24 @@ impl Start {
     }
 }
 
-/// The posterior of an angle given `samples` (flat prior, likelihood `lik`) near its mode,
-/// and the share of it there.
-fn posterior(
+/// Width of a grid cell, rad.
+const CELL_RAD: f64 = std::f64::consts::TAU / CELLS as f64;
+
+/// Centre of grid cell `c`, rad.
+fn cell_centre(c: usize) -> f64 {
+    -std::f64::consts::PI + (c as f64 + 0.5) * CELL_RAD
+}
+
+/// The unnormalised log posterior of an angle on the grid given `samples` (flat prior,
+/// likelihood `lik`), its mode cell and the log posterior there.
+fn log_grid(
     samples: impl Iterator<Item = f64> + Clone,
     circular: bool,
     lik: &NoiseSpec,
-    sigma: f64,
-) -> (AnglePosterior, f64) {
-    use std::f64::consts::{PI, TAU};
-    let h = TAU / CELLS as f64;
-    let centre = |c: usize| -PI + (c as f64 + 0.5) * h;
+) -> (Vec<f64>, usize, f64) {
     let log_p: Vec<f64> = (0..CELLS)
         .map(|c| {
-            let a = centre(c);
+            let a = cell_centre(c);
             samples
                 .clone()
                 .map(|z| {
@@ -185,6 +189,56 @@ fn posterior(
                 best
             }
         });
+    (log_p, mode, max)
+}
+
+/// The posterior of a constant offset given `innovations` (flat prior, likelihood `lik`):
+/// its mean near the mode, the share of it near the mode (as [`Start`] judges a start) and
+/// the share within `limit_rad` of zero; `None` where no offset explains them.
+pub(crate) fn offset_posterior(
+    innovations: impl Iterator<Item = f64> + Clone,
+    circular: bool,
+    lik: &NoiseSpec,
+    limit_rad: f64,
+) -> Option<(f64, f64, f64)> {
+    let sigma = lik.variance().sqrt();
+    let (log_p, mode, max) = log_grid(innovations, circular, lik);
+    if !max.is_finite() {
+        return None;
+    }
+    let p: Vec<f64> = log_p.iter().map(|l| (l - max).exp()).collect();
+    let total: f64 = p.iter().sum();
+    let (near_mode, mass) = window(&p, mode, sigma, circular);
+    let zero: f64 = p
+        .iter()
+        .enumerate()
+        .filter(|(c, _)| cell_centre(*c).abs() <= limit_rad)
+        .map(|(_, q)| q)
+        .sum();
+    Some((near_mode.mean(), mass / total, zero / total))
+}
+
+/// The posterior mean of a constant angle given `samples` (flat prior, likelihood `lik`),
+/// where its posterior is settled as a start's must be; `None` where the samples do not
+/// agree on one angle.
+pub fn settled_mean(
+    samples: impl Iterator<Item = f64> + Clone,
+    circular: bool,
+    lik: &NoiseSpec,
+) -> Option<f64> {
+    let (p, mass) = posterior(samples, circular, lik, lik.variance().sqrt());
+    (mass >= SETTLED_MASS).then(|| p.mean())
+}
+
+/// The posterior of an angle given `samples` (flat prior, likelihood `lik`) near its mode,
+/// and the share of it there.
+fn posterior(
+    samples: impl Iterator<Item = f64> + Clone,
+    circular: bool,
+    lik: &NoiseSpec,
+    sigma: f64,
+) -> (AnglePosterior, f64) {
+    let (log_p, mode, max) = log_grid(samples.clone(), circular, lik);
     if !max.is_finite() {
         // Every cell impossible (samples far off the circle, where only a pitch can be): the
         // samples' medoid, never settled.
@@ -199,6 +253,14 @@ fn posterior(
     }
     let p: Vec<f64> = log_p.iter().map(|l| (l - max).exp()).collect();
     let total: f64 = p.iter().sum();
+    let (near_mode, near) = window(&p, mode, sigma, circular);
+    (near_mode, near / total)
+}
+
+/// The posterior `p` (unnormalised, on the grid) within [`WINDOW_SIGMA`] standard
+/// deviations of cell `mode`, normalised, and its unnormalised mass there.
+fn window(p: &[f64], mode: usize, sigma: f64, circular: bool) -> (AnglePosterior, f64) {
+    let h = CELL_RAD;
     let half = ((WINDOW_SIGMA * sigma / h).ceil() as i64).min(CELLS as i64 / 2 - 1);
     let mut angles = Vec::with_capacity(2 * half as usize + 1);
     let mut probs = Vec::with_capacity(2 * half as usize + 1);
@@ -211,7 +273,7 @@ fn posterior(
         } else {
             continue;
         };
-        angles.push(centre(mode) + j as f64 * h);
+        angles.push(cell_centre(mode) + j as f64 * h);
         probs.push(p[cell]);
     }
     let near: f64 = probs.iter().sum();
@@ -223,7 +285,7 @@ fn posterior(
             angles_rad: angles,
             probabilities: probs,
         },
-        near / total,
+        near,
     )
 }
 
@@ -333,6 +395,17 @@ mod tests {
                 assert_eq!(p[1].mean(), 1e300);
             }
         }
+    }
+
+    #[test]
+    fn a_settled_mean_is_where_the_samples_agree_and_none_where_they_scatter() {
+        let lik = robust();
+        let m = settled_mean([0.5, 0.52, 2.9, 0.48].into_iter(), true, &lik).unwrap();
+        assert!((m - 0.5).abs() < 0.02, "{m}");
+        assert_eq!(
+            settled_mean([2.9, -1.1, 2.9, -1.1].into_iter(), true, &lik),
+            None
+        );
     }
 
     #[test]
