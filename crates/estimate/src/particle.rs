@@ -1536,26 +1536,25 @@ mod tests {
     }
 
     #[test]
-    fn a_filter_whose_samples_agree_elsewhere_moves_there_once_they_outvote_the_rest() {
+    fn a_jump_long_after_the_start_restarts_the_axis_on_six_agreeing_samples() {
         let p = VehicleParams::default();
         let mut pf = ParticleFilter::new(p, PfConfig::default(), 4).unwrap();
-        feed(&mut pf, (0..20).map(|k| (k, 0.0)));
-        assert_eq!(pf.health().relocks, 0);
-        // The attitude "jumps" by 2 rad (a sensor swap, a bad model): once the jumped
-        // samples are the majority of the nine remembered (the fifth) the roll axis moves
-        // onto them; until then they could be outliers.
-        feed(&mut pf, (20..24).map(|k| (k, 2.0)));
-        assert_eq!(pf.health().relocks, 0, "four could be outliers");
+        feed(&mut pf, (0..40).map(|k| (k, 0.0)));
+        // The attitude "jumps" by 2 rad (a sensor swap, a bad model): six gated updates,
+        // the last nine samples agreeing on the new angle, restart the roll axis there.
+        feed(&mut pf, (40..45).map(|k| (k, 2.0)));
+        assert_eq!(pf.health().reinits, 0, "five could be outliers");
         assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.1);
-        feed(&mut pf, (24..25).map(|k| (k, 2.0)));
-        assert_eq!(pf.health().relocks, 1);
-        assert_eq!(pf.health().reinits, 0, "moved, not restarted");
-        assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.1);
-        // Pitch and yaw were never off: they were not moved.
+        feed(&mut pf, (45..46).map(|k| (k, 2.0)));
+        assert_eq!(pf.health().reinits, 1);
+        assert_eq!(
+            pf.health().relocks,
+            0,
+            "long after the start: restarted, not moved"
+        );
+        assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.2);
+        // Pitch and yaw were never off: they were not restarted.
         assert!(pf.estimate().unwrap().euler_rad[1].abs() < 0.1);
-        feed(&mut pf, (25..35).map(|k| (k, 2.0)));
-        assert_eq!(pf.health().relocks, 1);
-        assert!((pf.estimate().unwrap().euler_rad[0] - 2.0).abs() < 0.05);
     }
 
     #[test]

@@ -7,9 +7,10 @@
 //! discounts every true sample as an outlier. Its innovations (sample − estimate before
 //! the update) then agree on that angle's error: [`Innovations`] remembers the last few
 //! per axis (the start's own samples among them, the vehicle having been held still while
-//! it waited) and, when a sample lands far from the estimate, asks whether the posterior of
-//! a constant offset has settled away from zero ([`relock_offset`]). The observer then
-//! moves that angle by the offset, keeping everything else it knows.
+//! it waited) and, when a sample lands far from the estimate in the first
+//! [`LOOK_SAMPLES`] after a start, asks whether the posterior of a constant offset has
+//! settled away from zero ([`relock_offset`]). The observer then moves that angle by the
+//! offset, keeping everything else it knows.
 
 use crate::start::{offset_posterior, SETTLED_MASS};
 use tern_model::{wrap_pi, NoiseSpec};
@@ -23,6 +24,13 @@ pub const LOOK_SIGMA: f64 = 3.0;
 
 /// The fewest innovations a move is decided on.
 pub const MIN_SAMPLES: usize = 3;
+
+/// Samples after a start during which a move is looked for. A wrong start is left within a
+/// few samples of the truth's (its pair outvoted); later, nine samples decide against
+/// everything the observer has learnt since, and a run of outliers that happen to agree
+/// (rare, but one in a few hundred flights at 50 Hz and 20 %) would move a right one. A
+/// vehicle that jumps later is the six-miss restart's.
+pub const LOOK_SAMPLES: usize = 3 * REMEMBERED;
 
 /// A move needs less than `1 − SETTLED_MASS` of the offset's posterior within this many
 /// core standard deviations of zero, and the offset itself beyond them.
@@ -52,6 +60,8 @@ pub struct Innovations {
     at: usize,
     /// Samples remembered while the observer waited to start.
     waited: usize,
+    /// Samples since the start.
+    since_start: usize,
 }
 
 impl Innovations {
@@ -77,6 +87,7 @@ impl Innovations {
     /// still) become their offsets from there.
     pub fn started(&mut self, angles_rad: [f64; 3]) {
         let n = std::mem::take(&mut self.waited).min(REMEMBERED);
+        self.since_start = 0;
         for k in 0..3 {
             self.len[k] = n;
             for j in 0..n {
@@ -92,9 +103,13 @@ impl Innovations {
     /// offset is already taken off the innovations remembered.
     pub fn push_and_look(&mut self, e_rad: [f64; 3], lik: &NoiseSpec) -> [Option<f64>; 3] {
         self.push(e_rad);
+        self.since_start = self.since_start.saturating_add(1);
         let sigma = lik.variance().sqrt();
         std::array::from_fn(|k| {
-            if e_rad[k].abs() <= LOOK_SIGMA * sigma || self.len[k] < MIN_SAMPLES {
+            if e_rad[k].abs() <= LOOK_SIGMA * sigma
+                || self.len[k] < MIN_SAMPLES
+                || self.since_start > LOOK_SAMPLES
+            {
                 return None;
             }
             let d = relock_offset(self.newest(k), k != 1, lik)?;
@@ -189,6 +204,17 @@ mod tests {
         fresh.push_and_look([0.02, 0.0, 0.0], &lik);
         fresh.push_and_look([1.2, 0.0, 0.0], &lik);
         assert_eq!(fresh.push_and_look([1.22, 0.0, 0.0], &lik), [None; 3]);
+        // Past the first LOOK_SAMPLES after a start, nine agreeing samples move nothing.
+        let mut late = Innovations::default();
+        late.wait([0.0; 3]);
+        late.wait([0.0; 3]);
+        late.started([0.0; 3]);
+        for _ in 0..LOOK_SAMPLES {
+            late.push_and_look([0.01, 0.0, 0.0], &lik);
+        }
+        for _ in 0..REMEMBERED {
+            assert_eq!(late.push_and_look([2.0, 0.0, 0.0], &lik), [None; 3]);
+        }
         // A forgotten axis needs MIN_SAMPLES again.
         fresh.forget(0);
         fresh.push_and_look([1.2, 0.0, 0.0], &lik);

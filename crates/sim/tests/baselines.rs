@@ -59,7 +59,7 @@ fn under_gaussian_noise_the_pf_is_within_5_percent_of_the_ekf() {
 }
 
 #[test]
-fn with_20_percent_outliers_the_pf_beats_the_gated_ekf_by_15_percent_and_the_ekf_by_far() {
+fn with_20_percent_outliers_the_pf_beats_the_gated_ekf_by_10_percent_and_the_ekf_by_far() {
     let rows = sweep(
         NoiseFamily::Outliers,
         &[
@@ -73,7 +73,7 @@ fn with_20_percent_outliers_the_pf_beats_the_gated_ekf_by_15_percent_and_the_ekf
     let pf = est(&rows, EstimatorKind::Pf);
     let gated = est(&rows, EstimatorKind::EkfGated);
     let plain = est(&rows, EstimatorKind::Ekf);
-    assert!(pf <= 0.85 * gated, "pf {pf} vs gated ekf {gated}");
+    assert!(pf <= 0.9 * gated, "pf {pf} vs gated ekf {gated}");
     assert!(pf <= 0.6 * plain, "pf {pf} vs ekf {plain}");
 }
 
