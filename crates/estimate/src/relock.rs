@@ -148,12 +148,9 @@ fn offset(k: usize, d: f64) -> f64 {
 mod tests {
     use super::*;
 
+    /// The PF's default angle likelihood (the paper's variance with a 5 % floor).
     fn robust() -> NoiseSpec {
-        NoiseSpec::Outliers {
-            variance: 0.03,
-            probability: 0.05,
-            half_width: std::f64::consts::PI,
-        }
+        crate::PfConfig::default().angle_likelihood
     }
 
     #[test]
