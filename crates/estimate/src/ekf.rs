@@ -356,7 +356,7 @@ impl Observer for Ekf {
             return;
         }
         self.health.updates += 1;
-        let gated = self.cfg.gate_chi2 > 0.0;
+        let robust = self.cfg.gate_chi2 > 0.0;
         let Some(mut x) = self.x else {
             self.innovations.wait(m.euler_rad);
             // Not before the angles' posterior has settled; it holds this sample already.
@@ -368,7 +368,7 @@ impl Observer for Ekf {
             }
             return;
         };
-        if gated {
+        if robust {
             // Started on the wrong mode: the recent samples agree on an angle away from
             // the filter's. Move it there, keeping its covariance.
             let e = std::array::from_fn(|k| {

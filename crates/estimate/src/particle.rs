@@ -281,10 +281,14 @@ impl ParticleFilter {
     /// The medoid of the recent samples of angle `k`: robust to a minority of outliers,
     /// and on the circle for roll and yaw.
     fn recent_median(&self, k: usize) -> f64 {
-        let n = self.recent_len.max(1);
-        // The ring holds the newest `n` entries ending at `recent_at`.
-        let at = |j: usize| self.recent[k][(self.recent_at + RECENT - j) % RECENT];
-        tern_model::angle_medoid((0..n).map(at), k != 1)
+        tern_model::angle_medoid(self.recent_samples(k), k != 1)
+    }
+
+    /// The recent samples of angle `k`, newest first (at least one slot).
+    fn recent_samples(&self, k: usize) -> impl Iterator<Item = f64> + Clone + '_ {
+        // The ring holds the newest `recent_len` entries ending at `recent_at`.
+        let at = self.recent_at;
+        (0..self.recent_len.max(1)).map(move |j| self.recent[k][(at + RECENT - j) % RECENT])
     }
 
     /// Restarts angle `k` (and its body rate) of every particle: the angle drawn by
@@ -975,11 +979,8 @@ impl Observer for ParticleFilter {
             if self.axis_misses[k] >= self.cfg.gate_count {
                 // Only where the recent samples agree on an angle: a run of outliers
                 // scatters, and a restart on it would be a guess.
-                let n = self.recent_len.max(1);
-                let at = self.recent_at;
-                let samples = (0..n).map(|j| self.recent[k][(at + RECENT - j) % RECENT]);
                 let lik = self.cfg.angle_likelihood;
-                if let Some(c) = crate::start::settled_mean(samples, k != 1, &lik) {
+                if let Some(c) = crate::start::settled_mean(self.recent_samples(k), k != 1, &lik) {
                     self.axis_misses[k] = 0;
                     self.reinit_axis_at(k, c, m);
                     restarted = true;

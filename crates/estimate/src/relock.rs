@@ -88,12 +88,9 @@ impl Innovations {
     pub fn started(&mut self, angles_rad: [f64; 3]) {
         let n = std::mem::take(&mut self.waited).min(REMEMBERED);
         self.since_start = 0;
-        for k in 0..3 {
+        for (k, a) in angles_rad.into_iter().enumerate() {
             self.len[k] = n;
-            for j in 0..n {
-                let e = &mut self.ring[k][(self.at + REMEMBERED - j) % REMEMBERED];
-                *e = offset(k, *e - angles_rad[k]);
-            }
+            self.take_off(k, a);
         }
     }
 
@@ -113,12 +110,17 @@ impl Innovations {
                 return None;
             }
             let d = relock_offset(self.newest(k), k != 1, lik)?;
-            for j in 0..self.len[k] {
-                let e = &mut self.ring[k][(self.at + REMEMBERED - j) % REMEMBERED];
-                *e = offset(k, *e - d);
-            }
+            self.take_off(k, d);
             Some(d)
         })
+    }
+
+    /// Takes `d` off every value remembered for axis `k`.
+    fn take_off(&mut self, k: usize, d: f64) {
+        for j in 0..self.len[k] {
+            let e = &mut self.ring[k][(self.at + REMEMBERED - j) % REMEMBERED];
+            *e = offset(k, *e - d);
+        }
     }
 
     fn push(&mut self, v: [f64; 3]) {

@@ -160,13 +160,14 @@ fn cell_centre(c: usize) -> f64 {
     -std::f64::consts::PI + (c as f64 + 0.5) * CELL_RAD
 }
 
-/// The unnormalised log posterior of an angle on the grid given `samples` (flat prior,
-/// likelihood `lik`), its mode cell and the log posterior there.
-fn log_grid(
+/// The posterior of an angle on the grid given `samples` (flat prior, likelihood `lik`),
+/// unnormalised with 1 at its mode, the mode cell and the total; `None` where every cell is
+/// impossible.
+fn grid(
     samples: impl Iterator<Item = f64> + Clone,
     circular: bool,
     lik: &NoiseSpec,
-) -> (Vec<f64>, usize, f64) {
+) -> Option<(Vec<f64>, usize, f64)> {
     let log_p: Vec<f64> = (0..CELLS)
         .map(|c| {
             let a = cell_centre(c);
@@ -189,7 +190,12 @@ fn log_grid(
                 best
             }
         });
-    (log_p, mode, max)
+    if !max.is_finite() {
+        return None;
+    }
+    let p: Vec<f64> = log_p.iter().map(|l| (l - max).exp()).collect();
+    let total = p.iter().sum();
+    Some((p, mode, total))
 }
 
 /// The posterior of a constant offset given `innovations` (flat prior, likelihood `lik`):
@@ -201,14 +207,8 @@ pub(crate) fn offset_posterior(
     lik: &NoiseSpec,
     limit_rad: f64,
 ) -> Option<(f64, f64, f64)> {
-    let sigma = lik.variance().sqrt();
-    let (log_p, mode, max) = log_grid(innovations, circular, lik);
-    if !max.is_finite() {
-        return None;
-    }
-    let p: Vec<f64> = log_p.iter().map(|l| (l - max).exp()).collect();
-    let total: f64 = p.iter().sum();
-    let (near_mode, mass) = window(&p, mode, sigma, circular);
+    let (p, mode, total) = grid(innovations, circular, lik)?;
+    let (near_mode, mass) = window(&p, mode, lik.variance().sqrt(), circular);
     let zero: f64 = p
         .iter()
         .enumerate()
@@ -238,8 +238,7 @@ fn posterior(
     lik: &NoiseSpec,
     sigma: f64,
 ) -> (AnglePosterior, f64) {
-    let (log_p, mode, max) = log_grid(samples.clone(), circular, lik);
-    if !max.is_finite() {
+    let Some((p, mode, total)) = grid(samples.clone(), circular, lik) else {
         // Every cell impossible (samples far off the circle, where only a pitch can be): the
         // samples' medoid, never settled.
         let medoid = tern_model::angle_medoid(samples, circular);
@@ -250,9 +249,7 @@ fn posterior(
             },
             0.0,
         );
-    }
-    let p: Vec<f64> = log_p.iter().map(|l| (l - max).exp()).collect();
-    let total: f64 = p.iter().sum();
+    };
     let (near_mode, near) = window(&p, mode, sigma, circular);
     (near_mode, near / total)
 }
