@@ -25,6 +25,7 @@
 //! Outputs are always finite and within `[0, max_force_n]`: disarmed gives 0 N on every
 //! motor, armed without an estimate yet gives the level hover split `m g / 4`.
 
+mod evidence;
 pub mod params;
 mod vehicle;
 
@@ -33,6 +34,7 @@ pub use vehicle::{
     Event, FlightMode, Health, SetpointError, Severity, SystemState, Vehicle, MAX_BODY_RATE_RAD_S,
 };
 
+use evidence::Evidence;
 use serde::{Deserialize, Serialize};
 use tern_control::{
     BrunovskyLqr, ControllerKind, FeedbackLinearization, HoverLqr, LqrConfig, Mixer, Pid,
@@ -67,6 +69,13 @@ impl EstimatorKind {
             EstimatorKind::Ekf => "ekf",
             EstimatorKind::EkfGated => "ekf_gated",
         }
+    }
+
+    /// Whether it expects outliers (a robust likelihood, a gate): the observers whose loss
+    /// of the vehicle the torque-bias companion may act on ([`TorqueBiasConfig::when_lost`]).
+    /// The plain EKF and the pass-through lose it to outliers alone.
+    pub fn is_robust(&self) -> bool {
+        matches!(self, EstimatorKind::Pf | EstimatorKind::EkfGated)
     }
 
     /// Every kind, in a fixed order (also the `EST_TYPE` parameter's numbering).
@@ -132,13 +141,21 @@ pub struct AutopilotConfig {
 /// controller cancels it. A bias that is not significant is not acted on, so the nominal
 /// flight stays the observer's alone, bit for bit.
 ///
-/// On by default where the samples carry body rates (`with_gyro`): measured over 40 seeds of
-/// paper-1 with a gyro at 10 Hz, it leaves the Gaussian, Student-t, uniform and outlier
-/// flights unchanged bit for bit and brings a 0.02 N·m torque on roll and pitch from a
-/// runaway to about 1.3 times the nominal tracking error. From the angles alone it is
-/// opt-in (`enabled`): 20 % outliers nobody announced then fool it in some flights (RMS
-/// estimate error 73 ± 45 mrad against 39 ± 7 without it) before a real torque is told
-/// from them (`docs/science.md`, *Off the ideal*).
+/// When it may act:
+/// - where the samples carry body rates (`with_gyro`, on by default): measured over 40
+///   seeds of paper-1 with a gyro at 10 Hz, it leaves the Gaussian, Student-t, uniform and
+///   outlier flights unchanged bit for bit and brings a 0.02 N·m torque on roll and pitch
+///   from a runaway to about 1.3 times the nominal tracking error;
+/// - from the angles alone, once the observer has lost the vehicle (`when_lost`, on by
+///   default): the companion predicted some axis's last 30 samples decisively better (the
+///   autopilot's evidence, scored under the observer's robust likelihood, which outliers
+///   nobody announced do not make). Measured over 100 seeds of paper-1 and paper-2 at
+///   10 Hz, the PF's flights under Gaussian noise and 20 % outliers are unchanged, and a
+///   0.02 N·m torque on roll and pitch is tracked several times better than with the
+///   companion off (`docs/science.md`, *Off the ideal*);
+/// - always (`enabled`, off by default): then 20 % outliers nobody announced fool it in some
+///   angles-only flights before a real torque is told from them (`docs/science.md`, *Off the
+///   ideal*).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TorqueBiasConfig {
@@ -147,6 +164,10 @@ pub struct TorqueBiasConfig {
     /// Whether it is estimated and cancelled where the samples carry body rates (on by
     /// default).
     pub with_gyro: bool,
+    /// Whether, from the angles alone, it is estimated and cancelled once the observer (a
+    /// robust one: [`EstimatorKind::is_robust`]) has lost the vehicle: predicted some axis's
+    /// recent samples decisively worse than the companion did (on by default).
+    pub when_lost: bool,
     /// Spread of the torque the companion starts from, N·m.
     pub initial_std_nm: f64,
     /// Its random walk, (N·m)²/s.
@@ -170,6 +191,7 @@ impl Default for TorqueBiasConfig {
         Self {
             enabled: false,
             with_gyro: true,
+            when_lost: true,
             initial_std_nm: tern_estimate::DEFAULT_BIAS_STD_NM,
             process_nm2_s: tern_estimate::DEFAULT_BIAS_PROCESS_NM2_S,
             rate_variance_rad2_s2: COMPANION_RATE_VARIANCE_RAD2_S2,
@@ -185,6 +207,7 @@ impl TorqueBiasConfig {
         Self {
             enabled: false,
             with_gyro: false,
+            when_lost: false,
             ..Self::default()
         }
     }
@@ -332,6 +355,12 @@ pub struct Autopilot {
     companion: Option<Ekf>,
     /// Per axis, whether the companion's estimate is being cancelled.
     bias_on: [bool; 3],
+    /// How much better the companion predicted the recent samples than the observer did.
+    evidence: Evidence,
+    /// Whether the observer has lost the vehicle since its start (predicted some axis's
+    /// recent samples decisively worse than the companion): its model has failed to
+    /// explain the flight.
+    observer_lost: bool,
     fl: FeedbackLinearization,
     lqr: BrunovskyLqr,
     hover_lqr: HoverLqr,
@@ -387,7 +416,8 @@ fn build_observer(cfg: &AutopilotConfig, seed: u64) -> Result<Box<dyn Observer>,
 
 /// The companion EKF that estimates the unexplained torque.
 fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
-    if !cfg.torque_bias.enabled && !cfg.torque_bias.with_gyro {
+    let t = cfg.torque_bias;
+    if !t.enabled && !t.with_gyro && !t.when_lost {
         return Ok(None);
     }
     let gate = if cfg.ekf.gate_chi2 > 0.0 {
@@ -417,6 +447,8 @@ impl Autopilot {
             observer: build_observer(&cfg, seed)?,
             companion: build_companion(&cfg)?,
             bias_on: [false; 3],
+            evidence: Evidence::default(),
+            observer_lost: false,
             hover_lqr,
             pid: Pid::new(cfg.pid, &cfg.model),
             fl: FeedbackLinearization::new(&cfg.model)
@@ -467,10 +499,11 @@ impl Autopilot {
             self.observer = build_observer(&cfg, self.seed)?;
             self.observer.set_threads(self.threads);
             self.companion = build_companion(&cfg)?;
+            self.forget_torque_bias();
         }
         if cfg.torque_bias != self.cfg.torque_bias {
             self.companion = build_companion(&cfg)?;
-            self.bias_on = [false; 3];
+            self.forget_torque_bias();
         }
         if cfg.controller != self.cfg.controller
             || cfg.pid != self.cfg.pid
@@ -603,15 +636,24 @@ impl Autopilot {
         if let Some(c) = self.companion.as_mut() {
             c.reset();
         }
-        self.bias_on = [false; 3];
+        self.forget_torque_bias();
         self.pid.reset();
     }
 
-    /// The companion, where it may act: always when enabled, else once a sample carried
-    /// rates (so that a flight from the angles alone does not pay for it).
+    /// Stops cancelling any torque and forgets the evidence that the observer lost the
+    /// vehicle (a new observer or companion starts from nothing).
+    fn forget_torque_bias(&mut self) {
+        self.bias_on = [false; 3];
+        self.evidence = Evidence::default();
+        self.observer_lost = false;
+    }
+
+    /// The companion, where it may act: when enabled or `when_lost` (with a robust
+    /// observer), else once a sample carried rates (so that a flight from the angles alone
+    /// need not pay for it).
     fn companion_in_use(&mut self) -> Option<&mut Ekf> {
         let t = self.cfg.torque_bias;
-        if t.enabled || self.gyro_seen {
+        if t.enabled || (t.when_lost && self.cfg.estimator.is_robust()) || self.gyro_seen {
             self.companion.as_mut()
         } else {
             None
@@ -639,14 +681,35 @@ impl Autopilot {
         })
     }
 
+    /// Scores the observer's and the companion's predictions of sample `m` (before either
+    /// takes it) under the observer's robust angle likelihood ([`Evidence`]).
+    fn weigh_evidence(&mut self, m: &Measurement) {
+        let Some(predicted) = self.observer.estimate() else {
+            return;
+        };
+        let Some(companion) = self.companion_in_use().and_then(|c| c.estimate()) else {
+            return;
+        };
+        let likelihood = self.cfg.pf.angle_likelihood;
+        self.evidence.push(std::array::from_fn(|k| {
+            let log_likelihood = |x: &State| {
+                let d = m.euler_rad[k] - x.euler_rad[k];
+                likelihood.log_likelihood(if k == 1 { d } else { tern_model::wrap_pi(d) })
+            };
+            log_likelihood(&companion) - log_likelihood(&predicted)
+        }));
+    }
+
     /// Turns each axis's cancellation on or off by the significance of its estimate.
     fn refresh_bias_switches(&mut self) {
         let Some(c) = &self.companion else { return };
         let (b, sd) = (c.torque_bias_nm(), c.torque_bias_std_nm());
         let t = self.cfg.torque_bias;
-        // Without a gyro only where asked: from angles alone a torque is not told from
-        // outliers nobody announced in time.
-        let may_act = t.enabled || (t.with_gyro && self.gyro_seen);
+        // From the angles alone, only once the observer has lost the vehicle: before, a
+        // torque is not told from outliers nobody announced.
+        let may_act = t.enabled
+            || (t.with_gyro && self.gyro_seen)
+            || (t.when_lost && self.cfg.estimator.is_robust() && self.observer_lost);
         for k in 0..3 {
             let z = if sd[k] > 0.0 { b[k].abs() / sd[k] } else { 0.0 };
             if z > t.on_sigma && may_act {
@@ -713,7 +776,9 @@ impl Autopilot {
                 self.last_measurement_us = Some(m.time_us);
                 let m = self.compensate_latency(now_us, m);
                 self.gyro_seen = m.rates_rad_s.is_some();
+                self.weigh_evidence(&m);
                 self.observer.update(&m);
+                self.observer_lost |= self.evidence.observer_lost();
                 if let Some(c) = self.companion_in_use() {
                     c.update(&m);
                 }

@@ -103,6 +103,9 @@ pub struct Vehicle {
     last_gcs_heartbeat_us: Option<u64>,
     observer_reinits: u64,
     observer_relocks: u64,
+    /// Per axis, whether a torque the model does not explain was being cancelled at the
+    /// last step.
+    torque_cancelled: [bool; 3],
     max_particles: usize,
 }
 
@@ -129,6 +132,7 @@ impl Vehicle {
             last_gcs_heartbeat_us: None,
             observer_reinits: 0,
             observer_relocks: 0,
+            torque_cancelled: [false; 3],
             max_particles: tern_estimate::MAX_PARTICLES,
         })
     }
@@ -464,6 +468,17 @@ impl Vehicle {
                 "Observer moved an angle to where its samples agree",
             );
         }
+        let bias_nm = self.ap.torque_bias_nm();
+        for (k, axis) in ["roll", "pitch", "yaw"].into_iter().enumerate() {
+            let on = bias_nm[k] != 0.0;
+            if on && !self.torque_cancelled[k] {
+                self.emit(
+                    Severity::Warning,
+                    format!("Cancelling a {axis} torque of {:.3} Nm", bias_nm[k]),
+                );
+            }
+            self.torque_cancelled[k] = on;
+        }
         if self.health.sensor_lost && out.armed {
             let hover = self.ap.config().model.hover_thrust_n() / 4.0;
             out.motor_cmd_n = [hover; 4];
@@ -742,6 +757,39 @@ mod tests {
         );
         let roll = v.autopilot().estimate().unwrap().euler_rad[0];
         assert!(roll.abs() < 0.1, "{roll}");
+    }
+
+    /// From the angles alone, a vehicle whose samples run away from its model (a torque it
+    /// was not told of) says that it cancels one, once, on the loaded axis only.
+    #[test]
+    fn a_torque_the_model_does_not_explain_is_announced_when_cancelled() {
+        let mut v =
+            Vehicle::new(AutopilotConfig::default(), VehicleSettings::default(), 3).unwrap();
+        // Roll accelerates at 3 rad/s² (0.018 N·m on Table 8.1's vehicle) from t = 0.5 s,
+        // sampled at 10 Hz without noise.
+        for i in 0..40u64 {
+            let t = i * 100_000;
+            let s = (t as f64 * 1e-6 - 0.5).max(0.0);
+            v.step(
+                t,
+                Some(&Measurement::angles_only(t, [1.5 * s * s, 0.0, 0.0])),
+            );
+            for j in 1..25 {
+                v.step(t + j * 4000, None);
+            }
+        }
+        let texts: Vec<String> = v.drain_events().into_iter().map(|e| e.text).collect();
+        let cancelling: Vec<&String> = texts
+            .iter()
+            .filter(|t| t.starts_with("Cancelling"))
+            .collect();
+        assert_eq!(cancelling.len(), 1, "{texts:?}");
+        assert!(cancelling[0].contains("roll"), "{texts:?}");
+        assert!(
+            v.autopilot().torque_bias_nm()[0] > 0.005,
+            "{:?}",
+            v.autopilot().torque_bias_nm()
+        );
     }
 
     #[test]

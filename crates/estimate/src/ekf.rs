@@ -53,9 +53,10 @@ pub struct EkfConfig {
     pub gate_reset_fraction: f64,
     /// Longest RK4 step of the propagation, s.
     pub max_step_s: f64,
-    /// Standard deviation of the unexplained torque the filter starts from, N·m, around
-    /// zero (a centre of gravity off the axis, a bent arm, a model that is a little
-    /// wrong); 0 (the default) estimates none. The autopilot's torque-bias companion sets it
+    /// Standard deviation of the unexplained roll torque the filter starts from, N·m,
+    /// around zero (a centre of gravity off the axis, a bent arm, a model that is a little
+    /// wrong); pitch and yaw start from the same spread of angular acceleration (this times
+    /// their inertia over roll's). 0 (the default) estimates none. The autopilot's torque-bias companion sets it
     /// ([`DEFAULT_BIAS_STD_NM`]).
     pub initial_bias_std_nm: f64,
     /// Random walk of the unexplained torque, (N·m)²/s: how fast it may change.
@@ -251,12 +252,15 @@ impl Ekf {
         self.x = Some(Vec9::from_fn(|i, _| if i < 6 { s[i] } else { 0.0 }));
         let rate0 = self.cfg.initial_rate_std_rad_s.powi(2);
         let bias0 = self.cfg.initial_bias_std_nm.powi(2);
+        let inertia = self.model.inertia_kg_m2;
         self.p = Mat9::from_fn(|i, j| match (i == j, i) {
             (false, _) => 0.0,
             (true, 0..=2) => self.measurement_variance(i),
             (true, 3..=5) if measured => self.measurement_variance(i),
             (true, 3..=5) => rate0,
-            (true, _) => bias0,
+            // The same angular acceleration on every axis: a yaw torque as large as the
+            // roll one would be a much wilder one on the yaw axis's small inertia.
+            (true, k) => bias0 * (inertia[k - 6] / inertia[0]).powi(2),
         });
         self.gated_score = [0.0; 6];
         self.recent_len = 0;

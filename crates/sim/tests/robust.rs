@@ -149,6 +149,52 @@ fn a_torque_the_model_does_not_know_is_estimated_and_cancelled() {
     }
 }
 
+/// From the angles alone the default autopilot acts on a torque once its observer has lost
+/// the vehicle (the companion predicted the samples decisively better, or the observer
+/// restarted from them): a 0.02 N·m torque on roll and pitch, which runs the companion-less
+/// autopilot away (a radian and more), is tracked within a few tenths of a radian and held
+/// within two degrees at the end.
+#[test]
+fn from_the_angles_alone_the_default_autopilot_recovers_from_a_torque() {
+    let torque = scenario("robust/torque");
+    assert_eq!(torque.sensor.rates, tern_model::RateSensor::None);
+    let seeds = 8;
+    let with = monte_carlo(&torque, 0, seeds, &|| {}).unwrap();
+    let mut off = torque.clone();
+    off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
+    let without = monte_carlo(&off, 0, seeds, &|| {}).unwrap();
+    for axis in 0..3 {
+        let (w, o) = (
+            with.mean.tracking.std_rad[axis],
+            without.mean.tracking.std_rad[axis],
+        );
+        assert!(w < 0.4 && w < 0.5 * o, "axis {axis}: with {w} off {o}");
+        assert!(
+            with.mean.steady_state_rad[axis].abs() < 2f64.to_radians(),
+            "axis {axis}: {:?}",
+            with.mean.steady_state_rad
+        );
+    }
+}
+
+/// From the angles alone the default companion waits for the observer to lose the vehicle,
+/// which neither Gaussian noise nor 20 % outliers nobody announced make it do: those flights
+/// are the same bit for bit with the companion off (where, always on, outliers fool it in
+/// some flights).
+#[test]
+fn from_the_angles_alone_the_default_companion_leaves_torque_free_flights_alone() {
+    for family in [NoiseFamily::Gaussian, NoiseFamily::Outliers] {
+        let scn = scenario("paper-1").with_noise_family(family);
+        let mut off = scn.clone();
+        off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
+        for seed in 0..6 {
+            let a = tern_sim::run(&scn, seed, false).unwrap();
+            let b = tern_sim::run(&off, seed, false).unwrap();
+            assert_eq!(a.samples, b.samples, "{family:?} seed {seed}");
+        }
+    }
+}
+
 /// The companion never acts on a nominal flight: the paper's tables are the same with it
 /// on and off (no axis's bias estimate becomes significant).
 #[test]
