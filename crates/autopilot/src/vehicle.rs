@@ -766,8 +766,8 @@ mod tests {
         let mut v =
             Vehicle::new(AutopilotConfig::default(), VehicleSettings::default(), 3).unwrap();
         // Roll accelerates at 3 rad/s² (0.018 N·m on Table 8.1's vehicle) from t = 0.5 s,
-        // sampled at 10 Hz without noise.
-        for i in 0..40u64 {
+        // sampled at 10 Hz without noise, until it is 2.9 rad off.
+        for i in 0..20u64 {
             let t = i * 100_000;
             let s = (t as f64 * 1e-6 - 0.5).max(0.0);
             v.step(

@@ -149,6 +149,19 @@ fn a_torque_the_model_does_not_know_is_estimated_and_cancelled() {
     }
 }
 
+/// `scn` flown over `seeds` seeds as it is and with the torque-bias companion off.
+fn with_and_without_companion(
+    scn: &Scenario,
+    seeds: u32,
+) -> (tern_sim::Summary, tern_sim::Summary) {
+    let mut off = scn.clone();
+    off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
+    (
+        monte_carlo(scn, 0, seeds, &|| {}).unwrap(),
+        monte_carlo(&off, 0, seeds, &|| {}).unwrap(),
+    )
+}
+
 /// From the angles alone the default autopilot acts on a torque once its observer has lost
 /// the vehicle (the companion predicted the samples decisively better, or the observer
 /// restarted from them): a 0.02 N·m torque on roll and pitch, which runs the companion-less
@@ -158,11 +171,7 @@ fn a_torque_the_model_does_not_know_is_estimated_and_cancelled() {
 fn from_the_angles_alone_the_default_autopilot_recovers_from_a_torque() {
     let torque = scenario("robust/torque");
     assert_eq!(torque.sensor.rates, tern_model::RateSensor::None);
-    let seeds = 8;
-    let with = monte_carlo(&torque, 0, seeds, &|| {}).unwrap();
-    let mut off = torque.clone();
-    off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
-    let without = monte_carlo(&off, 0, seeds, &|| {}).unwrap();
+    let (with, without) = with_and_without_companion(&torque, 8);
     for axis in 0..3 {
         let (w, o) = (
             with.mean.tracking.std_rad[axis],
@@ -183,14 +192,20 @@ fn from_the_angles_alone_the_default_autopilot_recovers_from_a_torque() {
 /// some flights).
 #[test]
 fn from_the_angles_alone_the_default_companion_leaves_torque_free_flights_alone() {
+    assert_the_companion_leaves_alone("paper-1", 6);
+}
+
+/// Asserts that the default companion leaves `name`'s flights under Gaussian noise and
+/// under 20 % outliers the same bit for bit as with it off, over `seeds` seeds.
+fn assert_the_companion_leaves_alone(name: &str, seeds: u64) {
     for family in [NoiseFamily::Gaussian, NoiseFamily::Outliers] {
-        let scn = scenario("paper-1").with_noise_family(family);
+        let scn = scenario(name).with_noise_family(family);
         let mut off = scn.clone();
         off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
-        for seed in 0..6 {
+        for seed in 0..seeds {
             let a = tern_sim::run(&scn, seed, false).unwrap();
             let b = tern_sim::run(&off, seed, false).unwrap();
-            assert_eq!(a.samples, b.samples, "{family:?} seed {seed}");
+            assert_eq!(a.samples, b.samples, "{name} {family:?} seed {seed}");
         }
     }
 }
@@ -213,7 +228,7 @@ fn the_torque_bias_companion_leaves_a_nominal_flight_alone() {
 /// With a gyro (Tern's other sensor set), the default autopilot finds a 0.02 N·m torque on
 /// roll and pitch it was not told of and cancels it: tracking (against the nominal flight)
 /// within 1.6 times the nominal scenario's on every axis at these few seeds (the aim is 1.3
-/// times over 40; measured 1.06-1.32) and a steady state within a degree (over 8 seeds the
+/// times over 40; measured 1.05-1.32) and a steady state within a degree (over 8 seeds the
 /// nominal flight's own is about half a degree), where with the companion off it tracks
 /// ten to twenty times worse.
 #[test]
@@ -225,11 +240,7 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
     };
     let seeds = 8;
     let nominal = monte_carlo(&gyro("paper-1"), 0, seeds, &|| {}).unwrap();
-    let torque = gyro("robust/torque");
-    let with = monte_carlo(&torque, 0, seeds, &|| {}).unwrap();
-    let mut off = torque.clone();
-    off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
-    let without = monte_carlo(&off, 0, seeds, &|| {}).unwrap();
+    let (with, without) = with_and_without_companion(&gyro("robust/torque"), seeds);
     for axis in 0..3 {
         let (w, n) = (
             with.mean.tracking.std_rad[axis],
@@ -256,14 +267,5 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
 /// torque, outliers included: the flights are the same bit for bit with it off.
 #[test]
 fn with_a_gyro_the_default_companion_leaves_torque_free_flights_alone() {
-    for family in [NoiseFamily::Gaussian, NoiseFamily::Outliers] {
-        let scn = scenario("paper-1-gyro").with_noise_family(family);
-        let mut off = scn.clone();
-        off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
-        for seed in 0..4 {
-            let a = tern_sim::run(&scn, seed, false).unwrap();
-            let b = tern_sim::run(&off, seed, false).unwrap();
-            assert_eq!(a.samples, b.samples, "{family:?} seed {seed}");
-        }
-    }
+    assert_the_companion_leaves_alone("paper-1-gyro", 4);
 }
