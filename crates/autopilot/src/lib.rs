@@ -432,6 +432,9 @@ fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
             initial_bias_std_nm: cfg.torque_bias.initial_std_nm,
             bias_process_nm2_s: cfg.torque_bias.process_nm2_s,
             rate_variance_rad2_s2: cfg.torque_bias.rate_variance_rad2_s2,
+            // It runs beside the observer on every step: its covariance propagated once
+            // per sample, not per step, keeps it to a small part of the step.
+            jacobian_per_sample: true,
             ..cfg.ekf
         },
     )

@@ -61,6 +61,14 @@ pub struct EkfConfig {
     pub initial_bias_std_nm: f64,
     /// Random walk of the unexplained torque, (N·m)²/s: how fast it may change.
     pub bias_process_nm2_s: f64,
+    /// Whether the covariance is propagated once per sample: the mean at every step, the
+    /// covariance at the next sample over all the steps since, through the Jacobian of the
+    /// first of them (so between samples [`Ekf::covariance`] is the last sample's). At a
+    /// control rate many times the sample rate this spares nearly all the Jacobian's
+    /// propagations (18 per step with the torque states) and matrix products; the
+    /// autopilot's torque-bias companion, which runs beside the observer, takes it. Off
+    /// (every step) by default.
+    pub jacobian_per_sample: bool,
 }
 
 impl Default for EkfConfig {
@@ -76,6 +84,7 @@ impl Default for EkfConfig {
             max_step_s: 0.005,
             initial_bias_std_nm: 0.0,
             bias_process_nm2_s: 0.0,
+            jacobian_per_sample: false,
         }
     }
 }
@@ -113,7 +122,8 @@ impl EkfConfig {
 /// and the torque its model does not explain (`b`, three states more, a random walk;
 /// [`EkfConfig::initial_bias_std_nm`] 0 leaves it out): the mean is propagated by RK4 with
 /// the known motor forces plus `b`, the covariance by the Jacobian of that very step
-/// (central differences), and every sample is taken as scalar updates (exact for the
+/// (central differences; or once per sample, [`EkfConfig::jacobian_per_sample`]), and every
+/// sample is taken as scalar updates (exact for the
 /// diagonal measurement noise), each optionally gated.
 #[derive(Debug, Clone)]
 pub struct Ekf {
@@ -138,6 +148,10 @@ pub struct Ekf {
     innovations: crate::relock::Innovations,
     /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
     extra_torque_nm: [f64; 3],
+    /// The Jacobian of the first step since the last sample, the step length it is for and
+    /// the steps taken since, whose covariance waits for the next sample
+    /// ([`EkfConfig::jacobian_per_sample`]).
+    jacobian: Option<(Mat9, f64, u32)>,
 }
 
 impl Ekf {
@@ -163,6 +177,7 @@ impl Ekf {
             start: crate::start::Start::default(),
             innovations: crate::relock::Innovations::default(),
             extra_torque_nm: [0.0; 3],
+            jacobian: None,
         })
     }
 
@@ -176,7 +191,8 @@ impl Ekf {
         self.gated_total
     }
 
-    /// The covariance of the estimate (rad², (rad/s)²), once initialised.
+    /// The covariance of the estimate (rad², (rad/s)²), once initialised (with
+    /// [`EkfConfig::jacobian_per_sample`], as of the last sample).
     pub fn covariance(&self) -> Option<Matrix6<f64>> {
         self.x.map(|_| self.p.fixed_view::<6, 6>(0, 0).into_owned())
     }
@@ -277,6 +293,81 @@ impl Ekf {
         tern_model::angle_medoid(self.recent[k][..n].iter().copied(), k == 0 || k == 2)
     }
 
+    /// The Jacobian of the discrete step from `xa` under `torque` over `dt_s`, column by
+    /// column by central differences (the bias's columns only where it is estimated:
+    /// `columns` 9, else 6).
+    fn jacobian_of_step(
+        &self,
+        xa: &[f64; 9],
+        torque: &[f64; 3],
+        dt_s: f64,
+        columns: usize,
+    ) -> Mat9 {
+        let mut f = Mat9::identity();
+        for j in 0..columns {
+            let h = 1e-6 * (1.0 + xa[j].abs());
+            let (mut plus, mut minus) = (*xa, *xa);
+            plus[j] += h;
+            minus[j] -= h;
+            let (a, b) = (
+                self.propagate(&plus, torque, dt_s),
+                self.propagate(&minus, torque, dt_s),
+            );
+            for i in 0..9 {
+                f[(i, j)] = (a[i] - b[i]) / (2.0 * h);
+            }
+        }
+        f
+    }
+
+    /// The process noise of one step of `dt_s` (the torque's only where it is estimated:
+    /// `columns` 9).
+    fn process_noise(&self, dt_s: f64, columns: usize) -> Mat9 {
+        let bias_q = if columns == 9 {
+            self.cfg.bias_process_nm2_s * dt_s
+        } else {
+            0.0
+        };
+        Mat9::from_fn(|i, j| match (i == j, i) {
+            (false, _) => 0.0,
+            (true, 0..=2) => self.cfg.process_angle_rad2_s * dt_s,
+            (true, 3..=5) => self.cfg.process_rate_rad2_s3 * dt_s,
+            (true, _) => bias_q,
+        })
+    }
+
+    /// With [`EkfConfig::jacobian_per_sample`]: takes the covariance over the steps since
+    /// the last sample, `P ← Fⁿ P Fⁿᵀ + n Q` with `F` the Jacobian of the first of them
+    /// (`n Q` for the sum of `Fⁱ Q Fⁱᵀ`: over a sample period the process noise barely
+    /// moves through `F`), and forgets that Jacobian.
+    fn propagate_covariance(&mut self) {
+        let Some((f, dt_s, steps)) = self.jacobian.take() else {
+            return;
+        };
+        if steps == 0 {
+            return;
+        }
+        let columns = if self.cfg.initial_bias_std_nm > 0.0 {
+            9
+        } else {
+            6
+        };
+        // Fⁿ by squaring.
+        let (mut power, mut base, mut n) = (Mat9::identity(), f, steps);
+        while n > 0 {
+            if n & 1 == 1 {
+                power *= base;
+            }
+            base *= base;
+            n >>= 1;
+        }
+        let p =
+            power * self.p * power.transpose() + self.process_noise(dt_s, columns) * steps as f64;
+        if p.iter().all(|v| v.is_finite()) {
+            self.p = 0.5 * (p + p.transpose());
+        }
+    }
+
     /// The state after `dt_s` under the motors' `torque` plus the state's own bias.
     fn propagate(&self, x: &[f64; 9], torque: &[f64; 3], dt_s: f64) -> [f64; 9] {
         let n = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
@@ -313,43 +404,36 @@ impl Observer for Ekf {
         }
         let xa: [f64; 9] = x.into();
         let next = self.propagate(&xa, &torque, dt_s);
-        // Jacobian of the discrete step, column by column (the bias's only where it is
-        // estimated).
-        let mut f = Mat9::identity();
         let columns = if self.cfg.initial_bias_std_nm > 0.0 {
             9
         } else {
             6
         };
-        for j in 0..columns {
-            let h = 1e-6 * (1.0 + xa[j].abs());
-            let (mut plus, mut minus) = (xa, xa);
-            plus[j] += h;
-            minus[j] -= h;
-            let (a, b) = (
-                self.propagate(&plus, &torque, dt_s),
-                self.propagate(&minus, &torque, dt_s),
-            );
-            for i in 0..9 {
-                f[(i, j)] = (a[i] - b[i]) / (2.0 * h);
-            }
-        }
-        let bias_q = if columns == 9 {
-            self.cfg.bias_process_nm2_s * dt_s
-        } else {
-            0.0
-        };
-        let q = Mat9::from_fn(|i, j| match (i == j, i) {
-            (false, _) => 0.0,
-            (true, 0..=2) => self.cfg.process_angle_rad2_s * dt_s,
-            (true, 3..=5) => self.cfg.process_rate_rad2_s3 * dt_s,
-            (true, _) => bias_q,
-        });
-        let p = f * self.p * f.transpose() + q;
         let mut next = Vec9::from_column_slice(&next);
         next[0] = wrap_pi(next[0]);
         next[2] = wrap_pi(next[2]);
-        if next.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) {
+        if !next.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        if self.cfg.jacobian_per_sample {
+            // The mean now; the covariance at the next sample, through this Jacobian.
+            match self.jacobian {
+                Some((_, dt, _)) if dt == dt_s => {}
+                _ => {
+                    self.propagate_covariance();
+                    let f = self.jacobian_of_step(&xa, &torque, dt_s, columns);
+                    self.jacobian = Some((f, dt_s, 0));
+                }
+            }
+            if let Some((_, _, steps)) = self.jacobian.as_mut() {
+                *steps += 1;
+            }
+            self.x = Some(next);
+            return;
+        }
+        let f = self.jacobian_of_step(&xa, &torque, dt_s, columns);
+        let p = f * self.p * f.transpose() + self.process_noise(dt_s, columns);
+        if p.iter().all(|v| v.is_finite()) {
             self.x = Some(next);
             self.p = 0.5 * (p + p.transpose());
         }
@@ -360,6 +444,7 @@ impl Observer for Ekf {
             return;
         }
         self.health.updates += 1;
+        self.propagate_covariance();
         let robust = self.cfg.gate_chi2 > 0.0;
         let Some(mut x) = self.x else {
             self.innovations.wait(m.euler_rad);
@@ -471,6 +556,7 @@ impl Observer for Ekf {
 
     fn reset(&mut self) {
         self.x = None;
+        self.jacobian = None;
         self.start.clear();
         self.innovations.clear();
     }
@@ -577,6 +663,34 @@ mod tests {
             x = d.rk4_step(&x, torques_from_forces(&p, f), 0.004);
         }
         (sq / n as f64).sqrt()
+    }
+
+    /// The covariance propagated once per sample (over the 25 control steps since, through
+    /// the first one's Jacobian) tracks as propagating it every step does, with the torque
+    /// states and a tight gyro: the mean roll error over eight flights within 10 % (measured
+    /// 4 % above; single flights differ by up to a third either way).
+    #[test]
+    fn the_covariance_once_per_sample_tracks_as_every_step() {
+        let per_step = EkfConfig {
+            initial_bias_std_nm: DEFAULT_BIAS_STD_NM,
+            bias_process_nm2_s: DEFAULT_BIAS_PROCESS_NM2_S,
+            ..EkfConfig::gated()
+        };
+        let per_sample = EkfConfig {
+            jacobian_per_sample: true,
+            ..per_step
+        };
+        let (mut a, mut b) = (0.0, 0.0);
+        for seed in 0..8 {
+            let (x, y) = (
+                flight(per_step, false, seed),
+                flight(per_sample, false, seed),
+            );
+            assert!(x != y, "seed {seed}: the option changed nothing");
+            a += x;
+            b += y;
+        }
+        assert!((a - b).abs() < 0.1 * a, "per step {a}, per sample {b}");
     }
 
     #[test]

@@ -228,7 +228,7 @@ fn the_torque_bias_companion_leaves_a_nominal_flight_alone() {
 /// With a gyro (Tern's other sensor set), the default autopilot finds a 0.02 N·m torque on
 /// roll and pitch it was not told of and cancels it: tracking (against the nominal flight)
 /// within 1.6 times the nominal scenario's on every axis at these few seeds (the aim is 1.3
-/// times over 40; measured 1.05-1.32) and a steady state within a degree (over 8 seeds the
+/// times over 40; measured 1.06-1.33) and a steady state within a degree (over 8 seeds the
 /// nominal flight's own is about half a degree), where with the companion off it tracks
 /// ten to twenty times worse.
 #[test]
