@@ -56,8 +56,8 @@ pub struct EkfConfig {
     /// Standard deviation of the unexplained roll torque the filter starts from, N·m,
     /// around zero (a centre of gravity off the axis, a bent arm, a model that is a little
     /// wrong); pitch and yaw start from the same spread of angular acceleration (this times
-    /// their inertia over roll's). 0 (the default) estimates none. The autopilot's torque-bias companion sets it
-    /// ([`DEFAULT_BIAS_STD_NM`]).
+    /// their inertia over roll's). 0 (the default) estimates none. The autopilot's
+    /// torque-bias companion sets it ([`DEFAULT_BIAS_STD_NM`]).
     pub initial_bias_std_nm: f64,
     /// Random walk of the unexplained torque, (N·m)²/s: how fast it may change.
     pub bias_process_nm2_s: f64,
@@ -123,8 +123,8 @@ impl EkfConfig {
 /// [`EkfConfig::initial_bias_std_nm`] 0 leaves it out): the mean is propagated by RK4 with
 /// the known motor forces plus `b`, the covariance by the Jacobian of that very step
 /// (central differences; or once per sample, [`EkfConfig::jacobian_per_sample`]), and every
-/// sample is taken as scalar updates (exact for the
-/// diagonal measurement noise), each optionally gated.
+/// sample is taken as scalar updates (exact for the diagonal measurement noise), each
+/// optionally gated.
 #[derive(Debug, Clone)]
 pub struct Ekf {
     cfg: EkfConfig,
