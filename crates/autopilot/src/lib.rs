@@ -651,12 +651,18 @@ impl Autopilot {
         self.observer_lost = false;
     }
 
+    /// Whether the companion runs from the angles alone to act once the observer has lost
+    /// the vehicle ([`TorqueBiasConfig::when_lost`], a robust observer).
+    fn waits_for_a_lost_observer(&self) -> bool {
+        self.cfg.torque_bias.when_lost && self.cfg.estimator.is_robust()
+    }
+
     /// The companion, where it may act: when enabled or `when_lost` (with a robust
     /// observer), else once a sample carried rates (so that a flight from the angles alone
     /// need not pay for it).
     fn companion_in_use(&mut self) -> Option<&mut Ekf> {
         let t = self.cfg.torque_bias;
-        if t.enabled || (t.when_lost && self.cfg.estimator.is_robust()) || self.gyro_seen {
+        if t.enabled || self.waits_for_a_lost_observer() || self.gyro_seen {
             self.companion.as_mut()
         } else {
             None
@@ -712,7 +718,7 @@ impl Autopilot {
         // torque is not told from outliers nobody announced.
         let may_act = t.enabled
             || (t.with_gyro && self.gyro_seen)
-            || (t.when_lost && self.cfg.estimator.is_robust() && self.observer_lost);
+            || (self.waits_for_a_lost_observer() && self.observer_lost);
         for k in 0..3 {
             let z = if sd[k] > 0.0 { b[k].abs() / sd[k] } else { 0.0 };
             if z > t.on_sigma && may_act {

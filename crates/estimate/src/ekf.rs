@@ -320,6 +320,15 @@ impl Ekf {
         f
     }
 
+    /// How many states the covariance carries: 9 with the torque states, else 6.
+    fn columns(&self) -> usize {
+        if self.cfg.initial_bias_std_nm > 0.0 {
+            9
+        } else {
+            6
+        }
+    }
+
     /// The process noise of one step of `dt_s` (the torque's only where it is estimated:
     /// `columns` 9).
     fn process_noise(&self, dt_s: f64, columns: usize) -> Mat9 {
@@ -347,11 +356,7 @@ impl Ekf {
         if steps == 0 {
             return;
         }
-        let columns = if self.cfg.initial_bias_std_nm > 0.0 {
-            9
-        } else {
-            6
-        };
+        let columns = self.columns();
         // Fⁿ by squaring.
         let (mut power, mut base, mut n) = (Mat9::identity(), f, steps);
         while n > 0 {
@@ -404,11 +409,7 @@ impl Observer for Ekf {
         }
         let xa: [f64; 9] = x.into();
         let next = self.propagate(&xa, &torque, dt_s);
-        let columns = if self.cfg.initial_bias_std_nm > 0.0 {
-            9
-        } else {
-            6
-        };
+        let columns = self.columns();
         let mut next = Vec9::from_column_slice(&next);
         next[0] = wrap_pi(next[0]);
         next[2] = wrap_pi(next[2]);
