@@ -152,7 +152,9 @@ pub struct AutopilotConfig {
 ///   nobody announced do not make). Measured over 100 seeds of paper-1 and paper-2 at
 ///   10 Hz, the PF's flights under Gaussian noise and 20 % outliers are unchanged, and a
 ///   0.02 N·m torque on roll and pitch is tracked several times better than with the
-///   companion off (`docs/science.md`, *Off the ideal*);
+///   companion off (`docs/science.md`, *Off the ideal*); once the observer has lost the
+///   vehicle, the controller flies on the companion's estimate
+///   ([`Autopilot::flies_on_companion`]);
 /// - always (`enabled`, off by default): then 20 % outliers nobody announced fool it in some
 ///   angles-only flights before a real torque is told from them (`docs/science.md`, *Off the
 ///   ideal*).
@@ -740,9 +742,28 @@ impl Autopilot {
         }
     }
 
-    /// The observer's estimate now.
+    /// The estimate the controller flies on now: the observer's, or, once the observer has
+    /// lost the vehicle ([`Autopilot::flies_on_companion`]), the torque-bias companion's.
     pub fn estimate(&self) -> Option<State> {
-        self.observer.estimate()
+        match (&self.companion, self.observer_lost) {
+            (Some(c), true) => c.estimate().or_else(|| self.observer.estimate()),
+            _ => self.observer.estimate(),
+        }
+    }
+
+    /// Whether the controller flies on the torque-bias companion's estimate: once the
+    /// observer has lost the vehicle (the companion predicted some axis's recent samples
+    /// decisively better), the model that explained the flight leads until the estimate
+    /// starts again (a restart, a reconfiguration). Measured on the angles-only torque
+    /// scenario, the PF, which adopts the companion's axes but whose model has no way to
+    /// learn what it missed, then stays several degrees off for seconds; the companion,
+    /// which estimates the torque, does not (`docs/science.md`, *Off the ideal*).
+    pub fn flies_on_companion(&self) -> bool {
+        self.observer_lost
+            && self
+                .companion
+                .as_ref()
+                .is_some_and(|c| c.estimate().is_some())
     }
 
     /// One control step at time `now_us`: propagate the observer over the time since the
@@ -797,7 +818,7 @@ impl Autopilot {
         self.refresh_bias_switches();
         let bias_nm = self.torque_bias_nm();
         self.observer.set_extra_torque_nm(bias_nm);
-        let estimate = self.observer.estimate();
+        let estimate = self.estimate();
         if let Some(x) = estimate {
             if self.history.len() == HISTORY_LEN {
                 self.history.pop_front();
@@ -882,7 +903,7 @@ impl Autopilot {
     /// In lockstep and in-process runs the delay is zero and the sample is used as is.
     fn compensate_latency(&mut self, now_us: u64, m: &Measurement) -> Measurement {
         let delay_us = self.sample_age_us(now_us, m);
-        let Some(x) = self.observer.estimate() else {
+        let Some(x) = self.estimate() else {
             return *m;
         };
         if delay_us == 0 {

@@ -106,6 +106,8 @@ pub struct Vehicle {
     /// Per axis, whether a torque the model does not explain was being cancelled at the
     /// last step.
     torque_cancelled: [bool; 3],
+    /// Whether the controller flies on the torque-bias companion (announced once per start).
+    on_companion: bool,
     max_particles: usize,
 }
 
@@ -133,6 +135,7 @@ impl Vehicle {
             observer_reinits: 0,
             observer_relocks: 0,
             torque_cancelled: [false; 3],
+            on_companion: false,
             max_particles: tern_estimate::MAX_PARTICLES,
         })
     }
@@ -479,6 +482,14 @@ impl Vehicle {
             }
             self.torque_cancelled[k] = on;
         }
+        let on_companion = self.ap.flies_on_companion();
+        if on_companion && !self.on_companion {
+            self.emit(
+                Severity::Warning,
+                "Observer lost: flying on the torque-bias EKF",
+            );
+        }
+        self.on_companion = on_companion;
         if self.health.sensor_lost && out.armed {
             let hover = self.ap.config().model.hover_thrust_n() / 4.0;
             out.motor_cmd_n = [hover; 4];
@@ -562,7 +573,7 @@ impl Vehicle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::EstimatorKind;
+    use crate::{EstimatorKind, TorqueBiasConfig};
 
     fn meas(t: u64) -> Measurement {
         Measurement {
@@ -763,21 +774,28 @@ mod tests {
     /// was not told of) says that it cancels one, once, on the loaded axis only.
     #[test]
     fn a_torque_the_model_does_not_explain_is_announced_when_cancelled() {
-        let mut v =
-            Vehicle::new(AutopilotConfig::default(), VehicleSettings::default(), 3).unwrap();
         // Roll accelerates at 3 rad/s² (0.018 N·m on Table 8.1's vehicle) from t = 0.5 s,
         // sampled at 10 Hz without noise, until it is 2.9 rad off.
-        for i in 0..20u64 {
-            let t = i * 100_000;
-            let s = (t as f64 * 1e-6 - 0.5).max(0.0);
-            v.step(
-                t,
-                Some(&Measurement::angles_only(t, [1.5 * s * s, 0.0, 0.0])),
-            );
-            for j in 1..25 {
-                v.step(t + j * 4000, None);
+        let truth_rad = |t_us: u64| 1.5 * (t_us as f64 * 1e-6 - 0.5).max(0.0).powi(2);
+        let fly = |torque_bias: TorqueBiasConfig| {
+            let cfg = AutopilotConfig {
+                torque_bias,
+                ..AutopilotConfig::default()
+            };
+            let mut v = Vehicle::new(cfg, VehicleSettings::default(), 3).unwrap();
+            for i in 0..20u64 {
+                let t = i * 100_000;
+                v.step(
+                    t,
+                    Some(&Measurement::angles_only(t, [truth_rad(t), 0.0, 0.0])),
+                );
+                for j in 1..25 {
+                    v.step(t + j * 4000, None);
+                }
             }
-        }
+            v
+        };
+        let mut v = fly(TorqueBiasConfig::default());
         let texts: Vec<String> = v.drain_events().into_iter().map(|e| e.text).collect();
         let cancelling: Vec<&String> = texts
             .iter()
@@ -789,6 +807,25 @@ mod tests {
             v.autopilot().torque_bias_nm()[0] > 0.005,
             "{:?}",
             v.autopilot().torque_bias_nm()
+        );
+        // The observer, whose model had no torque, lost the vehicle: the controller flies
+        // on the companion, announced once, which follows the vehicle better than the
+        // observer alone does.
+        assert!(v.autopilot().flies_on_companion());
+        let lost = texts.iter().filter(|t| t.contains("Observer lost")).count();
+        assert_eq!(lost, 1, "{texts:?}");
+        let last_us = 19 * 100_000 + 24 * 4000;
+        let error = |v: &Vehicle| {
+            let roll = v.autopilot().estimate().unwrap().euler_rad[0];
+            tern_model::wrap_pi(roll - truth_rad(last_us)).abs()
+        };
+        let alone = fly(TorqueBiasConfig::off());
+        assert!(!alone.autopilot().flies_on_companion());
+        assert!(
+            error(&v) < 0.5 * error(&alone),
+            "{} against {}",
+            error(&v),
+            error(&alone)
         );
     }
 

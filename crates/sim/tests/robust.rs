@@ -263,8 +263,10 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
     }
 }
 
-/// Where a gyro is, the companion is on by default and never acts on a flight without a
-/// torque, outliers included: the flights are the same bit for bit with it off.
+/// Where a gyro is, the companion is on by default and does not act on these flights without
+/// a torque, outliers included: they are the same bit for bit with it off. (In a few of 100
+/// outlier flights the observer loses the vehicle to the outliers, and the controller then
+/// flies on the companion: `docs/science.md`, *Off the ideal*.)
 #[test]
 fn with_a_gyro_the_default_companion_leaves_torque_free_flights_alone() {
     assert_the_companion_leaves_alone("paper-1-gyro", 4);
