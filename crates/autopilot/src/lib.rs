@@ -157,7 +157,12 @@ pub struct AutopilotConfig {
 ///   ([`Autopilot::flies_on_companion`]);
 /// - always (`enabled`, off by default): then 20 % outliers nobody announced fool it in some
 ///   angles-only flights before a real torque is told from them (`docs/science.md`, *Off the
-///   ideal*).
+///   ideal*);
+/// - always, and the controller flies on it from the first sample (`leads`, off by default):
+///   a disturbance-observer autopilot, for a vehicle known to carry a torque. Measured on
+///   paper-1 at 10 Hz from the angles alone, it tracks a 0.02 N·m torque on roll and pitch
+///   about twice as well as the default, and costs about twice the estimate error in flights
+///   without a torque (its torque states are never known to be zero).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TorqueBiasConfig {
@@ -170,6 +175,10 @@ pub struct TorqueBiasConfig {
     /// robust one: [`EstimatorKind::is_robust`]) has lost the vehicle: predicted some axis's
     /// recent samples decisively worse than the companion did (on by default).
     pub when_lost: bool,
+    /// Whether it is estimated and cancelled on every sensor set and the controller flies on
+    /// the companion's estimate from the first sample, not on the observer's (off by
+    /// default).
+    pub leads: bool,
     /// Spread of the torque the companion starts from, N·m.
     pub initial_std_nm: f64,
     /// Its random walk, (N·m)²/s.
@@ -194,6 +203,7 @@ impl Default for TorqueBiasConfig {
             enabled: false,
             with_gyro: true,
             when_lost: true,
+            leads: false,
             initial_std_nm: tern_estimate::DEFAULT_BIAS_STD_NM,
             process_nm2_s: tern_estimate::DEFAULT_BIAS_PROCESS_NM2_S,
             rate_variance_rad2_s2: COMPANION_RATE_VARIANCE_RAD2_S2,
@@ -210,6 +220,7 @@ impl TorqueBiasConfig {
             enabled: false,
             with_gyro: false,
             when_lost: false,
+            leads: false,
             ..Self::default()
         }
     }
@@ -419,7 +430,7 @@ fn build_observer(cfg: &AutopilotConfig, seed: u64) -> Result<Box<dyn Observer>,
 /// The companion EKF that estimates the unexplained torque.
 fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
     let t = cfg.torque_bias;
-    if !t.enabled && !t.with_gyro && !t.when_lost {
+    if !t.enabled && !t.with_gyro && !t.when_lost && !t.leads {
         return Ok(None);
     }
     let gate = if cfg.ekf.gate_chi2 > 0.0 {
@@ -664,7 +675,7 @@ impl Autopilot {
     /// need not pay for it).
     fn companion_in_use(&mut self) -> Option<&mut Ekf> {
         let t = self.cfg.torque_bias;
-        if t.enabled || self.waits_for_a_lost_observer() || self.gyro_seen {
+        if t.enabled || t.leads || self.waits_for_a_lost_observer() || self.gyro_seen {
             self.companion.as_mut()
         } else {
             None
@@ -719,6 +730,7 @@ impl Autopilot {
         // From the angles alone, only once the observer has lost the vehicle: before, a
         // torque is not told from outliers nobody announced.
         let may_act = t.enabled
+            || t.leads
             || (t.with_gyro && self.gyro_seen)
             || (self.waits_for_a_lost_observer() && self.observer_lost);
         for k in 0..3 {
@@ -743,27 +755,41 @@ impl Autopilot {
     }
 
     /// The estimate the controller flies on now: the observer's, or, once the observer has
-    /// lost the vehicle ([`Autopilot::flies_on_companion`]), the torque-bias companion's.
+    /// lost the vehicle or where the companion leads ([`Autopilot::flies_on_companion`]), the
+    /// torque-bias companion's.
     pub fn estimate(&self) -> Option<State> {
-        match (&self.companion, self.observer_lost) {
+        match (&self.companion, self.companion_leads()) {
             (Some(c), true) => c.estimate().or_else(|| self.observer.estimate()),
             _ => self.observer.estimate(),
         }
     }
 
-    /// Whether the controller flies on the torque-bias companion's estimate: once the
-    /// observer has lost the vehicle (the companion predicted some axis's recent samples
-    /// decisively better), the model that explained the flight leads until the estimate
-    /// starts again (a restart, a reconfiguration). Measured on the angles-only torque
+    /// Whether the controller flies on the torque-bias companion's estimate: where it leads
+    /// ([`TorqueBiasConfig::leads`]), and once the observer has lost the vehicle (the
+    /// companion predicted some axis's recent samples decisively better): the model that
+    /// explained the flight then leads until the estimate starts again (a restart, a
+    /// reconfiguration). Measured on the angles-only torque
     /// scenario, the PF, which adopts the companion's axes but whose model has no way to
     /// learn what it missed, then stays several degrees off for seconds; the companion,
     /// which estimates the torque, does not (`docs/science.md`, *Off the ideal*).
     pub fn flies_on_companion(&self) -> bool {
-        self.observer_lost
+        self.companion_leads()
             && self
                 .companion
                 .as_ref()
                 .is_some_and(|c| c.estimate().is_some())
+    }
+
+    /// Whether the companion's estimate is the one to fly on: once the observer has lost the
+    /// vehicle, or from the start where it leads ([`TorqueBiasConfig::leads`]).
+    fn companion_leads(&self) -> bool {
+        self.observer_lost || self.cfg.torque_bias.leads
+    }
+
+    /// Whether the observer has lost the vehicle since its start: the companion predicted
+    /// some axis's recent samples decisively better ([`Evidence`]).
+    pub fn observer_lost(&self) -> bool {
+        self.observer_lost
     }
 
     /// One control step at time `now_us`: propagate the observer over the time since the

@@ -186,6 +186,37 @@ fn from_the_angles_alone_the_default_autopilot_recovers_from_a_torque() {
     }
 }
 
+/// A companion that leads from the first sample (`leads`, a disturbance-observer autopilot)
+/// tracks a torque from the angles alone better than the default, which must first see its
+/// observer lose the vehicle, and pays for it in a flight without a torque: its torque
+/// states are never known to be zero.
+#[test]
+fn a_leading_companion_tracks_a_torque_better_and_a_torque_free_flight_worse() {
+    let lead = |mut scn: Scenario| {
+        scn.autopilot.torque_bias.leads = true;
+        scn
+    };
+    let fly = |scn: &Scenario| monte_carlo(scn, 0, 8, &|| {}).unwrap().mean;
+    let (torque, nominal) = (scenario("robust/torque"), scenario("paper-1"));
+    let (default_torque, lead_torque) = (fly(&torque), fly(&lead(torque.clone())));
+    let (default_nominal, lead_nominal) = (fly(&nominal), fly(&lead(nominal.clone())));
+    for axis in 0..3 {
+        let (d, l) = (
+            default_torque.tracking.std_rad[axis],
+            lead_torque.tracking.std_rad[axis],
+        );
+        assert!(l < d, "torque, axis {axis}: leading {l} default {d}");
+        let (d, l) = (
+            default_nominal.estimate.rms_rad[axis],
+            lead_nominal.estimate.rms_rad[axis],
+        );
+        assert!(
+            l > 1.2 * d,
+            "no torque, axis {axis}: leading {l} default {d}"
+        );
+    }
+}
+
 /// From the angles alone the default companion waits for the observer to lose the vehicle,
 /// which neither Gaussian noise nor 20 % outliers nobody announced make it do: those flights
 /// are the same bit for bit with the companion off (where, always on, outliers fool it in
