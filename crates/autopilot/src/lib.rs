@@ -768,10 +768,10 @@ impl Autopilot {
     /// ([`TorqueBiasConfig::leads`]), and once the observer has lost the vehicle (the
     /// companion predicted some axis's recent samples decisively better): the model that
     /// explained the flight then leads until the estimate starts again (a restart, a
-    /// reconfiguration). Measured on the angles-only torque
-    /// scenario, the PF, which adopts the companion's axes but whose model has no way to
-    /// learn what it missed, then stays several degrees off for seconds; the companion,
-    /// which estimates the torque, does not (`docs/science.md`, *Off the ideal*).
+    /// reconfiguration). Measured on the angles-only torque scenario, the PF, which adopts
+    /// the companion's axes but whose model has no way to learn what it missed, then stays
+    /// up to degrees off for seconds; the companion, which estimates the torque, does not
+    /// (steady state within 0.25° against 1.3°, `docs/science.md`, *Off the ideal*).
     pub fn flies_on_companion(&self) -> bool {
         self.companion_leads()
             && self

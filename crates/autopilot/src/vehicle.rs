@@ -106,7 +106,8 @@ pub struct Vehicle {
     /// Per axis, whether a torque the model does not explain was being cancelled at the
     /// last step.
     torque_cancelled: [bool; 3],
-    /// Whether the controller flies on the torque-bias companion (announced once per start).
+    /// Whether the controller flies on the torque-bias companion because the observer lost
+    /// the vehicle (announced once per start).
     on_companion: bool,
     max_particles: usize,
 }
@@ -482,7 +483,7 @@ impl Vehicle {
             }
             self.torque_cancelled[k] = on;
         }
-        let on_companion = self.ap.flies_on_companion();
+        let on_companion = self.ap.flies_on_companion() && self.ap.observer_lost();
         if on_companion && !self.on_companion {
             self.emit(
                 Severity::Warning,
@@ -768,6 +769,36 @@ mod tests {
         );
         let roll = v.autopilot().estimate().unwrap().euler_rad[0];
         assert!(roll.abs() < 0.1, "{roll}");
+    }
+
+    /// Where the companion leads, the controller flies on it from the first estimate, and
+    /// nothing says that the observer was lost while it was not.
+    #[test]
+    fn a_leading_companion_is_flown_from_the_start_without_a_lost_alarm() {
+        let cfg = AutopilotConfig {
+            torque_bias: TorqueBiasConfig {
+                leads: true,
+                ..TorqueBiasConfig::default()
+            },
+            ..AutopilotConfig::default()
+        };
+        let mut v = Vehicle::new(cfg, VehicleSettings::default(), 3).unwrap();
+        for i in 0..10u64 {
+            let t = i * 100_000;
+            v.step(t, Some(&Measurement::angles_only(t, [0.1, 0.0, 0.0])));
+            for j in 1..25 {
+                v.step(t + j * 4000, None);
+            }
+        }
+        assert!(v.autopilot().flies_on_companion());
+        assert!(!v.autopilot().observer_lost());
+        let texts: Vec<String> = v.drain_events().into_iter().map(|e| e.text).collect();
+        assert!(
+            !texts.iter().any(|t| t.contains("Observer lost")),
+            "{texts:?}"
+        );
+        let roll = v.autopilot().estimate().unwrap().euler_rad[0];
+        assert!((roll - 0.1).abs() < 0.02, "{roll}");
     }
 
     /// From the angles alone, a vehicle whose samples run away from its model (a torque it
