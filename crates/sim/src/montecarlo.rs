@@ -28,6 +28,9 @@ pub struct Summary {
     pub controller: tern_control::ControllerKind,
     /// Particle count (meaningful for the PF).
     pub particles: usize,
+    /// Whether the controller flies on the torque-bias companion from the first sample
+    /// (`[autopilot.torque_bias] leads`), not on the observer.
+    pub companion_leads: bool,
     /// Mean of every metric over seeds.
     pub mean: RunMetrics,
     /// Metrics of each seed, in seed order.
@@ -62,6 +65,7 @@ impl Summary {
             estimator: scn.autopilot.estimator,
             controller: scn.autopilot.controller,
             particles: scn.autopilot.pf.particles,
+            companion_leads: scn.autopilot.torque_bias.leads,
             mean: RunMetrics::mean(&per_seed),
             per_seed,
             paper: scn.paper_scenario.and_then(paper_row),

@@ -49,6 +49,11 @@ pub fn tables(s: &Summary) -> String {
         tern_autopilot::EstimatorKind::Ekf => "EKF".to_string(),
         tern_autopilot::EstimatorKind::EkfGated => "gated EKF".to_string(),
     };
+    let est = if s.companion_leads {
+        format!("{est}, flown on the torque-bias companion")
+    } else {
+        est
+    };
     let est = if s.controller == tern_control::ControllerKind::FlLqr {
         est
     } else {
