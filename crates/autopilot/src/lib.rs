@@ -353,7 +353,8 @@ pub struct StepOutput {
     pub reference_rad: [f64; 3],
     /// What the mixer had to cut.
     pub saturation: Saturation,
-    /// Observer health.
+    /// Observer health (as it stopped, while the controller flies on the torque-bias
+    /// companion: [`Autopilot::flies_on_companion`]).
     pub health: ObserverHealth,
     /// Whether the outputs are live (armed).
     pub armed: bool,
@@ -518,6 +519,10 @@ impl Autopilot {
             self.forget_torque_bias();
         }
         if cfg.torque_bias != self.cfg.torque_bias {
+            // A companion that led left the observer resting where it stopped.
+            if self.companion_leads() {
+                self.observer.reset();
+            }
             self.companion = build_companion(&cfg)?;
             self.forget_torque_bias();
         }
@@ -724,6 +729,7 @@ impl Autopilot {
 
     /// Turns each axis's cancellation on or off by the significance of its estimate.
     fn refresh_bias_switches(&mut self) {
+        let leads = self.companion_leads();
         let Some(c) = &self.companion else { return };
         let (b, sd) = (c.torque_bias_nm(), c.torque_bias_std_nm());
         let t = self.cfg.torque_bias;
@@ -737,8 +743,9 @@ impl Autopilot {
             let z = if sd[k] > 0.0 { b[k].abs() / sd[k] } else { 0.0 };
             if z > t.on_sigma && may_act {
                 // Turning on: the observer, whose model missed the torque so far, starts
-                // this axis again from the companion's estimate, which explained it.
-                if !self.bias_on[k] {
+                // this axis again from the companion's estimate, which explained it (not
+                // where the companion leads: the observer rests then).
+                if !self.bias_on[k] && !leads {
                     if let (Some(x), Some(p)) = (c.estimate(), c.covariance()) {
                         self.observer.adopt_axis(
                             k,
@@ -759,7 +766,7 @@ impl Autopilot {
     /// torque-bias companion's.
     pub fn estimate(&self) -> Option<State> {
         match (&self.companion, self.companion_leads()) {
-            (Some(c), true) => c.estimate().or_else(|| self.observer.estimate()),
+            (Some(c), true) => c.estimate(),
             _ => self.observer.estimate(),
         }
     }
@@ -768,7 +775,7 @@ impl Autopilot {
     /// ([`TorqueBiasConfig::leads`]), and once the observer has lost the vehicle (the
     /// companion predicted some axis's recent samples decisively better): the model that
     /// explained the flight then leads until the estimate starts again (a restart, a
-    /// reconfiguration). Measured on the angles-only torque scenario, the PF, which adopts
+    /// reconfiguration), and the observer rests (neither propagated nor updated). Measured on the angles-only torque scenario, the PF, which adopts
     /// the companion's axes but whose model has no way to learn what it missed, then stays
     /// up to degrees off for seconds; the companion, which estimates the torque, does not
     /// (steady state within 0.25° against 1.3°, `docs/science.md`, *Off the ideal*).
@@ -811,7 +818,11 @@ impl Autopilot {
             Some(last) => {
                 dt_s = (now_us - last) as f64 * 1e-6;
                 let forces = self.propagate_motors(dt_s);
-                self.observer.predict(forces, dt_s);
+                // Where the companion leads, the observer is not flown: it rests until
+                // the estimate starts again.
+                if !self.companion_leads() {
+                    self.observer.predict(forces, dt_s);
+                }
                 if let Some(c) = self.companion_in_use() {
                     c.predict(forces, dt_s);
                 }
@@ -832,9 +843,11 @@ impl Autopilot {
                 self.last_measurement_us = Some(m.time_us);
                 let m = self.compensate_latency(now_us, m);
                 self.gyro_seen = m.rates_rad_s.is_some();
-                self.weigh_evidence(&m);
-                self.observer.update(&m);
-                self.observer_lost |= self.evidence.observer_lost();
+                if !self.companion_leads() {
+                    self.weigh_evidence(&m);
+                    self.observer.update(&m);
+                    self.observer_lost |= self.evidence.observer_lost();
+                }
                 if let Some(c) = self.companion_in_use() {
                     c.update(&m);
                 }
@@ -1273,6 +1286,51 @@ mod tests {
                 "axis {i}: {after:?} against {b:?}"
             );
         }
+    }
+
+    /// Where the companion leads, the observer rests (it takes no sample) and the estimate
+    /// is the companion's; a reconfiguration that stops the lead starts the observer again
+    /// from the samples that follow, not from where it rested.
+    #[test]
+    fn a_leading_companion_rests_the_observer_until_a_reconfiguration() {
+        let leading = AutopilotConfig {
+            torque_bias: TorqueBiasConfig {
+                leads: true,
+                ..TorqueBiasConfig::default()
+            },
+            ..AutopilotConfig::default()
+        };
+        let fly = |ap: &mut Autopilot, from: u64, angles: [f64; 3]| {
+            let mut out = None;
+            for i in from..from + 5 {
+                let t = i * 100_000;
+                out = Some(ap.step(t, Some(&Measurement::angles_only(t, angles))));
+                for j in 1..25 {
+                    ap.step(t + j * 4000, None);
+                }
+            }
+            out.unwrap()
+        };
+        let mut ap = Autopilot::new(AutopilotConfig::default(), 1).unwrap();
+        let before = fly(&mut ap, 0, [0.2, 0.0, 0.0]).health.updates;
+        assert!(before > 0 && !ap.flies_on_companion());
+        ap.reconfigure(leading).unwrap();
+        let out = fly(&mut ap, 5, [0.5, 0.0, 0.0]);
+        assert!(ap.flies_on_companion());
+        assert_eq!(
+            out.health.updates, before,
+            "the resting observer took samples"
+        );
+        assert!((out.estimate.unwrap().euler_rad[0] - 0.5).abs() < 0.05);
+        ap.reconfigure(AutopilotConfig::default()).unwrap();
+        assert!(!ap.flies_on_companion());
+        assert!(
+            ap.estimate().is_none(),
+            "the observer was flown from where it rested"
+        );
+        let out = fly(&mut ap, 10, [-0.3, 0.0, 0.0]);
+        assert!(out.health.updates > before);
+        assert!((out.estimate.unwrap().euler_rad[0] + 0.3).abs() < 0.05);
     }
 
     #[test]
