@@ -721,7 +721,7 @@ impl Autopilot {
         self.evidence.push(std::array::from_fn(|k| {
             let log_likelihood = |x: &State| {
                 let d = m.euler_rad[k] - x.euler_rad[k];
-                likelihood.log_likelihood(if k == 1 { d } else { tern_model::wrap_pi(d) })
+                likelihood.observer_log_likelihood(if k == 1 { d } else { tern_model::wrap_pi(d) })
             };
             log_likelihood(&companion) - log_likelihood(&predicted)
         }));

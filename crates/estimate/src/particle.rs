@@ -361,8 +361,20 @@ impl ParticleFilter {
 
     /// Starts from a start's posteriors of the angles (every sample seen already in them).
     fn initialize_from(&mut self, posteriors: &[AnglePosterior; 3], m: &Measurement) {
+        let n = self.cfg.particles;
+        // The posterior away from an angle's mode keeps its share of the cloud: a start on
+        // two outliers that happened to agree then still holds the true sample's mode, and
+        // the next true samples move the weight there. Each axis takes its own particles
+        // for it, from the end of the cloud (their other angles stay near their modes; the
+        // draws near the mode are independent, so which ones give way does not matter).
+        let mut taken = 0;
         for (k, p) in posteriors.iter().enumerate() {
             self.reinit_axis_with(k, |rng| p.draw(rng), m);
+            let away = p.elsewhere_quantiles(n - taken);
+            for (j, a) in away.iter().enumerate() {
+                self.x[k][n - 1 - taken - j] = if k == 1 { *a } else { wrap_pi(*a) };
+            }
+            taken += away.len();
         }
         self.finish_start(posteriors.each_ref().map(AnglePosterior::mean), m);
     }
@@ -694,8 +706,9 @@ impl Weigh for GaussianWeights<'_> {
     }
 }
 
-/// The outlier mixture's log density, `ln((1 − p) N(e; 0, v) + p / (2 w))` for `|e| ≤ w`
-/// and `ln((1 − p) N(e; 0, v))` beyond, as [`NoiseSpec::log_likelihood`] has it.
+/// The outlier mixture's log-likelihood, `ln((1 − p) N(e; 0, v) + p / (2 w))`, as
+/// [`NoiseSpec::observer_log_likelihood`] has it: for every error where `p > 0`, else
+/// `ln((1 − p) N(e; 0, v))` beyond `w`.
 #[derive(Debug, Clone, Copy)]
 struct Mixture {
     /// `(1 − p) / sqrt(2π v)`, floored away from zero.
@@ -706,7 +719,7 @@ struct Mixture {
     floor: f64,
     /// `1 / (2 v)`.
     inv_2v: f64,
-    /// `w`.
+    /// How far the floor reaches: everywhere where `p > 0`, else `w`.
     half_width: f64,
 }
 
@@ -719,7 +732,11 @@ impl Mixture {
             ln_core: core.ln(),
             floor: (probability / (2.0 * half_width)).max(f64::MIN_POSITIVE),
             inv_2v: 0.5 / variance,
-            half_width,
+            half_width: if probability > 0.0 {
+                f64::INFINITY
+            } else {
+                half_width
+            },
         }
     }
 }
@@ -1056,7 +1073,7 @@ impl Observer for ParticleFilter {
             for i in 0..n {
                 let mut l = self.log_w[i];
                 for k in 0..3 {
-                    l += lik.log_likelihood(wrap_pi(m.euler_rad[k] - self.x[k][i]));
+                    l += lik.observer_log_likelihood(wrap_pi(m.euler_rad[k] - self.x[k][i]));
                     if inv_2vr > 0.0 {
                         let er = rates[k] - self.x[3 + k][i];
                         l -= er * er * inv_2vr;
@@ -1361,9 +1378,9 @@ mod tests {
 
     #[test]
     fn the_vectorized_mixture_weights_are_the_likelihoods() {
-        // Against NoiseSpec::log_likelihood particle by particle: roll near ±π, pitch beyond
-        // the floor's half width for some particles, N not a multiple of four, with and
-        // without rates.
+        // Against NoiseSpec::observer_log_likelihood particle by particle: roll near ±π,
+        // pitch beyond the floor's half width for some particles (where the floor still
+        // holds), N not a multiple of four, with and without rates.
         let n = 1003;
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let x: [Vec<f64>; 6] = std::array::from_fn(|k| {
@@ -1395,12 +1412,16 @@ mod tests {
                 log_w: &mut log_w,
             });
             let mut want_max = f64::NEG_INFINITY;
+            let mut beyond = 0;
             for i in 0..n {
                 let mut want = start[i];
                 for k in 0..3 {
                     let d = m[k] - x[k][i];
-                    want += lik.log_likelihood(if k == 1 { d } else { wrap_pi(d) });
+                    want += lik.observer_log_likelihood(if k == 1 { d } else { wrap_pi(d) });
                     want -= (m[3 + k] - x[3 + k][i]).powi(2) * inv_2vr;
+                }
+                if (m[1] - x[1][i]).abs() > std::f64::consts::PI {
+                    beyond += 1;
                 }
                 want_max = want_max.max(want);
                 assert!(
@@ -1410,6 +1431,7 @@ mod tests {
                 );
             }
             assert!((max - want_max).abs() <= 1e-12 * want_max.abs().max(1.0));
+            assert!(beyond > 100, "{beyond} particles beyond the floor's half width");
         }
     }
 
@@ -1537,6 +1559,28 @@ mod tests {
     }
 
     #[test]
+    fn a_pitch_sample_beyond_the_floors_edge_neither_moves_nor_collapses_the_cloud() {
+        // Pitch is weighed on the line: on a vehicle pitched 0.7 rad, an outlier near +π
+        // lands near 0.7 + π, beyond the floor's half width from every particle. Under the
+        // exact mixture the core alone would weigh it, and the particle with the largest
+        // pitch would take nearly all the weight; the robust floor says it tells nothing.
+        let p = VehicleParams::default();
+        let mut pf = ParticleFilter::new(p, PfConfig::default(), 7).unwrap();
+        let hover = p.hover_thrust_n() / 4.0;
+        for t in 0..60u64 {
+            let pitch = 0.7 + if t % 2 == 0 { 0.1 } else { -0.1 };
+            pf.update(&Measurement::angles_only(t, [0.0, pitch, 0.0]));
+            pf.predict([hover; 4], 0.02);
+        }
+        let before = pf.estimate().unwrap().euler_rad[1];
+        assert!((before - 0.7).abs() < 0.02, "{before}");
+        pf.update(&Measurement::angles_only(60, [0.0, 0.7 + 3.2, 0.0]));
+        let after = pf.estimate().unwrap().euler_rad[1];
+        assert!((after - before).abs() < 1e-3, "{before} -> {after}");
+        assert!(pf.health().ess_fraction > 0.9, "{:?}", pf.health());
+    }
+
+    #[test]
     fn a_jump_long_after_the_start_restarts_the_axis_on_six_agreeing_samples() {
         let p = VehicleParams::default();
         let mut pf = ParticleFilter::new(p, PfConfig::default(), 4).unwrap();
@@ -1566,13 +1610,16 @@ mod tests {
         feed(&mut pf, [(0, 1.2), (1, 0.0), (2, 1.25)].into_iter());
         let started = pf.estimate().unwrap().euler_rad[0];
         assert!((started - 1.22).abs() < 0.1, "{started}");
-        // The truth outvotes them with its second sample after the start.
+        // The cloud still holds the true sample's mode (its share of the posterior): the
+        // truth's first sample after the start moves the weight part of the way there, its
+        // second outvotes the pair, without a relock or a restart.
         feed(&mut pf, [(3, 0.02)].into_iter());
-        assert_eq!(pf.health().relocks, 0);
+        let moved = pf.estimate().unwrap().euler_rad[0];
+        assert!(moved < started - 0.3, "{moved}");
         feed(&mut pf, [(4, -0.01)].into_iter());
-        assert_eq!(pf.health().relocks, 1);
-        assert_eq!(pf.health().reinits, 0);
         assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.1);
+        assert_eq!(pf.health().relocks, 0);
+        assert_eq!(pf.health().reinits, 0);
     }
 
     #[test]

@@ -48,6 +48,12 @@ pub enum AnglePosterior {
         angles_rad: Vec<f64>,
         /// Their probabilities, summing to 1.
         probabilities: Vec<f64>,
+        /// The rest of the posterior, away from the mode: cell centres (rad, in
+        /// `[−π, π)`) and their shares of the *whole* posterior, summing to the share that
+        /// lies away from the mode (at most `1 − SETTLED_MASS` once a start is settled).
+        /// Another mode that the samples do not yet rule out sits here: two outliers that
+        /// happen to agree outweigh one true sample, but not by much.
+        elsewhere: Vec<(f64, f64)>,
     },
 }
 
@@ -59,6 +65,7 @@ impl AnglePosterior {
             AnglePosterior::Grid {
                 angles_rad,
                 probabilities,
+                ..
             } => angles_rad
                 .iter()
                 .zip(probabilities)
@@ -74,6 +81,7 @@ impl AnglePosterior {
             AnglePosterior::Grid {
                 angles_rad,
                 probabilities,
+                ..
             } => {
                 let m = self.mean();
                 angles_rad
@@ -87,6 +95,48 @@ impl AnglePosterior {
 }
 
 impl AnglePosterior {
+    /// The share of the posterior away from its mode (0 for a Gaussian one).
+    pub fn elsewhere_share(&self) -> f64 {
+        match self {
+            AnglePosterior::Gaussian { .. } => 0.0,
+            AnglePosterior::Grid { elsewhere, .. } => elsewhere.iter().map(|(_, p)| p).sum(),
+        }
+    }
+
+    /// `round(n × share away from the mode)` angles (rad, in `[−π, π)`) that stand for that
+    /// share among `n` draws: its quantiles at `(j + ½) / count`, so without randomness.
+    /// A sampler that draws `n − count` of its values near the mode ([`Self::draw`]) and
+    /// takes these for the rest holds the whole posterior, and, where less than half a
+    /// draw's worth lies away from the mode, exactly the draws near the mode.
+    pub fn elsewhere_quantiles(&self, n: usize) -> Vec<f64> {
+        let AnglePosterior::Grid { elsewhere, .. } = self else {
+            return Vec::new();
+        };
+        let share = self.elsewhere_share();
+        let count = ((n as f64) * share).round() as usize;
+        let count = count.min(n);
+        let mut out = Vec::with_capacity(count);
+        let mut cells = elsewhere.iter();
+        let mut acc = 0.0;
+        let mut cell = None;
+        for j in 0..count {
+            let target = (j as f64 + 0.5) / count as f64 * share;
+            while acc <= target {
+                match cells.next() {
+                    Some(&(a, p)) => {
+                        acc += p;
+                        cell = Some(a);
+                    }
+                    None => break,
+                }
+            }
+            if let Some(a) = cell {
+                out.push(a);
+            }
+        }
+        out
+    }
+
     /// One draw: the Gaussian's, or a cell by its probability and then uniform within it.
     pub fn draw<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
         match self {
@@ -97,6 +147,7 @@ impl AnglePosterior {
             AnglePosterior::Grid {
                 angles_rad,
                 probabilities,
+                ..
             } => {
                 let u: f64 = rng.random();
                 let mut acc = 0.0;
@@ -175,7 +226,7 @@ fn grid(
                 .clone()
                 .map(|z| {
                     let d = if circular { wrap_pi(z - a) } else { z - a };
-                    lik.log_likelihood(d)
+                    lik.observer_log_likelihood(d)
                 })
                 .sum()
         })
@@ -250,7 +301,10 @@ fn posterior(
             0.0,
         );
     };
-    let (near_mode, near) = window(&p, mode, sigma, circular);
+    let (mut near_mode, near) = window(&p, mode, sigma, circular);
+    if let AnglePosterior::Grid { elsewhere: e, .. } = &mut near_mode {
+        *e = elsewhere(&p, total, mode, sigma, circular);
+    }
     (near_mode, near / total)
 }
 
@@ -281,10 +335,35 @@ fn window(p: &[f64], mode: usize, sigma: f64, circular: bool) -> (AnglePosterior
         AnglePosterior::Grid {
             angles_rad: angles,
             probabilities: probs,
+            elsewhere: Vec::new(),
         },
         near,
     )
 }
+
+/// The cells of the posterior `p` (unnormalised, on the grid, `total` its sum) outside the
+/// window of `near_mode` around cell `mode`, with their shares of the whole; cells below
+/// [`ELSEWHERE_NEGLIGIBLE`] of the whole are left out.
+fn elsewhere(p: &[f64], total: f64, mode: usize, sigma: f64, circular: bool) -> Vec<(f64, f64)> {
+    let half = ((WINDOW_SIGMA * sigma / CELL_RAD).ceil() as i64).min(CELLS as i64 / 2 - 1);
+    (0..CELLS)
+        .filter(|&c| {
+            let j = c as i64 - mode as i64;
+            let j = if circular {
+                (j + CELLS as i64 / 2).rem_euclid(CELLS as i64) - CELLS as i64 / 2
+            } else {
+                j
+            };
+            j.abs() > half
+        })
+        .map(|c| (cell_centre(c), p[c] / total))
+        .filter(|&(_, q)| q >= ELSEWHERE_NEGLIGIBLE)
+        .collect()
+}
+
+/// A cell's share of the posterior below which it is left out of the part away from the
+/// mode: a million particles would not draw it once.
+const ELSEWHERE_NEGLIGIBLE: f64 = 1e-9;
 
 #[cfg(test)]
 mod tests {
@@ -367,6 +446,36 @@ mod tests {
     }
 
     #[test]
+    fn a_start_on_an_agreeing_pair_keeps_the_lone_samples_mode_elsewhere() {
+        // Two rolls that agree and one true one between them: under a 5 % floor the pair's
+        // mode holds all but about 1 / 190 of the posterior (the pair's two core densities
+        // against one; each side pays one floor), and what is left sits at the lone sample.
+        let mut s = Start::default();
+        assert!(s.offer(&sample([1.2, 0.0, 0.0]), &robust()).is_none());
+        assert!(s.offer(&sample([0.0, 0.01, 0.02]), &robust()).is_none());
+        let p = s.offer(&sample([1.25, 0.0, 0.0]), &robust()).unwrap();
+        assert!((p[0].mean() - 1.225).abs() < 0.02, "{}", p[0].mean());
+        let share = p[0].elsewhere_share();
+        assert!((0.002..0.01).contains(&share), "{share}");
+        let away = p[0].elsewhere_quantiles(1000);
+        assert_eq!(away.len(), (1000.0 * share).round() as usize);
+        assert!(away.iter().all(|a| a.abs() < 0.5), "{away:?}");
+        // The quantiles are in order and spread over the lone mode, not piled on one cell.
+        assert!(away.windows(2).all(|w| w[0] < w[1]), "{away:?}");
+        // Pitch and yaw agreed throughout: nothing worth a particle away from their modes.
+        for k in [1, 2] {
+            assert!(p[k].elsewhere_quantiles(1000).is_empty());
+        }
+        // A Gaussian posterior has nothing elsewhere.
+        let g = AnglePosterior::Gaussian {
+            mean_rad: 0.0,
+            variance_rad2: 0.03,
+        };
+        assert_eq!(g.elsewhere_share(), 0.0);
+        assert!(g.elsewhere_quantiles(1000).is_empty());
+    }
+
+    #[test]
     fn it_never_waits_past_the_last_sample_it_keeps() {
         let mut s = Start::default();
         let lik = NoiseSpec::Outliers {
@@ -382,11 +491,32 @@ mod tests {
     }
 
     #[test]
-    fn samples_no_cell_can_explain_never_settle_it() {
+    fn samples_that_say_nothing_never_settle_it() {
+        // A pitch far beyond any angle: under the robust floor every cell explains it
+        // equally, so the pitch never settles, and the start after the wait is an angle.
         let mut s = Start::default();
         let far = sample([0.0, 1e300, 0.0]);
         for i in 0..MAX_WAIT {
             let p = s.offer(&far, &robust());
+            assert_eq!(p.is_some(), i + 1 == MAX_WAIT, "sample {i}");
+            if let Some(p) = p {
+                assert!(p[1].mean().abs() <= std::f64::consts::PI, "{}", p[1].mean());
+                assert!(p[0].mean().abs() < 0.01, "{}", p[0].mean());
+            }
+        }
+    }
+
+    #[test]
+    fn without_a_floor_samples_no_cell_can_explain_start_on_their_medoid() {
+        let lik = NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 0.0,
+            half_width: std::f64::consts::PI,
+        };
+        let mut s = Start::default();
+        let far = sample([0.0, 1e300, 0.0]);
+        for i in 0..MAX_WAIT {
+            let p = s.offer(&far, &lik);
             assert_eq!(p.is_some(), i + 1 == MAX_WAIT, "sample {i}");
             if let Some(p) = p {
                 assert_eq!(p[1].mean(), 1e300);
@@ -410,6 +540,7 @@ mod tests {
         let p = AnglePosterior::Grid {
             angles_rad: vec![0.0, 1.0],
             probabilities: vec![0.25, 0.75],
+            elsewhere: Vec::new(),
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let n = 20_000;

@@ -197,8 +197,9 @@ impl NoiseSpec {
     }
 
     /// The log density of an error `e` under this family, up to an additive constant that
-    /// does not depend on `e` (what a likelihood needs). Finite for every finite `e`;
-    /// requires a positive variance.
+    /// does not depend on `e` (what a likelihood needs). Never NaN for a finite `e` (−∞
+    /// where an error is impossible, or so far out that its square overflows); requires a
+    /// positive variance.
     pub fn log_likelihood(&self, e: f64) -> f64 {
         match *self {
             NoiseSpec::Gaussian { variance } => -0.5 * e * e / variance,
@@ -217,20 +218,54 @@ impl NoiseSpec {
                 variance,
                 probability,
                 half_width,
-            } => {
-                let log_core = (1.0 - probability).max(1e-300).ln()
-                    - 0.5 * (2.0 * std::f64::consts::PI * variance).ln()
-                    - 0.5 * e * e / variance;
-                let log_out = if e.abs() <= half_width {
-                    (probability / (2.0 * half_width)).max(1e-300).ln()
-                } else {
-                    f64::NEG_INFINITY
-                };
-                let m = log_core.max(log_out);
-                m + ((log_core - m).exp() + (log_out - m).exp()).ln()
-            }
+            } => outlier_log_density(variance, probability, half_width, e, false),
         }
     }
+
+    /// The log-likelihood an observer weighs an error `e` by: [`Self::log_likelihood`],
+    /// except that an outlier mixture's floor (where its probability is positive) reaches
+    /// every error, not only those within `half_width`. Under the exact density a pitch
+    /// sample beyond the edge (a pitch is measured on the line, so an outlier near ±π plus
+    /// the angle itself can land there) would be explained by the core alone, and one such
+    /// sample would pull a whole cloud to the edge; an observer that does not know where
+    /// outliers come from learns nothing from a sample however far off.
+    pub fn observer_log_likelihood(&self, e: f64) -> f64 {
+        match *self {
+            NoiseSpec::Outliers {
+                variance,
+                probability,
+                half_width,
+            } if probability > 0.0 => {
+                outlier_log_density(variance, probability, half_width, e, true)
+            }
+            _ => self.log_likelihood(e),
+        }
+    }
+}
+
+/// `ln((1 − p) N(e; 0, v) + p / (2 w))`, the floor only within `±w` unless
+/// `floor_everywhere`.
+fn outlier_log_density(
+    variance: f64,
+    probability: f64,
+    half_width: f64,
+    e: f64,
+    floor_everywhere: bool,
+) -> f64 {
+    let log_core = (1.0 - probability).max(1e-300).ln()
+        - 0.5 * (2.0 * std::f64::consts::PI * variance).ln()
+        - 0.5 * e * e / variance;
+    let log_out = if floor_everywhere || e.abs() <= half_width {
+        (probability / (2.0 * half_width)).max(1e-300).ln()
+    } else {
+        f64::NEG_INFINITY
+    };
+    let m = log_core.max(log_out);
+    if m == f64::NEG_INFINITY {
+        // Beyond the floor and so far out that the core's square overflows.
+        return m;
+    }
+    m + ((log_core - m).exp() + (log_out - m).exp()).ln()
 }
 
 /// The Fisher information, 1/unit², that one sample of `signal + Σ parts` carries about the
@@ -396,6 +431,35 @@ mod tests {
             assert!(mean.abs() < 2e-3, "{spec:?} mean {mean}");
             assert!((var / 0.02 - 1.0).abs() < 0.03, "{spec:?} var {var}");
         }
+    }
+
+    #[test]
+    fn an_observers_outlier_floor_reaches_every_error() {
+        let lik = NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 0.05,
+            half_width: std::f64::consts::PI,
+        };
+        let floor = (0.05 / std::f64::consts::TAU).ln();
+        // Within the half width: the density itself, bit for bit.
+        for e in [0.0, 0.3, -1.0, 3.14] {
+            assert_eq!(lik.observer_log_likelihood(e), lik.log_likelihood(e));
+        }
+        // Beyond it: the floor (the core is long gone), where the density has the core only.
+        for e in [3.2, -4.0, 10.0, 1e300] {
+            let l = lik.observer_log_likelihood(e);
+            assert!((l - floor).abs() < 1e-9, "{e}: {l} vs {floor}");
+            assert!(lik.log_likelihood(e) < floor - 100.0, "{e}");
+        }
+        // Without outliers, no floor: the density's.
+        let none = NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 0.0,
+            half_width: std::f64::consts::PI,
+        };
+        assert_eq!(none.observer_log_likelihood(4.0), none.log_likelihood(4.0));
+        let g = NoiseSpec::gaussian(0.03);
+        assert_eq!(g.observer_log_likelihood(4.0), g.log_likelihood(4.0));
     }
 
     #[test]
