@@ -243,9 +243,9 @@ impl Ekf {
         }
     }
 
-    /// The angle likelihood its start weighs samples by: the plain EKF's Gaussian, the
-    /// gated one's Gaussian with a floor for what its gate would refuse.
-    fn start_likelihood(&self) -> NoiseSpec {
+    /// The angle likelihood it judges a wrong mode by: the plain EKF's Gaussian, the gated
+    /// one's Gaussian with a floor for what its gate would refuse (as the PF's default).
+    fn robust_likelihood(&self) -> NoiseSpec {
         let v = self.cfg.angle_variance_rad2;
         if self.cfg.gate_chi2 > 0.0 {
             NoiseSpec::Outliers {
@@ -256,6 +256,12 @@ impl Ekf {
         } else {
             NoiseSpec::gaussian(v)
         }
+    }
+
+    /// The angle likelihood its start weighs samples by: the robust one, with the floor a
+    /// start allows for (as the PF's).
+    fn start_likelihood(&self) -> NoiseSpec {
+        crate::start::start_likelihood(&self.robust_likelihood())
     }
 
     /// Starts from the angles `centres`, the rates of `m` (or what is known of them).
@@ -469,7 +475,7 @@ impl Observer for Ekf {
                     wrap_pi(d)
                 }
             });
-            let moves = self.innovations.push_and_look(e, &self.start_likelihood());
+            let moves = self.innovations.push_and_look(e, &self.robust_likelihood());
             for (k, d) in moves.into_iter().enumerate() {
                 if let Some(d) = d {
                     x[k] = if k == 1 { x[k] + d } else { wrap_pi(x[k] + d) };

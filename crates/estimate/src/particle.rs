@@ -960,7 +960,8 @@ impl Observer for ParticleFilter {
         if !self.initialized {
             self.innovations.wait(m.euler_rad);
             // Not before the angles' posterior has settled; it holds this sample already.
-            if let Some(posteriors) = self.start.offer(m, &self.cfg.angle_likelihood) {
+            let lik = crate::start::start_likelihood(&self.cfg.angle_likelihood);
+            if let Some(posteriors) = self.start.offer(m, &lik) {
                 self.initialize_from(&posteriors, m);
                 self.innovations.started(self.estimate.euler_rad);
             }
@@ -1603,22 +1604,36 @@ mod tests {
     }
 
     #[test]
-    fn a_start_on_two_agreeing_outliers_is_left_once_the_samples_agree_on_the_truth() {
+    fn a_start_waits_while_two_agreeing_outliers_compete_with_the_truth() {
         let p = VehicleParams::default();
         let mut pf = ParticleFilter::new(p, PfConfig::default(), 5).unwrap();
-        // Two wild rolls that agree, one true one between them: the start takes the pair.
+        // Two wild rolls that agree, one true one between them: under the start's 20 %
+        // floor the pair does not yet outweigh the lone sample decisively.
         feed(&mut pf, [(0, 1.2), (1, 0.0), (2, 1.25)].into_iter());
-        let started = pf.estimate().unwrap().euler_rad[0];
-        assert!((started - 1.22).abs() < 0.1, "{started}");
-        // The cloud still holds the true sample's mode (its share of the posterior): the
-        // truth's first sample after the start moves the weight part of the way there, its
-        // second outvotes the pair, without a relock or a restart.
-        feed(&mut pf, [(3, 0.02)].into_iter());
-        let moved = pf.estimate().unwrap().euler_rad[0];
-        assert!(moved < started - 0.3, "{moved}");
-        feed(&mut pf, [(4, -0.01)].into_iter());
-        assert!(pf.estimate().unwrap().euler_rad[0].abs() < 0.1);
+        assert!(pf.estimate().is_none());
+        // The truth's next samples outvote the pair, and the start is on the truth.
+        feed(&mut pf, [(3, 0.02), (4, -0.01), (5, 0.01)].into_iter());
+        let roll = pf.estimate().expect("started").euler_rad[0];
+        assert!(roll.abs() < 0.1, "{roll}");
         assert_eq!(pf.health().relocks, 0);
+        assert_eq!(pf.health().reinits, 0);
+    }
+
+    #[test]
+    fn a_start_that_must_guess_keeps_both_modes_until_the_samples_decide() {
+        let p = VehicleParams::default();
+        let mut pf = ParticleFilter::new(p, PfConfig::default(), 5).unwrap();
+        // Eight samples, four near 1.2 rad and four near 0: the wait is over with two modes
+        // of about equal weight. The cloud holds both (the share away from the mode as
+        // particles of its own), so the estimate sits between them...
+        let split = [1.2, 0.0, 1.22, 0.02, 1.18, -0.01, 1.21, 0.0];
+        feed(&mut pf, (0..).zip(split));
+        let roll = pf.estimate().expect("started after the wait").euler_rad[0];
+        assert!((0.3..0.9).contains(&roll), "{roll}");
+        // ...and the next samples settle it on their mode without a restart.
+        feed(&mut pf, [(8, 0.01), (9, -0.01), (10, 0.0)].into_iter());
+        let roll = pf.estimate().unwrap().euler_rad[0];
+        assert!(roll.abs() < 0.1, "{roll}");
         assert_eq!(pf.health().reinits, 0);
     }
 

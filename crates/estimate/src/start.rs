@@ -29,6 +29,15 @@ pub const MAX_WAIT: usize = 8;
 /// comes with the second sample (or later, while the samples disagree).
 pub const FIRST_ESTIMATE_SAMPLES: usize = 2;
 
+/// The least share of outliers a start allows for under a robust likelihood. The start is
+/// where one wrong sample costs most (every later sample is weighed against it), so it
+/// doubts more than the filter does afterwards: two samples a little over 2 σ apart, or two
+/// agreeing samples beside one that disagrees, are not yet enough, and it waits for the next
+/// one (the vehicle held level meanwhile). Measured over 100 seeds of paper-2 at 10 Hz, a
+/// start at the filter's own 5 % against this: under 20 % outliers nobody announced 34.9
+/// against 32.1 mrad RMS, under Gaussian noise a tracking error of 20.9 against 20.7 mrad.
+pub const START_OUTLIER_SHARE: f64 = 0.2;
+
 /// Grid cells over `[−π, π)`.
 const CELLS: usize = 2048;
 
@@ -200,6 +209,23 @@ impl Start {
         }
         self.clear();
         Some(posteriors.map(|(p, _)| p))
+    }
+}
+
+/// The observer's angle likelihood `lik` as its start weighs it: an outlier mixture's share
+/// raised to at least [`START_OUTLIER_SHARE`], other families as they are.
+pub(crate) fn start_likelihood(lik: &NoiseSpec) -> NoiseSpec {
+    match *lik {
+        NoiseSpec::Outliers {
+            variance,
+            probability,
+            half_width,
+        } => NoiseSpec::Outliers {
+            variance,
+            probability: probability.max(START_OUTLIER_SHARE),
+            half_width,
+        },
+        other => other,
     }
 }
 
