@@ -742,16 +742,22 @@ mod tests {
         assert_ne!(out.motor_cmd_n, [hover; 4]);
     }
 
-    /// A PF that started on two wild rolls that agreed moves onto the truth once it
-    /// outvotes them, and says so.
+    /// An observer that started on two wild rolls that agreed moves onto the truth once it
+    /// outvotes them, and says so. The gated EKF: it holds one mode, so it must move (the
+    /// PF keeps particles away from its start's mode and, here, moves its weight instead).
     #[test]
     fn an_observer_leaving_a_start_on_outliers_says_so() {
         let cfg = AutopilotConfig {
-            estimator: EstimatorKind::Pf,
+            estimator: EstimatorKind::EkfGated,
             ..Default::default()
         };
         let mut v = Vehicle::new(cfg, VehicleSettings::default(), 3).unwrap();
-        for (i, roll) in [1.2, 0.0, 1.25, 0.02, -0.01].into_iter().enumerate() {
+        // The first two rolls are wild and agree: the start takes them; the truth's samples
+        // then agree on another angle, and the observer moves there.
+        for (i, roll) in [1.2, 1.22, 0.0, 0.02, -0.01, 0.01, 0.0]
+            .into_iter()
+            .enumerate()
+        {
             let t = i as u64 * 100_000;
             v.step(t, Some(&Measurement::angles_only(t, [roll, 0.0, 0.0])));
             for j in 1..25 {

@@ -1432,7 +1432,10 @@ mod tests {
                 );
             }
             assert!((max - want_max).abs() <= 1e-12 * want_max.abs().max(1.0));
-            assert!(beyond > 100, "{beyond} particles beyond the floor's half width");
+            assert!(
+                beyond > 100,
+                "{beyond} particles beyond the floor's half width"
+            );
         }
     }
 
@@ -1617,6 +1620,20 @@ mod tests {
         assert!(roll.abs() < 0.1, "{roll}");
         assert_eq!(pf.health().relocks, 0);
         assert_eq!(pf.health().reinits, 0);
+    }
+
+    #[test]
+    fn a_start_on_two_agreeing_outliers_is_left_once_the_samples_agree_on_the_truth() {
+        let p = VehicleParams::default();
+        let mut pf = ParticleFilter::new(p, PfConfig::default(), 5).unwrap();
+        // The first two rolls are wild and agree: they settle the start.
+        feed(&mut pf, [(0, 1.2), (1, 1.22)].into_iter());
+        let started = pf.estimate().expect("started").euler_rad[0];
+        assert!((started - 1.21).abs() < 0.1, "{started}");
+        // The truth's samples then agree on another angle, and the filter ends there.
+        feed(&mut pf, (2..6).zip([0.0, 0.02, -0.01, 0.01]));
+        let roll = pf.estimate().unwrap().euler_rad[0];
+        assert!(roll.abs() < 0.1, "{roll}");
     }
 
     #[test]

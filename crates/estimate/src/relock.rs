@@ -1,8 +1,8 @@
 //! Leaving a wrong mode: an observer moved onto the angle its recent samples agree on.
 //!
 //! A robust start ([`crate::start`]) takes two agreeing samples for the truth. With
-//! outliers nobody announced, two of the first three samples are sometimes outliers that
-//! happen to agree (about one flight in twenty at 20 % outliers); the observer then tracks
+//! outliers nobody announced, the first two samples are sometimes outliers that happen to
+//! agree (rarely: both wild, and within about 2 σ of each other); the observer then tracks
 //! the vehicle's motion, through its model, from the wrong angle, and its robust likelihood
 //! discounts every true sample as an outlier. Its innovations (sample − estimate before
 //! the update) then agree on that angle's error: [`Innovations`] remembers the last few

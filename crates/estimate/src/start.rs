@@ -8,10 +8,14 @@
 //! the angles are taken as constant), and starts only once the posterior is *settled*: at
 //! least [`SETTLED_MASS`] of it within [`WINDOW_SIGMA`] core standard deviations of its
 //! mode. Under a Gaussian likelihood one sample settles it; under a robust one (a Gaussian
-//! core with a floor for outliers, the PF's default) two agreeing samples do, and a wild
-//! sample is outvoted by the next ones. After [`MAX_WAIT`] samples it starts regardless.
-//! The observer then starts from the posterior near the mode (its mean and variance, or
-//! draws from it) with every sample seen already in it.
+//! core with a floor for outliers, the PF's default, weighed by the observers here with a
+//! floor of at least [`START_OUTLIER_SHARE`]) two agreeing samples do, and a wild sample is
+//! outvoted by the next ones. After [`MAX_WAIT`] samples it starts regardless. The observer
+//! then starts from the posterior near the mode (its mean and variance, or draws from it)
+//! with every sample seen already in it; a particle filter also gives the share of the
+//! posterior away from the mode particles of its own
+//! ([`AnglePosterior::elsewhere_quantiles`]), so a start that had to guess between two modes
+//! holds both.
 
 use rand::Rng;
 use tern_model::{wrap_pi, Measurement, NoiseSpec};

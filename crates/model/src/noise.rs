@@ -442,7 +442,7 @@ mod tests {
         };
         let floor = (0.05 / std::f64::consts::TAU).ln();
         // Within the half width: the density itself, bit for bit.
-        for e in [0.0, 0.3, -1.0, 3.14] {
+        for e in [0.0, 0.3, -1.0, 3.0] {
             assert_eq!(lik.observer_log_likelihood(e), lik.log_likelihood(e));
         }
         // Beyond it: the floor (the core is long gone), where the density has the core only.

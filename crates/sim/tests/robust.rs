@@ -258,10 +258,11 @@ fn the_torque_bias_companion_leaves_a_nominal_flight_alone() {
 
 /// With a gyro (Tern's other sensor set), the default autopilot finds a 0.02 N·m torque on
 /// roll and pitch it was not told of and cancels it: tracking (against the nominal flight)
-/// within 1.6 times the nominal scenario's on every axis at these few seeds (the aim is 1.3
-/// times over 40; measured 1.06-1.33) and a steady state within a degree (over 8 seeds the
-/// nominal flight's own is about half a degree), where with the companion off it tracks
-/// ten to twenty times worse.
+/// within 1.8 times the nominal scenario's on every axis at these few seeds (the aim is 1.3
+/// times over 40; measured 1.07-1.49: the torque acts while the vehicle is held level
+/// waiting for a start that allows for outliers) and a steady state within a degree (over
+/// 8 seeds the nominal flight's own is about half a degree), where with the companion off
+/// it tracks ten to twenty times worse.
 #[test]
 fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
     let gyro = |name| {
@@ -277,7 +278,7 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
             with.mean.tracking.std_rad[axis],
             nominal.mean.tracking.std_rad[axis],
         );
-        assert!(w < 1.6 * n, "axis {axis}: {w} against nominal {n}");
+        assert!(w < 1.8 * n, "axis {axis}: {w} against nominal {n}");
         assert!(
             with.mean.steady_state_rad[axis].abs() < 1f64.to_radians(),
             "axis {axis}: {:?}",
