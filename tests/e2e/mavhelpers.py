@@ -55,19 +55,20 @@ def read_param(gcs, name, timeout=3, tries=3):
     return None
 
 
-def wait_ack(gcs, command, timeout=3):
-    return recv(gcs, "COMMAND_ACK", timeout, lambda m: m.command == command)
+def wait_ack(gcs, command, timeout=3, sysid=SYS):
+    return recv(gcs, "COMMAND_ACK", timeout, lambda m: m.command == command, sysid=sysid)
 
 
-def arm(gcs):
-    """Arms; while the vehicle refuses (no estimate yet), waits for its first ATTITUDE (the
-    estimate exists once it streams one) and asks again."""
+def arm(gcs, sysid=SYS):
+    """Arms vehicle `sysid`; while it refuses (no estimate yet: its start waits for samples
+    that agree), waits for its first ATTITUDE (the estimate exists once it streams one) and
+    asks again."""
     for _ in range(10):
-        gcs.mav.command_long_send(SYS, COMP, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        ack = wait_ack(gcs, mav.MAV_CMD_COMPONENT_ARM_DISARM)
+        gcs.mav.command_long_send(sysid, COMP, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = wait_ack(gcs, mav.MAV_CMD_COMPONENT_ARM_DISARM, sysid=sysid)
         if ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED:
             return True
-        recv(gcs, "ATTITUDE", 1)
+        recv(gcs, "ATTITUDE", 1, sysid=sysid)
     return False
 
 

@@ -16,7 +16,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from conftest import BIN, SCENARIO  # noqa: E402
-from mavhelpers import COMP, quat, recv  # noqa: E402
+from mavhelpers import COMP, arm, quat, recv  # noqa: E402
 
 
 class Fleet:
@@ -72,14 +72,7 @@ def test_one_station_flies_three_vehicles_each_to_its_own_roll():
                     got.add(m.param_index)
             assert count is not None and len(got) == count, f"vehicle {sysid}: {len(got)} of {count}"
         for sysid, c in links.items():
-            for _ in range(20):
-                c.mav.command_long_send(sysid, COMP, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-                ack = recv(c, "COMMAND_ACK", 1, lambda m: m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM,
-                           sysid=sysid)
-                if ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED:
-                    break
-            else:
-                raise AssertionError(f"vehicle {sysid} not armed")
+            assert arm(c, sysid), f"vehicle {sysid} not armed"
         want = {1: 10.0, 2: 20.0, 3: 30.0}
         last = {}
         t0 = time.monotonic()

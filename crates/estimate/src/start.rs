@@ -40,6 +40,8 @@ pub const FIRST_ESTIMATE_SAMPLES: usize = 2;
 /// one (the vehicle held level meanwhile). Measured over 100 seeds of paper-2 at 10 Hz, a
 /// start at the filter's own 5 % against this: under 20 % outliers nobody announced 34.9
 /// against 32.1 mrad RMS, under Gaussian noise a tracking error of 20.9 against 20.7 mrad.
+/// What it costs: a torque acting from the first instant pushes the vehicle for as long as
+/// it waits (`docs/science.md`, *Off the ideal*).
 pub const START_OUTLIER_SHARE: f64 = 0.2;
 
 /// Grid cells over `[−π, π)`.
@@ -342,7 +344,7 @@ fn posterior(
 /// deviations of cell `mode`, normalised, and its unnormalised mass there.
 fn window(p: &[f64], mode: usize, sigma: f64, circular: bool) -> (AnglePosterior, f64) {
     let h = CELL_RAD;
-    let half = ((WINDOW_SIGMA * sigma / h).ceil() as i64).min(CELLS as i64 / 2 - 1);
+    let half = window_half_cells(sigma);
     let mut angles = Vec::with_capacity(2 * half as usize + 1);
     let mut probs = Vec::with_capacity(2 * half as usize + 1);
     for j in -half..=half {
@@ -371,11 +373,17 @@ fn window(p: &[f64], mode: usize, sigma: f64, circular: bool) -> (AnglePosterior
     )
 }
 
+/// Half the width of the mode's neighbourhood, in cells, for core standard deviation
+/// `sigma`.
+fn window_half_cells(sigma: f64) -> i64 {
+    ((WINDOW_SIGMA * sigma / CELL_RAD).ceil() as i64).min(CELLS as i64 / 2 - 1)
+}
+
 /// The cells of the posterior `p` (unnormalised, on the grid, `total` its sum) outside the
-/// window of `near_mode` around cell `mode`, with their shares of the whole; cells below
-/// [`ELSEWHERE_NEGLIGIBLE`] of the whole are left out.
+/// window around cell `mode` that [`window`] keeps, with their shares of the whole; cells
+/// below [`ELSEWHERE_NEGLIGIBLE`] of the whole are left out.
 fn elsewhere(p: &[f64], total: f64, mode: usize, sigma: f64, circular: bool) -> Vec<(f64, f64)> {
-    let half = ((WINDOW_SIGMA * sigma / CELL_RAD).ceil() as i64).min(CELLS as i64 / 2 - 1);
+    let half = window_half_cells(sigma);
     (0..CELLS)
         .filter(|&c| {
             let j = c as i64 - mode as i64;
