@@ -64,8 +64,10 @@ struct Series {
     t: Vec<f64>,
     meas: Vec<[f64; 3]>,
     truth: Vec<[f64; 3]>,
-    estimate: Vec<[f64; 3]>,
-    ideal: Vec<[f64; 3]>,
+    /// `None` on the samples the observer waited on (its start).
+    estimate: Vec<Option<[f64; 3]>>,
+    /// The ideal run's samples: time, s, and attitude.
+    ideal: Vec<(f64, [f64; 3])>,
 }
 
 impl Series {
@@ -78,8 +80,16 @@ impl Series {
                 .map(|s| s.measurement.euler_rad)
                 .collect(),
             truth: rec.samples.iter().map(|s| s.truth.euler_rad).collect(),
-            estimate: rec.samples.iter().map(|s| s.estimate.euler_rad).collect(),
-            ideal: ideal.samples.iter().map(|s| s.truth.euler_rad).collect(),
+            estimate: rec
+                .samples
+                .iter()
+                .map(|s| s.estimate.map(|e| e.euler_rad))
+                .collect(),
+            ideal: ideal
+                .samples
+                .iter()
+                .map(|s| (s.t_s, s.truth.euler_rad))
+                .collect(),
         }
     }
 }
@@ -132,7 +142,7 @@ fn response_panel<DB: DrawingBackend>(
     let (lo, hi) = span(
         s.meas
             .iter()
-            .chain(&s.ideal)
+            .chain(s.ideal.iter().map(|(_, x)| x))
             .chain(&s.truth)
             .map(|v| v[axis]),
     );
@@ -146,14 +156,20 @@ fn response_panel<DB: DrawingBackend>(
     let line = |v: &Vec<[f64; 3]>| -> Vec<(f64, f64)> {
         s.t.iter().zip(v).map(|(t, x)| (*t, x[axis])).collect()
     };
+    let ideal: Vec<(f64, f64)> = s.ideal.iter().map(|(t, x)| (*t, x[axis])).collect();
+    let estimate: Vec<(f64, f64)> =
+        s.t.iter()
+            .zip(&s.estimate)
+            .filter_map(|(t, e)| e.map(|e| (*t, e[axis])))
+            .collect();
     for (name, data, color) in [
-        ("ideal response", line(&s.ideal), RGBColor(0, 0, 0)),
+        ("ideal response", ideal, RGBColor(0, 0, 0)),
         (
             "Tern (true attitude)",
             line(&s.truth),
             RGBColor(214, 39, 40),
         ),
-        ("Tern estimate", line(&s.estimate), RGBColor(31, 119, 180)),
+        ("Tern estimate", estimate, RGBColor(31, 119, 180)),
     ] {
         chart
             .draw_series(LineSeries::new(data, color.stroke_width(2)))
@@ -181,7 +197,7 @@ fn error_panel<DB: DrawingBackend>(
     let est: Vec<(f64, f64)> =
         s.t.iter()
             .zip(s.estimate.iter().zip(&s.truth))
-            .map(|(t, (e, x))| (*t, tern_model::wrap_pi(e[axis] - x[axis])))
+            .filter_map(|(t, (e, x))| e.map(|e| (*t, tern_model::wrap_pi(e[axis] - x[axis]))))
             .collect();
     let (lo, hi) = span(noise.iter().chain(&est).map(|p| p.1));
     let mut chart = time_chart(area, &format!("{title}: {}", AXES[axis]), t_max, (lo, hi))?;

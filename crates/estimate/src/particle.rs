@@ -1607,16 +1607,26 @@ mod tests {
     }
 
     #[test]
-    fn a_start_waits_while_two_agreeing_outliers_compete_with_the_truth() {
+    fn a_start_on_an_agreeing_pair_keeps_the_lone_sample_s_mode_and_goes_there() {
         let p = VehicleParams::default();
         let mut pf = ParticleFilter::new(p, PfConfig::default(), 5).unwrap();
-        // Two wild rolls that agree, one true one between them: under the start's 20 %
-        // floor the pair does not yet outweigh the lone sample decisively.
-        feed(&mut pf, [(0, 1.2), (1, 0.0), (2, 1.25)].into_iter());
+        // A wild roll, a true one, then a wild one that agrees with the first: the first
+        // two disagree, so the start waits; the third settles it on the pair.
+        feed(&mut pf, [(0, 1.2), (1, 0.0)].into_iter());
         assert!(pf.estimate().is_none());
-        // The truth's next samples outvote the pair, and the start is on the truth.
-        feed(&mut pf, [(3, 0.02), (4, -0.01), (5, 0.01)].into_iter());
-        let roll = pf.estimate().expect("started").euler_rad[0];
+        feed(&mut pf, [(2, 1.25)].into_iter());
+        let started = pf.estimate().expect("started").euler_rad[0];
+        assert!((started - 1.22).abs() < 0.1, "{started}");
+        // The lone sample's mode is kept on particles of its own: one more true sample
+        // moves the estimate most of the way there (a cloud around the pair alone would
+        // take it for an outlier and stay)...
+        feed(&mut pf, [(3, 0.02)].into_iter());
+        let roll = pf.estimate().unwrap().euler_rad[0];
+        assert!(roll < 0.9, "{roll}");
+        // ...and the next ones settle it on the truth by the weights alone: neither
+        // relocked nor restarted.
+        feed(&mut pf, [(4, -0.01), (5, 0.01), (6, 0.0)].into_iter());
+        let roll = pf.estimate().unwrap().euler_rad[0];
         assert!(roll.abs() < 0.1, "{roll}");
         assert_eq!(pf.health().relocks, 0);
         assert_eq!(pf.health().reinits, 0);
@@ -1634,24 +1644,6 @@ mod tests {
         feed(&mut pf, (2..6).zip([0.0, 0.02, -0.01, 0.01]));
         let roll = pf.estimate().unwrap().euler_rad[0];
         assert!(roll.abs() < 0.1, "{roll}");
-    }
-
-    #[test]
-    fn a_start_that_must_guess_keeps_both_modes_until_the_samples_decide() {
-        let p = VehicleParams::default();
-        let mut pf = ParticleFilter::new(p, PfConfig::default(), 5).unwrap();
-        // Eight samples, four near 1.2 rad and four near 0: the wait is over with two modes
-        // of about equal weight. The cloud holds both (the share away from the mode as
-        // particles of its own), so the estimate sits between them...
-        let split = [1.2, 0.0, 1.22, 0.02, 1.18, -0.01, 1.21, 0.0];
-        feed(&mut pf, (0..).zip(split));
-        let roll = pf.estimate().expect("started after the wait").euler_rad[0];
-        assert!((0.3..0.9).contains(&roll), "{roll}");
-        // ...and the next samples settle it on their mode without a restart.
-        feed(&mut pf, [(8, 0.01), (9, -0.01), (10, 0.0)].into_iter());
-        let roll = pf.estimate().unwrap().euler_rad[0];
-        assert!(roll.abs() < 0.1, "{roll}");
-        assert_eq!(pf.health().reinits, 0);
     }
 
     #[test]

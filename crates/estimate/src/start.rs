@@ -33,16 +33,16 @@ pub const MAX_WAIT: usize = 8;
 /// comes with the second sample (or later, while the samples disagree).
 pub const FIRST_ESTIMATE_SAMPLES: usize = 2;
 
-/// The least share of outliers a start allows for under a robust likelihood. The start is
-/// where one wrong sample costs most (every later sample is weighed against it), so it
-/// doubts more than the filter does afterwards: two samples a little over 2 σ apart, or two
-/// agreeing samples beside one that disagrees, are not yet enough, and it waits for the next
-/// one (the vehicle held level meanwhile). Measured over 100 seeds of paper-2 at 10 Hz, a
-/// start at the filter's own 5 % against this: under 20 % outliers nobody announced 34.9
-/// against 32.1 mrad RMS, under Gaussian noise a tracking error of 20.9 against 20.7 mrad.
-/// What it costs: a torque acting from the first instant pushes the vehicle for as long as
-/// it waits (`docs/science.md`, *Off the ideal*).
-pub const START_OUTLIER_SHARE: f64 = 0.2;
+/// The least share of outliers a start allows for under a robust likelihood (the filter's
+/// own default share; a likelihood told of fewer outliers still starts as doubtfully). A
+/// start that doubts more waits longer, with the vehicle held level, and the tracking error
+/// counts that time. Measured over 40 seeds of paper-1 and paper-2 at 10 Hz, a 20 % share
+/// against this one: tracking 14-20 % worse (under 20 % outliers nobody announced 47.5 and
+/// 36.1 against 39.7 and 31.8 mrad; under Gaussian noise 31.7 and 24.8 against 27.7 and 23.2)
+/// for an estimate error 8-9 % lower under outliers, over the fewer samples it is scored on
+/// (`tern compare --scenario sitl/scenarios/paper-1.toml --scenario
+/// sitl/scenarios/paper-2.toml --estimators pf --noise gaussian,outliers --seeds 40`).
+pub const START_OUTLIER_SHARE: f64 = 0.05;
 
 /// Grid cells over `[−π, π)`.
 const CELLS: usize = 2048;

@@ -61,6 +61,22 @@ impl ErrorStats {
     }
 }
 
+/// The pairs of `run`'s and `ideal`'s samples taken at the same time (within 1 µs), in
+/// time order; a sample either run lacks pairs with nothing.
+fn same_time<'a>(
+    run: &'a RunRecord,
+    ideal: &'a RunRecord,
+) -> impl Iterator<Item = (&'a crate::run::Sample, &'a crate::run::Sample)> {
+    let mut j = 0;
+    run.samples.iter().filter_map(move |a| {
+        while ideal.samples.get(j).is_some_and(|b| b.t_s < a.t_s - 1e-6) {
+            j += 1;
+        }
+        let b = ideal.samples.get(j).filter(|b| (b.t_s - a.t_s).abs() <= 1e-6)?;
+        Some((a, b))
+    })
+}
+
 /// Time over which the steady-state error is averaged: the run's last 5 s.
 pub const STEADY_STATE_S: f64 = 5.0;
 
@@ -80,28 +96,39 @@ pub struct RunMetrics {
 }
 
 impl RunMetrics {
-    /// Metrics of `run` against the noise-free `ideal` run of the same scenario.
+    /// Metrics of `run` against the noise-free `ideal` run of the same scenario. The noise
+    /// and tracking columns are over every sample of the run (the tracking error against
+    /// the ideal run's sample of the same time, so that the time a start waits on samples
+    /// counts); the estimate column over the samples the observer had started on.
     pub fn compute(run: &RunRecord, ideal: &RunRecord) -> Self {
-        let angles = |f: &dyn Fn(&crate::run::Sample) -> [f64; 3]| -> Vec<[f64; 3]> {
+        let all = |f: &dyn Fn(&crate::run::Sample) -> [f64; 3]| -> Vec<[f64; 3]> {
             run.samples.iter().map(f).collect()
         };
-        let y = angles(&|s| s.measurement.euler_rad);
-        let noise_e = angles(&|s| {
+        let y = all(&|s| s.measurement.euler_rad);
+        let noise_e = all(&|s| {
             std::array::from_fn(|i| wrap_pi(s.measurement.euler_rad[i] - s.truth.euler_rad[i]))
         });
-        let xhat = angles(&|s| s.estimate.euler_rad);
-        let est_e = angles(&|s| {
-            std::array::from_fn(|i| wrap_pi(s.estimate.euler_rad[i] - s.truth.euler_rad[i]))
-        });
-        let x = angles(&|s| s.truth.euler_rad);
-        let track_e: Vec<[f64; 3]> = run
+        let started: Vec<([f64; 3], [f64; 3])> = run
             .samples
             .iter()
-            .zip(&ideal.samples)
-            .map(|(a, b)| {
-                std::array::from_fn(|i| wrap_pi(a.truth.euler_rad[i] - b.truth.euler_rad[i]))
+            .filter_map(|s| {
+                let e = s.estimate?;
+                Some((
+                    e.euler_rad,
+                    std::array::from_fn(|i| wrap_pi(e.euler_rad[i] - s.truth.euler_rad[i])),
+                ))
             })
             .collect();
+        let xhat: Vec<[f64; 3]> = started.iter().map(|p| p.0).collect();
+        let est_e: Vec<[f64; 3]> = started.iter().map(|p| p.1).collect();
+        let (x, track_e): (Vec<[f64; 3]>, Vec<[f64; 3]>) = same_time(run, ideal)
+            .map(|(a, b)| {
+                (
+                    a.truth.euler_rad,
+                    std::array::from_fn(|i| wrap_pi(a.truth.euler_rad[i] - b.truth.euler_rad[i])),
+                )
+            })
+            .unzip();
         let end = run.samples.last().map_or(0.0, |s| s.t_s);
         let tail: Vec<&crate::run::Sample> = run
             .samples
@@ -180,5 +207,46 @@ mod tests {
         // sqrt((9 + 16) / 2), not (3 + 4) / 2.
         assert!((m.rms_rad[0] - 12.5f64.sqrt()).abs() < 1e-15);
         assert_eq!(m.rms_rad[1..], [0.0, 1.0]);
+    }
+
+    /// A run whose observer waited on its first two samples, and whose vehicle therefore
+    /// lags the ideal flight by one sample period: the tracking error is against the ideal
+    /// at the same time, over every sample (the wait included), and the estimate column is
+    /// over the samples with an estimate only.
+    #[test]
+    fn tracking_is_against_the_ideal_at_the_same_time_and_counts_a_start_s_wait() {
+        use crate::run::Sample;
+        use tern_model::{Measurement, State};
+        let at = |k: u64, roll: f64, estimate: Option<f64>| Sample {
+            t_s: k as f64 * 0.1,
+            truth: State::new([roll, 0.0, 0.0], [0.0; 3]),
+            measurement: Measurement::angles_only(k * 100_000, [roll + 0.01, 0.0, 0.0]),
+            estimate: estimate.map(|r| State::new([r, 0.0, 0.0], [0.0; 3])),
+            reference_rad: [0.5, 0.0, 0.0],
+        };
+        let ideal = RunRecord {
+            samples: (0..6).map(|k| at(k, 0.1 * k as f64, Some(0.1 * k as f64))).collect(),
+            rows: Vec::new(),
+        };
+        // Held level for a sample period, then the ideal's path one period late; the
+        // estimate 0.02 rad high once it exists.
+        let late = |k: u64| 0.1 * k.saturating_sub(1) as f64;
+        let run = RunRecord {
+            samples: (0..6)
+                .map(|k| at(k, late(k), (k >= 2).then(|| late(k) + 0.02)))
+                .collect(),
+            rows: Vec::new(),
+        };
+        let m = RunMetrics::compute(&run, &ideal);
+        // e = x − x_ideal = [0, −0.1, −0.1, −0.1, −0.1, −0.1]: RMS sqrt(5 · 0.01 / 6).
+        assert!((m.tracking.rms_rad[0] - (0.05f64 / 6.0).sqrt()).abs() < 1e-12);
+        assert!((m.tracking.max_abs_rad[0] - 0.1).abs() < 1e-12);
+        // Four samples had an estimate, each 0.02 high.
+        assert!((m.estimate.rms_rad[0] - 0.02).abs() < 1e-12);
+        assert!(m.estimate.std_rad[0] < 1e-12);
+        // Every sample's noise, 0.01.
+        assert!((m.noise.rms_rad[0] - 0.01).abs() < 1e-12);
+        // Against itself, no tracking error.
+        assert_eq!(RunMetrics::compute(&ideal, &ideal).tracking.rms_rad, [0.0; 3]);
     }
 }

@@ -24,8 +24,10 @@ pub struct Sample {
     pub truth: State,
     /// What the autopilot received.
     pub measurement: Measurement,
-    /// The estimate the controller used after this sample.
-    pub estimate: State,
+    /// The estimate the controller used after this sample; `None` while the observer had
+    /// not started (it waited on this sample): the estimate columns skip such samples, the
+    /// noise and tracking columns do not.
+    pub estimate: Option<State>,
     /// The reference in force, rad (NaN where unknown, as in a log without its scenario).
     pub reference_rad: [f64; 3],
 }
@@ -354,12 +356,12 @@ fn fly(
         let Some(out) = ap.last_output().copied() else {
             return Err(FieldError::new("flight", "the autopilot did not step"));
         };
-        if let (Some(m), Some(e)) = (measurement, out.estimate) {
+        if let Some(m) = measurement {
             rec.samples.push(Sample {
                 t_s,
                 truth: truth.state,
                 measurement: m,
-                estimate: e,
+                estimate: out.estimate,
                 reference_rad: r,
             });
         }
@@ -502,8 +504,11 @@ mod tests {
             .iter()
             .all(|r| r.motor_cmd_n.iter().all(|f| (0.0..=fmax).contains(f))));
         assert!(rec.rows[0].motor_cmd_n.iter().any(|f| *f > 0.0));
-        // Every sample after the observer's start has its estimate; the run repeats.
-        assert!(rec.samples.len() + 2 >= sampled.len());
+        // Every sample is kept, and every one after the observer's start has its
+        // estimate; the run repeats.
+        assert_eq!(rec.samples.len(), sampled.len());
+        let first = rec.samples.iter().position(|s| s.estimate.is_some()).unwrap();
+        assert!(first <= 2 && rec.samples[first..].iter().all(|s| s.estimate.is_some()));
         assert_eq!(run(&s, 3, true).unwrap(), rec);
     }
 }

@@ -116,28 +116,17 @@ pub fn write_tlog(
     )
     .map_err(io)?;
     seq[1] = 1;
-    // Every sample the plant took: from the rows where the flight kept them (the observer's
-    // first samples have no estimate yet), else from the scored samples.
+    // Every sample the plant took (the observer's first samples have no estimate yet).
     let taken: Vec<(
         f64,
         &tern_model::Measurement,
         &tern_model::State,
         Option<&tern_model::State>,
-    )> = if rec.rows.is_empty() {
-        rec.samples
-            .iter()
-            .map(|s| (s.t_s, &s.measurement, &s.truth, Some(&s.estimate)))
-            .collect()
-    } else {
-        rec.rows
-            .iter()
-            .filter_map(|r| {
-                r.measurement
-                    .as_ref()
-                    .map(|m| (r.t_s, m, &r.truth, r.estimate.as_ref()))
-            })
-            .collect()
-    };
+    )> = rec
+        .samples
+        .iter()
+        .map(|s| (s.t_s, &s.measurement, &s.truth, s.estimate.as_ref()))
+        .collect();
     for (t_s, measurement, truth, estimate) in taken {
         let t_us = (t_s * 1e6).round() as u64;
         let t_ms = (t_us / 1000) as u32;
@@ -181,7 +170,8 @@ pub fn write_tlog(
 /// What a log held, per sample.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LogSamples {
-    /// Samples with measurement, estimate and (if logged) truth, in time order.
+    /// Samples with measurement, (if logged) truth and the estimate where there was one, in
+    /// time order.
     pub record: RunRecord,
     /// Whether every sample had its SIM_STATE (ground truth).
     pub has_truth: bool,
@@ -199,8 +189,9 @@ pub struct LogSamples {
 /// same `time_boot_ms` is the estimate after it (a `tern sitl` or `tern sim` log, which has
 /// the truth: a sample without such an estimate is one the observer had not started on),
 /// or else, in a log without truth, the first vehicle ATTITUDE logged within 100 ms after
-/// the sample (a daemon's log, where the vehicle streams on its own clock). Samples without
-/// an estimate are left out. A ground-station recording without SIM_STATE gives samples
+/// the sample (a daemon's log, where the vehicle streams on its own clock). A sample without
+/// an estimate is kept where the log has its truth (for the noise and tracking columns),
+/// else left out. A ground-station recording without SIM_STATE gives samples
 /// without truth (`has_truth` false; their truth is the estimate, so only
 /// measurement-vs-estimate figures mean anything).
 pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
@@ -257,10 +248,6 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
     // daemon's log (no truth; the vehicle streams on its own clock) pairs within 100 ms.
     let stamped = !truth.is_empty();
     for (stamp, m) in meas {
-        let exact = est.get(&((m.time_us / 1000) as u32)).copied();
-        if stamped && exact.is_none() {
-            continue;
-        }
         let after = || {
             let i = est_by_stamp.partition_point(|(t, _)| *t < stamp);
             est_by_stamp
@@ -268,15 +255,17 @@ pub fn record_from_tlog(entries: &[TlogEntry]) -> LogSamples {
                 .filter(|(t, _)| *t - stamp <= 100_000)
                 .map(|(_, s)| *s)
         };
-        let Some(e) = exact.or_else(after) else {
-            continue;
-        };
-        let t = match truth.get(&stamp) {
-            Some(t) => *t,
-            None => {
+        let exact = est.get(&((m.time_us / 1000) as u32)).copied();
+        let e = if stamped { exact } else { exact.or_else(after) };
+        let t = match (truth.get(&stamp), e) {
+            (Some(t), _) => *t,
+            // Without its truth a sample is kept for its estimate alone, which then stands
+            // in for the truth; without either it says nothing.
+            (None, Some(e)) => {
                 has_truth = false;
                 e
             }
+            (None, None) => continue,
         };
         samples.push(Sample {
             t_s: m.time_us as f64 * 1e-6,

@@ -420,14 +420,14 @@ pub async fn fly(
         let measurement =
             meas.map(|m| Measurement::from_wire(t_us, [m[0], m[1], m[2]], [m[3], m[4], m[5]]));
         let estimate = estimates.get(&t_us).map(|e| State::from_array(*e));
-        // A sample without an estimate is one the observer waited on (its start), scored
-        // as in-process runs score it: not at all.
-        if let (Some(m), Some(e)) = (measurement, estimate) {
+        // A sample without an estimate is one the observer waited on (its start), kept as
+        // in-process runs keep it: for the noise and tracking columns, not the estimate's.
+        if let Some(m) = measurement {
             record.samples.push(Sample {
                 t_s: t_us as f64 * 1e-6,
                 truth,
                 measurement: m,
-                estimate: e,
+                estimate,
                 reference_rad: scn.reference_at(t_us as f64 * 1e-6),
             });
         }
