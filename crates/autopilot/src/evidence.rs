@@ -19,7 +19,7 @@ pub const SAMPLES: usize = 30;
 /// most ([`MAX_SAMPLE_LOG_RATIO`]). Chosen by measurement at 10 Hz: at 5, two outliers that
 /// landed where a wrong companion predicted made it in a few of 200 outlier flights; at 12
 /// the PF's figures over 100 seeds of paper-1 and paper-2 (Gaussian, Student-t, uniform,
-/// 20 % outliers) are unchanged, and the torque scenario is tracked within 12 % of an
+/// 20 % outliers) are unchanged, and the torque scenario is tracked within 13 % of an
 /// always-on companion.
 pub const LOST_LOG_RATIO: f64 = 12.0;
 

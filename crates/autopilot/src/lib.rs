@@ -145,7 +145,8 @@ pub struct AutopilotConfig {
 /// - where the samples carry body rates (`with_gyro`, on by default): measured over 40
 ///   seeds of paper-1 with a gyro at 10 Hz, it leaves the Gaussian, Student-t, uniform and
 ///   outlier flights unchanged bit for bit and brings a 0.02 N·m torque on roll and pitch
-///   from a runaway to about 1.3 times the nominal tracking error;
+///   from a runaway to 0.8-1.35 times the nominal tracking error (the torque pushing the
+///   way the reference step goes, or against it);
 /// - from the angles alone, once the observer has lost the vehicle (`when_lost`, on by
 ///   default): the companion predicted some axis's last 30 samples decisively better (the
 ///   autopilot's evidence, scored under the observer's robust likelihood, which outliers
@@ -181,8 +182,10 @@ pub struct TorqueBiasConfig {
     pub leads: bool,
     /// Spread of the torque the companion starts from, N·m.
     pub initial_std_nm: f64,
-    /// Its random walk, (N·m)²/s.
+    /// Its random walk from the angles alone, (N·m)²/s.
     pub process_nm2_s: f64,
+    /// Its random walk while the samples carry body rates, (N·m)²/s.
+    pub gyro_process_nm2_s: f64,
     /// Variance of the gyro error in the companion's likelihood, (rad/s)²: wider than a
     /// good gyro's own, as the PF's ([`tern_estimate::DEFAULT_RATE_VARIANCE_RAD2_S2`]), so
     /// that an inertia a little wrong is not taken for a torque.
@@ -206,6 +209,7 @@ impl Default for TorqueBiasConfig {
             leads: false,
             initial_std_nm: tern_estimate::DEFAULT_BIAS_STD_NM,
             process_nm2_s: tern_estimate::DEFAULT_BIAS_PROCESS_NM2_S,
+            gyro_process_nm2_s: tern_estimate::DEFAULT_GYRO_BIAS_PROCESS_NM2_S,
             rate_variance_rad2_s2: COMPANION_RATE_VARIANCE_RAD2_S2,
             on_sigma: 4.0,
             off_sigma: 1.0,
@@ -229,6 +233,7 @@ impl TorqueBiasConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         tern_model::require_positive("initial_std_nm", self.initial_std_nm)?;
         tern_model::require_non_negative("process_nm2_s", self.process_nm2_s)?;
+        tern_model::require_non_negative("gyro_process_nm2_s", self.gyro_process_nm2_s)?;
         tern_model::require_positive("rate_variance_rad2_s2", self.rate_variance_rad2_s2)?;
         tern_model::require_non_negative("off_sigma", self.off_sigma)?;
         if !(self.on_sigma.is_finite() && self.on_sigma >= self.off_sigma) {
@@ -843,6 +848,15 @@ impl Autopilot {
                 self.last_measurement_us = Some(m.time_us);
                 let m = self.compensate_latency(now_us, m);
                 self.gyro_seen = m.rates_rad_s.is_some();
+                let t = self.cfg.torque_bias;
+                let process = if self.gyro_seen {
+                    t.gyro_process_nm2_s
+                } else {
+                    t.process_nm2_s
+                };
+                if let Some(c) = self.companion.as_mut() {
+                    c.set_bias_process_nm2_s(process);
+                }
                 if !self.companion_leads() {
                     self.weigh_evidence(&m);
                     self.observer.update(&m);

@@ -21,8 +21,18 @@ use tern_model::{
 /// tracked four times better than without.
 pub const DEFAULT_BIAS_STD_NM: f64 = 0.02;
 
-/// The default random walk of the unexplained torque, (N·m)²/s.
+/// The default random walk of the unexplained torque, (N·m)²/s, from the angles alone.
 pub const DEFAULT_BIAS_PROCESS_NM2_S: f64 = 1e-8;
+
+/// The default random walk of the unexplained torque where the samples carry body rates,
+/// (N·m)²/s: a gyro tells a torque from the noise within a few samples, and a looser walk
+/// lets its estimate follow what the model misses in a manoeuvre. Measured over 40 seeds
+/// of paper-1 at 10 Hz with a gyro, against [`DEFAULT_BIAS_PROCESS_NM2_S`]: a 0.02 N·m
+/// torque on roll and pitch tracked 5-13 % better with it and 4-9 % better against it,
+/// every model error at once 7-25 %, the steady roll error from +0.96 to -0.04 degree; the
+/// torque-free flights unchanged (the companion never acts on them). From the angles
+/// alone the same walk made the torque flights up to 12 % worse.
+pub const DEFAULT_GYRO_BIAS_PROCESS_NM2_S: f64 = 1e-6;
 
 /// Samples per component kept for a robust restart.
 const RECENT: usize = 9;
@@ -201,6 +211,14 @@ impl Ekf {
     /// the start or when not estimated).
     pub fn torque_bias_nm(&self) -> [f64; 3] {
         self.x.map_or([0.0; 3], |x| [x[6], x[7], x[8]])
+    }
+
+    /// Sets the torque-bias random walk, (N·m)²/s, from the next step on (a negative or
+    /// non-finite value is ignored).
+    pub fn set_bias_process_nm2_s(&mut self, process_nm2_s: f64) {
+        if process_nm2_s.is_finite() && process_nm2_s >= 0.0 {
+            self.cfg.bias_process_nm2_s = process_nm2_s;
+        }
     }
 
     /// The standard deviation of each torque-bias estimate, N·m (zeros before the start or
@@ -629,6 +647,42 @@ mod tests {
             cov[(0, 0)]
         );
         assert!(cov[(0, 3)] > 0.0, "angle and rate become correlated");
+    }
+
+    #[test]
+    fn the_torque_s_random_walk_is_the_one_set_last() {
+        // The torque states are a random walk: between samples their variance grows by the
+        // walk's rate times the time, whatever the vehicle does.
+        let p = VehicleParams::default();
+        let cfg = EkfConfig {
+            initial_bias_std_nm: 0.02,
+            bias_process_nm2_s: 1e-8,
+            ..Default::default()
+        };
+        let mut ekf = Ekf::new(p, cfg).unwrap();
+        ekf.update(&Measurement {
+            time_us: 0,
+            euler_rad: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
+        });
+        let var = |e: &Ekf| e.torque_bias_std_nm().map(|s| s * s);
+        let hover = [p.hover_thrust_n() / 4.0; 4];
+        let fly = |e: &mut Ekf| (0..250).for_each(|_| e.predict(hover, 0.004));
+        let v0 = var(&ekf);
+        fly(&mut ekf);
+        let v1 = var(&ekf);
+        ekf.set_bias_process_nm2_s(1e-6);
+        fly(&mut ekf);
+        let v2 = var(&ekf);
+        ekf.set_bias_process_nm2_s(f64::NAN);
+        ekf.set_bias_process_nm2_s(-1.0);
+        fly(&mut ekf);
+        let v3 = var(&ekf);
+        for k in 0..3 {
+            assert!((v1[k] - v0[k] - 1e-8).abs() < 1e-12, "{v0:?} -> {v1:?}");
+            assert!((v2[k] - v1[k] - 1e-6).abs() < 1e-12, "{v1:?} -> {v2:?}");
+            assert!((v3[k] - v2[k] - 1e-6).abs() < 1e-12, "{v2:?} -> {v3:?}");
+        }
     }
 
     fn flight(cfg: EkfConfig, outliers: bool, seed: u64) -> f64 {

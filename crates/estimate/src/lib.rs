@@ -56,7 +56,10 @@ mod passthrough;
 mod relock;
 mod start;
 
-pub use ekf::{Ekf, EkfConfig, DEFAULT_BIAS_PROCESS_NM2_S, DEFAULT_BIAS_STD_NM};
+pub use ekf::{
+    Ekf, EkfConfig, DEFAULT_BIAS_PROCESS_NM2_S, DEFAULT_BIAS_STD_NM,
+    DEFAULT_GYRO_BIAS_PROCESS_NM2_S,
+};
 pub use particle::{
     ParticleFilter, PfConfig, DEFAULT_RATE_VARIANCE_RAD2_S2, MAX_PARTICLES, PARALLEL_MIN_PARTICLES,
 };

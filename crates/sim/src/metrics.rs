@@ -72,7 +72,10 @@ fn same_time<'a>(
         while ideal.samples.get(j).is_some_and(|b| b.t_s < a.t_s - 1e-6) {
             j += 1;
         }
-        let b = ideal.samples.get(j).filter(|b| (b.t_s - a.t_s).abs() <= 1e-6)?;
+        let b = ideal
+            .samples
+            .get(j)
+            .filter(|b| (b.t_s - a.t_s).abs() <= 1e-6)?;
         Some((a, b))
     })
 }
@@ -225,7 +228,9 @@ mod tests {
             reference_rad: [0.5, 0.0, 0.0],
         };
         let ideal = RunRecord {
-            samples: (0..6).map(|k| at(k, 0.1 * k as f64, Some(0.1 * k as f64))).collect(),
+            samples: (0..6)
+                .map(|k| at(k, 0.1 * k as f64, Some(0.1 * k as f64)))
+                .collect(),
             rows: Vec::new(),
         };
         // Held level for a sample period, then the ideal's path one period late; the
@@ -247,6 +252,9 @@ mod tests {
         // Every sample's noise, 0.01.
         assert!((m.noise.rms_rad[0] - 0.01).abs() < 1e-12);
         // Against itself, no tracking error.
-        assert_eq!(RunMetrics::compute(&ideal, &ideal).tracking.rms_rad, [0.0; 3]);
+        assert_eq!(
+            RunMetrics::compute(&ideal, &ideal).tracking.rms_rad,
+            [0.0; 3]
+        );
     }
 }

@@ -507,7 +507,11 @@ mod tests {
         // Every sample is kept, and every one after the observer's start has its
         // estimate; the run repeats.
         assert_eq!(rec.samples.len(), sampled.len());
-        let first = rec.samples.iter().position(|s| s.estimate.is_some()).unwrap();
+        let first = rec
+            .samples
+            .iter()
+            .position(|s| s.estimate.is_some())
+            .unwrap();
         assert!(first <= 2 && rec.samples[first..].iter().all(|s| s.estimate.is_some()));
         assert_eq!(run(&s, 3, true).unwrap(), rec);
     }

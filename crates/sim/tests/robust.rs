@@ -57,11 +57,10 @@ fn the_default_pf_is_near_the_bound_on_the_paper_s_sensors() {
 }
 
 /// With 20 % outliers nobody announced (the observers not told), the default PF's error
-/// stays within 1.5x of its Gaussian figure at these few seeds (1.37-1.38x over 100) and
-/// within the seeds' spread of the gated EKF's (over 100 seeds 2 % above it on paper-1, 5 %
-/// below on paper-2; over these 16, where a few flights started on agreeing outliers weigh
-/// much, 12 % above); under Student-t and uniform noise it is no worse than the gated EKF
-/// (within the seeds' spread).
+/// stays within 1.5x of its Gaussian figure at these few seeds (1.30-1.31x over 100) and
+/// within the seeds' spread of the gated EKF's (over 100 seeds 6-11 % below it, where a few
+/// flights that started on agreeing outliers weigh much); under Student-t and uniform noise
+/// it is no worse than the gated EKF (within the seeds' spread).
 #[test]
 fn outliers_nobody_announced_cost_the_default_pf_little() {
     let seeds = 16;
@@ -257,12 +256,12 @@ fn the_torque_bias_companion_leaves_a_nominal_flight_alone() {
 }
 
 /// With a gyro (Tern's other sensor set), the default autopilot finds a 0.02 N·m torque on
-/// roll and pitch it was not told of and cancels it: tracking (against the nominal flight)
-/// within 1.8 times the nominal scenario's on every axis at these few seeds (the aim is 1.3
-/// times over 40; measured 1.07-1.49: the torque acts while the vehicle is held level
-/// waiting for a start that allows for outliers) and a steady state within a degree (over
-/// 8 seeds the nominal flight's own is about half a degree), where with the companion off
-/// it tracks ten to twenty times worse.
+/// roll and pitch it was not told of and cancels it, whether the torque pushes the way the
+/// reference step goes or against it: tracking (against the nominal flight) within 1.6
+/// times the nominal scenario's on every axis at these few seeds (over 40 seeds 0.81-0.93
+/// with the step, 1.09-1.35 against it) and a steady state within a degree (over 8 seeds
+/// the nominal flight's own is about half a degree), where with the companion off it
+/// tracks several times worse.
 #[test]
 fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
     let gyro = |name| {
@@ -272,26 +271,28 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
     };
     let seeds = 8;
     let nominal = monte_carlo(&gyro("paper-1"), 0, seeds, &|| {}).unwrap();
-    let (with, without) = with_and_without_companion(&gyro("robust/torque"), seeds);
-    for axis in 0..3 {
-        let (w, n) = (
-            with.mean.tracking.std_rad[axis],
-            nominal.mean.tracking.std_rad[axis],
-        );
-        assert!(w < 1.8 * n, "axis {axis}: {w} against nominal {n}");
-        assert!(
-            with.mean.steady_state_rad[axis].abs() < 1f64.to_radians(),
-            "axis {axis}: {:?}",
-            with.mean.steady_state_rad
-        );
-    }
-    for axis in 0..2 {
-        assert!(
-            without.mean.tracking.std_rad[axis] > 5.0 * with.mean.tracking.std_rad[axis],
-            "axis {axis}: off {:?} on {:?}",
-            without.mean.tracking.std_rad,
-            with.mean.tracking.std_rad
-        );
+    for name in ["robust/torque", "robust/torque-against"] {
+        let (with, without) = with_and_without_companion(&gyro(name), seeds);
+        for axis in 0..3 {
+            let (w, n) = (
+                with.mean.tracking.std_rad[axis],
+                nominal.mean.tracking.std_rad[axis],
+            );
+            assert!(w < 1.6 * n, "{name} axis {axis}: {w} against nominal {n}");
+            assert!(
+                with.mean.steady_state_rad[axis].abs() < 1f64.to_radians(),
+                "{name} axis {axis}: {:?}",
+                with.mean.steady_state_rad
+            );
+        }
+        for axis in 0..2 {
+            assert!(
+                without.mean.tracking.std_rad[axis] > 4.0 * with.mean.tracking.std_rad[axis],
+                "{name} axis {axis}: off {:?} on {:?}",
+                without.mean.tracking.std_rad,
+                with.mean.tracking.std_rad
+            );
+        }
     }
 }
 
