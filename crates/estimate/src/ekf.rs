@@ -621,6 +621,17 @@ mod tests {
         assert!((cov[(3, 3)] - 1e-4 / 10.0).abs() < 1e-15);
     }
 
+    /// An EKF on the default vehicle, started on one sample of a vehicle level at rest.
+    fn started_at_rest(cfg: EkfConfig) -> Ekf {
+        let mut ekf = Ekf::new(VehicleParams::default(), cfg).unwrap();
+        ekf.update(&Measurement {
+            time_us: 0,
+            euler_rad: [0.0; 3],
+            rates_rad_s: Some([0.0; 3]),
+        });
+        ekf
+    }
+
     #[test]
     fn the_propagated_covariance_grows_as_a_double_integrator() {
         // At rest the roll axis is η' = ω (W = I at level): over dt the angle variance
@@ -631,12 +642,7 @@ mod tests {
             process_rate_rad2_s3: 0.0,
             ..Default::default()
         };
-        let mut ekf = Ekf::new(p, cfg).unwrap();
-        ekf.update(&Measurement {
-            time_us: 0,
-            euler_rad: [0.0; 3],
-            rates_rad_s: Some([0.0; 3]),
-        });
+        let mut ekf = started_at_rest(cfg);
         let dt = 0.1;
         ekf.predict([p.hover_thrust_n() / 4.0; 4], dt);
         let cov = ekf.covariance().unwrap();
@@ -659,12 +665,7 @@ mod tests {
             bias_process_nm2_s: 1e-8,
             ..Default::default()
         };
-        let mut ekf = Ekf::new(p, cfg).unwrap();
-        ekf.update(&Measurement {
-            time_us: 0,
-            euler_rad: [0.0; 3],
-            rates_rad_s: Some([0.0; 3]),
-        });
+        let mut ekf = started_at_rest(cfg);
         let var = |e: &Ekf| e.torque_bias_std_nm().map(|s| s * s);
         let hover = [p.hover_thrust_n() / 4.0; 4];
         let fly = |e: &mut Ekf| (0..250).for_each(|_| e.predict(hover, 0.004));
