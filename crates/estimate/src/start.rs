@@ -207,8 +207,10 @@ impl Start {
         }
         self.seen.push(m.euler_rad);
         let sigma = lik.variance().sqrt();
-        let posteriors: [(AnglePosterior, f64); 3] =
-            std::array::from_fn(|k| posterior(self.seen.iter().map(|s| s[k]), k != 1, lik, sigma));
+        let posteriors: [(AnglePosterior, f64); 3] = std::array::from_fn(|k| {
+            let angle = self.seen.iter().map(|s| s[k]);
+            posterior(angle, k != 1, lik, sigma, Elsewhere::Keep)
+        });
         let settled = posteriors.iter().all(|(_, mass)| *mass >= SETTLED_MASS);
         if !(settled || self.seen.len() >= MAX_WAIT) {
             return None;
@@ -309,17 +311,27 @@ pub fn settled_mean(
     circular: bool,
     lik: &NoiseSpec,
 ) -> Option<f64> {
-    let (p, mass) = posterior(samples, circular, lik, lik.variance().sqrt());
+    let sigma = lik.variance().sqrt();
+    let (p, mass) = posterior(samples, circular, lik, sigma, Elsewhere::Drop);
     (mass >= SETTLED_MASS).then(|| p.mean())
 }
 
-/// The posterior of an angle given `samples` (flat prior, likelihood `lik`) near its mode,
-/// and the share of it there.
+/// Whether a posterior keeps its part away from the mode ([`AnglePosterior::elsewhere_quantiles`]):
+/// a start draws particles from it, a settled mean has no use for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Elsewhere {
+    Keep,
+    Drop,
+}
+
+/// The posterior of an angle given `samples` (flat prior, likelihood `lik`) near its mode
+/// (and, kept, the part away from it), and the share of it near the mode.
 fn posterior(
     samples: impl Iterator<Item = f64> + Clone,
     circular: bool,
     lik: &NoiseSpec,
     sigma: f64,
+    keep: Elsewhere,
 ) -> (AnglePosterior, f64) {
     let Some((p, mode, total)) = grid(samples.clone(), circular, lik) else {
         // Every cell impossible (samples far off the circle, where only a pitch can be): the
@@ -334,7 +346,7 @@ fn posterior(
         );
     };
     let (mut near_mode, near) = window(&p, mode, sigma, circular);
-    if let AnglePosterior::Grid { elsewhere: e, .. } = &mut near_mode {
+    if let (AnglePosterior::Grid { elsewhere: e, .. }, Elsewhere::Keep) = (&mut near_mode, keep) {
         *e = elsewhere(&p, total, mode, sigma, circular);
     }
     (near_mode, near / total)
