@@ -304,3 +304,38 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
 fn with_a_gyro_the_default_companion_leaves_torque_free_flights_alone() {
     assert_the_companion_leaves_alone("paper-1-gyro", 4);
 }
+
+/// The companion's torque walks by the sensor set: where the samples carry rates by
+/// `gyro_process_nm2_s`, from the angles alone by `process_nm2_s`. Changing the gyro's walk
+/// changes a torque flight with a gyro and leaves one from the angles alone the same bit for
+/// bit, and the other way round.
+#[test]
+fn the_companion_s_torque_walks_by_the_sensor_set() {
+    let flown = |scn: &Scenario| tern_sim::run(scn, 1, false).unwrap().samples;
+    for rates in [tern_model::RateSensor::None, tern_model::RateSensor::Gyro] {
+        let mut scn = scenario("robust/torque");
+        scn.sensor.rates = rates;
+        let gyro_walk = {
+            let mut s = scn.clone();
+            s.autopilot.torque_bias.gyro_process_nm2_s *= 100.0;
+            s
+        };
+        let angles_walk = {
+            let mut s = scn.clone();
+            s.autopilot.torque_bias.process_nm2_s *= 100.0;
+            s
+        };
+        let base = flown(&scn);
+        let with_gyro = rates == tern_model::RateSensor::Gyro;
+        assert_eq!(
+            flown(&gyro_walk) == base,
+            !with_gyro,
+            "{rates:?}: gyro walk"
+        );
+        assert_eq!(
+            flown(&angles_walk) == base,
+            with_gyro,
+            "{rates:?}: angles walk"
+        );
+    }
+}
