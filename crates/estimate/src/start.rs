@@ -42,7 +42,7 @@ pub const FIRST_ESTIMATE_SAMPLES: usize = 2;
 /// for an estimate error 8-9 % lower under outliers, over the fewer samples it is scored on
 /// (`tern compare --scenario sitl/scenarios/paper-1.toml --scenario
 /// sitl/scenarios/paper-2.toml --estimators pf --noise gaussian,outliers --seeds 40`).
-pub const START_OUTLIER_SHARE: f64 = 0.05;
+pub const START_OUTLIER_SHARE: f64 = crate::particle::DEFAULT_OUTLIER_SHARE;
 
 /// Grid cells over `[−π, π)`.
 const CELLS: usize = 2048;
