@@ -255,6 +255,7 @@ fn sitl(args: SimArgs) -> Outcome {
     let bar = progress::Progress::new(u64::from(args.seeds), &scn.name, "seeds", args.quiet);
     let result: Result<Summary, Failure> = rt.block_on(async {
         let ideal = run(&tern_sim::ideal(&scn), seed, false).map_err(Failure::run)?;
+        let each = tern_sim::bound::crlb_per_sample(&scn).ok().map(|(_, e)| e);
         let mut per_seed = Vec::new();
         for i in 0..args.seeds as u64 {
             // Ctrl-C drops the flight, and with it the daemons (killed on drop).
@@ -285,7 +286,10 @@ fn sitl(args: SimArgs) -> Outcome {
                     )?;
                 }
             }
-            per_seed.push(RunMetrics::compute(&flight.record, &ideal));
+            per_seed.push(
+                RunMetrics::compute(&flight.record, &ideal)
+                    .with_flight_bound(&flight.record, each.as_ref()),
+            );
             bar.inc();
         }
         Ok(Summary::from_runs(&scn, seed, per_seed))
@@ -307,6 +311,10 @@ fn bound(args: BoundArgs) -> Outcome {
     };
     let first = tern_sim::bound::first_scored_sample(&scn);
     let rates = scn.sensor.rates.as_str();
+    // A torque the autopilot is not told of, or one a leading companion allows for, is
+    // three more unknowns (its prior the companion's), N·m of standard deviation per axis.
+    let torque_prior_nm =
+        tern_sim::bound::unknown_torque_prior(&scn).map(|p| p.map(|i| 1.0 / i.sqrt()));
     let text = if args.json {
         serde_json::json!({
             "scenario": scn.name,
@@ -318,6 +326,7 @@ fn bound(args: BoundArgs) -> Outcome {
             "rate_information": b.rate_information,
             "samples": b.samples,
             "first_sample": first,
+            "unknown_torque_std_nm": torque_prior_nm,
         })
         .to_string()
             + "\n"
@@ -344,7 +353,12 @@ fn bound(args: BoundArgs) -> Outcome {
             b.rms_rad[0],
             b.rms_rad[1],
             b.rms_rad[2],
-        )
+        ) + &torque_prior_nm.map_or(String::new(), |[t0, t1, t2]| {
+            format!(
+                "  a torque unknown to the observers (a disturbance, or a leading companion): \
+                 three more states, constant, prior std {t0:.4} / {t1:.4} / {t2:.4} N·m\n"
+            )
+        })
     };
     write_text(std::path::Path::new("-"), &text)
 }
@@ -455,7 +469,10 @@ fn report(args: ReportArgs) -> Outcome {
     }
     // The seed the log was flown with, where it says (the scenario's otherwise).
     let seed = log.flight.as_ref().map_or(scn.seed, |f| f.seed);
-    let summary = Summary::from_runs(&scn, seed, vec![RunMetrics::compute(&log.record, &ideal)]);
+    let each = tern_sim::bound::crlb_per_sample(&scn).ok().map(|(_, e)| e);
+    let metrics =
+        RunMetrics::compute(&log.record, &ideal).with_flight_bound(&log.record, each.as_ref());
+    let summary = Summary::from_runs(&scn, seed, vec![metrics]);
     print_summary(&summary, args.json)
 }
 

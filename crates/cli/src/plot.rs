@@ -354,7 +354,7 @@ pub fn comparison(
             if matrix.noise.len() > 1 {
                 parts.push(format!("{:?}", r.cell.noise).to_lowercase());
             }
-            parts.push(r.cell.estimator.as_str().to_string());
+            parts.push(tern_sim::compare::estimator_label(r));
             if matrix.controllers.len() > 1 {
                 parts.push(r.cell.controller.as_str().to_string());
             }

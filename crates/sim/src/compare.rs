@@ -70,6 +70,10 @@ pub struct UnitResult {
     /// RMS of `x − x_ref` per axis over the flight, rad.
     #[serde(default)]
     pub reference_rms_rad: [f64; 3],
+    /// Whether the controller flew on the torque-bias companion from the first sample
+    /// (`[autopilot.torque_bias] leads` in its scenario), not on the cell's observer.
+    #[serde(default)]
+    pub companion_leads: bool,
 }
 
 /// A controller's noise-free response to a scenario's first reference step, per axis.
@@ -116,6 +120,9 @@ pub struct Interval {
 pub struct CellSummary {
     /// The cell.
     pub cell: Cell,
+    /// Whether its flights flew on the torque-bias companion from the first sample, not on
+    /// the cell's observer ([`UnitResult::companion_leads`]).
+    pub companion_leads: bool,
     /// Seeds flown.
     pub seeds: u32,
     /// RMS estimate error over the three axes, rad.
@@ -127,7 +134,9 @@ pub struct CellSummary {
     pub estimate_rms_axes_rad: [f64; 3],
     /// Mean RMS tracking error per axis, rad.
     pub tracking_rms_axes_rad: [f64; 3],
-    /// The Cramér-Rao bound on the RMS estimate error over the three axes, rad.
+    /// The Cramér-Rao bound on the RMS estimate error over the three axes, rad: pooled over
+    /// the cell's flights, each over its own scored samples (a flight whose observer
+    /// started later is held to the bound from there), where every flight carries it.
     pub bound_rms_rad: Option<f64>,
     /// The RMS estimate error over the three axes pooled over seeds (square root of the
     /// mean square), over the bound: 1 is as good as any observer can be.
@@ -237,13 +246,17 @@ pub fn run_shard(
         .iter()
         .map(|s| run(&ideal(s), matrix.seed, false).map(|r| (s.name.clone(), r)))
         .collect::<Result<Vec<_>, _>>()?;
-    let bounds = cells
+    let per_cell_bounds = cells
         .iter()
         .map(|cell| {
             let scn = cell_scenario(base(&cell.scenario)?, cell, matrix.matched);
-            Ok(crate::bound::crlb(&scn).ok().map(|b| b.rms_rad))
+            Ok(crate::bound::crlb_per_sample(&scn).ok())
         })
         .collect::<Result<Vec<_>, FieldError>>()?;
+    let bounds: Vec<Option<[f64; 3]>> = per_cell_bounds
+        .iter()
+        .map(|b| b.as_ref().map(|(b, _)| b.rms_rad))
+        .collect();
     // Each cell's controller's own noise-free flight (its noise sensitivity's reference).
     let own = cells
         .iter()
@@ -265,14 +278,18 @@ pub fn run_shard(
                 .ok_or_else(|| FieldError::new("scenarios", "no ideal run"))?
                 .1;
             let own_rec = &own[(*index / seeds) as usize].1;
+            let each = per_cell_bounds[(*index / seeds) as usize]
+                .as_ref()
+                .map(|(_, e)| e);
             tick();
             Ok(UnitResult {
                 index: *index,
                 cell: (*cell).clone(),
                 seed: *seed,
-                metrics: RunMetrics::compute(&rec, ideal),
+                metrics: RunMetrics::compute(&rec, ideal).with_flight_bound(&rec, each),
                 own_rms_rad: RunMetrics::compute(&rec, own_rec).tracking.rms_rad,
                 reference_rms_rad: reference_rms(&rec),
+                companion_leads: scn.autopilot.torque_bias.leads,
             })
         })
         .collect::<Result<Vec<_>, FieldError>>()?;
@@ -544,7 +561,17 @@ pub fn summarize(
                 let n = mine.len().max(1) as f64;
                 std::array::from_fn(|i| mine.iter().map(|u| f(&u.metrics)[i]).sum::<f64>() / n)
             };
-            let bound_rms_rad = bounds.get(ci).copied().flatten().map(pooled);
+            // Each flight against the bound over its own scored samples, where every
+            // flight carries it; else the scenario's.
+            let flight_bounds: Option<Vec<[f64; 3]>> =
+                mine.iter().map(|u| u.metrics.bound_mse_rad2).collect();
+            let bound_rms_rad = match flight_bounds.filter(|b| !b.is_empty()) {
+                Some(b) => Some(
+                    (b.iter().map(|m| m.iter().sum::<f64>() / 3.0).sum::<f64>() / b.len() as f64)
+                        .sqrt(),
+                ),
+                None => bounds.get(ci).copied().flatten().map(pooled),
+            };
             let mse: Vec<f64> = est.iter().map(|r| r * r).collect();
             let efficiency = bound_rms_rad
                 .filter(|b| *b > 0.0 && !mse.is_empty())
@@ -552,6 +579,7 @@ pub fn summarize(
             let own: Vec<f64> = mine.iter().map(|u| pooled(u.own_rms_rad)).collect();
             let reference: Vec<f64> = mine.iter().map(|u| pooled(u.reference_rms_rad)).collect();
             CellSummary {
+                companion_leads: mine.iter().any(|u| u.companion_leads),
                 seeds: mine.len() as u32,
                 bound_rms_rad,
                 efficiency,
@@ -623,7 +651,7 @@ pub fn markdown(matrix: &Matrix, rows: &[CellSummary]) -> String {
             "| {} | {} | {} | {} | {} | {} | {} | {} |",
             r.cell.scenario,
             family_name(r.cell.noise),
-            r.cell.estimator.as_str(),
+            estimator_label(r),
             r.cell.controller.as_str(),
             mrad(&r.estimate_rms_rad),
             r.bound_rms_rad
@@ -659,7 +687,7 @@ pub fn controller_markdown(rows: &[CellSummary]) -> String {
             "| {} | {} | {} | {} | {} | {} | {os} | {st} |",
             r.cell.scenario,
             family_name(r.cell.noise),
-            r.cell.estimator.as_str(),
+            estimator_label(r),
             r.cell.controller.as_str(),
             mrad(&r.own_rms_rad),
             mrad(&r.reference_rms_rad),
@@ -668,17 +696,27 @@ pub fn controller_markdown(rows: &[CellSummary]) -> String {
     out
 }
 
+/// A cell's observer as the tables name it: where the controller flew on the torque-bias
+/// companion from the first sample, that is said.
+pub fn estimator_label(r: &CellSummary) -> String {
+    if r.companion_leads {
+        format!("{} (companion leads)", r.cell.estimator.as_str())
+    } else {
+        r.cell.estimator.as_str().to_string()
+    }
+}
+
 /// The comparison as CSV (rad), one row per cell.
 pub fn csv(rows: &[CellSummary]) -> String {
     let mut out = String::from(
-        "scenario,noise,estimator,controller,seeds,estimate_rms_rad,estimate_ci95_rad,tracking_rms_rad,tracking_ci95_rad,estimate_rms_roll_rad,estimate_rms_pitch_rad,estimate_rms_yaw_rad,tracking_rms_roll_rad,tracking_rms_pitch_rad,tracking_rms_yaw_rad,bound_rms_rad,efficiency\n",
+        "scenario,noise,estimator,controller,seeds,estimate_rms_rad,estimate_ci95_rad,tracking_rms_rad,tracking_ci95_rad,estimate_rms_roll_rad,estimate_rms_pitch_rad,estimate_rms_yaw_rad,tracking_rms_roll_rad,tracking_rms_pitch_rad,tracking_rms_yaw_rad,bound_rms_rad,efficiency,companion_leads\n",
     );
     for r in rows {
         let e = r.estimate_rms_axes_rad;
         let t = r.tracking_rms_axes_rad;
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.cell.scenario,
             family_name(r.cell.noise),
             r.cell.estimator.as_str(),
@@ -695,7 +733,8 @@ pub fn csv(rows: &[CellSummary]) -> String {
             t[1],
             t[2],
             r.bound_rms_rad.map_or(String::new(), |b| b.to_string()),
-            r.efficiency.map_or(String::new(), |e| e.to_string())
+            r.efficiency.map_or(String::new(), |e| e.to_string()),
+            r.companion_leads
         );
     }
     out
@@ -735,6 +774,7 @@ mod tests {
                         metrics: RunMetrics::default(),
                         own_rms_rad: [0.0; 3],
                         reference_rms_rad: [0.0; 3],
+                        companion_leads: false,
                     });
                 }
             }
@@ -813,6 +853,47 @@ mod tests {
         // Pooled over seeds: sqrt(mean of 0, 0.01, 0.04, 0.09, 0.16) / 0.5.
         let want = (0.3f64 / 5.0).sqrt() / 0.5;
         assert!((rows[0].efficiency.unwrap() - want).abs() < 1e-12);
+    }
+
+    /// Where every flight of a cell carries the bound over its own scored samples, the
+    /// cell's bound is their pooled mean, not the scenario's.
+    #[test]
+    fn a_cell_s_bound_pools_each_flight_s_own() {
+        let m = matrix();
+        let mut shard = fake_shard(&m, 0, 1);
+        for u in &mut shard.units {
+            u.metrics.estimate.rms_rad = [0.3; 3];
+            // Seed j's flight: a bound MSE of (j + 1)/100 on every axis.
+            u.metrics.bound_mse_rad2 = Some([(u.index % 5 + 1) as f64 / 100.0; 3]);
+        }
+        let bounds = vec![Some([0.5; 3]); m.cells().len()];
+        let rows = summarize(&m, &shard.units, &bounds, &shard.steps);
+        // sqrt(mean of 0.01..0.05) = sqrt(0.03), whatever the scenario's 0.5.
+        let b = 0.03f64.sqrt();
+        for r in &rows {
+            assert!((r.bound_rms_rad.unwrap() - b).abs() < 1e-12, "{r:?}");
+            assert!((r.efficiency.unwrap() - 0.3 / b).abs() < 1e-12);
+        }
+    }
+
+    /// A cell whose flights flew on the torque-bias companion says so wherever it is named.
+    #[test]
+    fn a_cell_flown_on_the_companion_is_labelled_so() {
+        let m = matrix();
+        let mut shard = fake_shard(&m, 0, 1);
+        for u in shard.units.iter_mut().filter(|u| u.index < 5) {
+            u.companion_leads = true;
+        }
+        let rows = summarize(&m, &shard.units, &shard.bounds, &shard.steps);
+        assert!(rows[0].companion_leads && !rows[1].companion_leads);
+        let name = rows[0].cell.estimator.as_str();
+        assert_eq!(
+            estimator_label(&rows[0]),
+            format!("{name} (companion leads)")
+        );
+        assert_eq!(estimator_label(&rows[1]), rows[1].cell.estimator.as_str());
+        assert!(markdown(&m, &rows).contains(&format!("| {name} (companion leads) |")));
+        assert!(csv(&rows).lines().nth(1).unwrap().ends_with(",true"));
     }
 
     #[test]

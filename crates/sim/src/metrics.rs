@@ -96,6 +96,13 @@ pub struct RunMetrics {
     /// [`STEADY_STATE_S`], rad (NaN where the reference is unknown).
     #[serde(default)]
     pub steady_state_rad: [f64; 3],
+    /// The Cramér-Rao bound's mean square error per axis over the samples this run's
+    /// estimate is scored on, rad² ([`crate::bound::SampleBounds::flight_mse_rad2`]): a
+    /// flight whose observer started later is compared with the bound from there on. For a
+    /// mean over runs, the mean over them (the pooled bound's square); `None` where it was
+    /// not computed.
+    #[serde(default)]
+    pub bound_mse_rad2: Option<[f64; 3]>,
 }
 
 impl RunMetrics {
@@ -150,7 +157,19 @@ impl RunMetrics {
             estimate: ErrorStats::compute(&xhat, &est_e),
             tracking: ErrorStats::compute(&x, &track_e),
             steady_state_rad,
+            bound_mse_rad2: None,
         }
+    }
+
+    /// The same, with the bound `each` of `run`'s scenario over the samples `run`'s
+    /// estimate is scored on.
+    pub fn with_flight_bound(
+        mut self,
+        run: &RunRecord,
+        each: Option<&crate::bound::SampleBounds>,
+    ) -> Self {
+        self.bound_mse_rad2 = each.and_then(|b| b.flight_mse_rad2(run));
+        self
     }
 
     /// Element-wise mean over runs.
@@ -165,6 +184,12 @@ impl RunMetrics {
             steady_state_rad: std::array::from_fn(|i| {
                 all.iter().map(|m| m.steady_state_rad[i]).sum::<f64>() / n
             }),
+            bound_mse_rad2: all
+                .iter()
+                .map(|m| m.bound_mse_rad2)
+                .collect::<Option<Vec<_>>>()
+                .filter(|v| !v.is_empty())
+                .map(|v| std::array::from_fn(|i| v.iter().map(|b| b[i]).sum::<f64>() / n)),
         }
     }
 }

@@ -1,6 +1,6 @@
 //! Many seeds of one scenario, in parallel, and their mean.
 
-use crate::bound::{crlb, Bound};
+use crate::bound::{crlb, crlb_per_sample, Bound};
 use crate::metrics::RunMetrics;
 use crate::paper::{paper_row, PaperRow};
 use crate::run::{ideal, run, RunRecord};
@@ -43,12 +43,24 @@ pub struct Summary {
 }
 
 impl Summary {
+    /// The bound on the pooled RMS estimate error per axis, rad: over each flight's own
+    /// scored samples where the runs carry it ([`RunMetrics::bound_mse_rad2`]; a flight
+    /// whose observer started later is held to the bound from there on), else the
+    /// scenario's from the first sample an observer can give ([`Bound::rms_rad`]).
+    pub fn bound_rms_rad(&self) -> Option<[f64; 3]> {
+        match self.mean.bound_mse_rad2 {
+            Some(m) => Some(m.map(f64::sqrt)),
+            None => self.bound.map(|b| b.rms_rad),
+        }
+    }
+
     /// The pooled RMS estimate error over the bound, per axis (1 is as good as any
-    /// observer can be).
+    /// observer can be): `sqrt(mean over flights of the mean square error / mean over
+    /// flights of the bound's over the same samples)`.
     pub fn efficiency(&self) -> Option<[f64; 3]> {
-        let b = self.bound?;
+        let b = self.bound_rms_rad()?;
         Some(std::array::from_fn(|k| {
-            self.mean.estimate.rms_rad[k] / b.rms_rad[k]
+            self.mean.estimate.rms_rad[k] / b[k]
         }))
     }
 }
@@ -84,12 +96,13 @@ pub fn monte_carlo(
     tick: &(dyn Fn() + Sync),
 ) -> Result<Summary, FieldError> {
     let ideal_rec: RunRecord = run(&ideal(scn), seed, false)?;
+    let each = crlb_per_sample(scn).ok().map(|(_, e)| e);
     let per_seed: Result<Vec<RunMetrics>, FieldError> = (0..seeds as u64)
         .into_par_iter()
         .map(|i| {
             let rec = run(scn, seed.wrapping_add(i), false)?;
             tick();
-            Ok(RunMetrics::compute(&rec, &ideal_rec))
+            Ok(RunMetrics::compute(&rec, &ideal_rec).with_flight_bound(&rec, each.as_ref()))
         })
         .collect();
     Ok(Summary::from_runs(scn, seed, per_seed?))

@@ -30,7 +30,7 @@ pub fn summary_json(s: &Summary) -> Value {
             "method": stats_json(&p.method),
         })),
         "steady_state_rad": s.mean.steady_state_rad,
-        "bound": s.bound.map(|b| json!({ "rms_rad": b.rms_rad })),
+        "bound": s.bound_rms_rad().map(|b| json!({ "rms_rad": b })),
         "efficiency": s.efficiency(),
     })
 }
@@ -131,8 +131,8 @@ pub fn tables(s: &Summary) -> String {
                 s.mean.estimate.rms_rad,
                 prec,
             );
-            if let Some(b) = &s.bound {
-                row(&mut out, "Bound (CRLB)", b.rms_rad, prec);
+            if let Some(b) = s.bound_rms_rad() {
+                row(&mut out, "Bound (CRLB)", b, prec);
             }
             if let Some(e) = s.efficiency() {
                 row(&mut out, "Tern / bound", e, 2);
