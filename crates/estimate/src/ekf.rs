@@ -59,7 +59,7 @@ pub struct EkfConfig {
     /// per sample) exceeds this, the component is taken again with its uncertainty reset:
     /// the filter, not the sensor, is wrong. Outliers alone gate a fraction of samples,
     /// never most of them; a lock onto an outlier (say, the very first sample) gates
-    /// nearly all.
+    /// nearly all. From the angles alone an angle restarts with its rate and torque state.
     pub gate_reset_fraction: f64,
     /// Longest RK4 step of the propagation, s.
     pub max_step_s: f64,
@@ -291,22 +291,36 @@ impl Ekf {
         let s = start.to_array();
         self.x = Some(Vec9::from_fn(|i, _| if i < 6 { s[i] } else { 0.0 }));
         let rate0 = self.cfg.initial_rate_std_rad_s.powi(2);
-        let bias0 = self.cfg.initial_bias_std_nm.powi(2);
-        let inertia = self.model.inertia_kg_m2;
         self.p = Mat9::from_fn(|i, j| match (i == j, i) {
             (false, _) => 0.0,
             (true, 0..=2) => self.measurement_variance(i),
             (true, 3..=5) if measured => self.measurement_variance(i),
             (true, 3..=5) => rate0,
-            // The same angular acceleration on every axis: a yaw torque as large as the
-            // roll one would be a much wilder one on the yaw axis's small inertia.
-            (true, k) => bias0 * (inertia[k - 6] / inertia[0]).powi(2),
+            (true, k) => self.initial_bias_variance(k - 6),
         });
         self.gated_score = [0.0; 6];
         self.recent_len = 0;
         for k in 0..3 {
             self.innovations.forget(k);
         }
+    }
+
+    /// The variance axis `k`'s torque starts from, (N·m)²: the same angular acceleration
+    /// on every axis (a yaw torque as large as the roll one would be a much wilder one on
+    /// the yaw axis's small inertia).
+    fn initial_bias_variance(&self, k: usize) -> f64 {
+        let inertia = self.model.inertia_kg_m2;
+        self.cfg.initial_bias_std_nm.powi(2) * (inertia[k] / inertia[0]).powi(2)
+    }
+
+    /// Forgets what was known of state component `k`: no correlation with the others, and
+    /// `variance` (its value is kept).
+    fn forget_component(&mut self, k: usize, variance: f64) {
+        for j in 0..9 {
+            self.p[(k, j)] = 0.0;
+            self.p[(j, k)] = 0.0;
+        }
+        self.p[(k, k)] = variance;
     }
 
     /// The medoid of the recent samples of component `k` (robust to a minority of
@@ -534,11 +548,17 @@ impl Observer for Ekf {
                 if k < 3 {
                     self.innovations.forget(k);
                 }
-                for j in 0..9 {
-                    self.p[(k, j)] = 0.0;
-                    self.p[(j, k)] = 0.0;
+                self.forget_component(k, r);
+                if k < 3 && components == 3 {
+                    // From the angles alone, what carried this angle away is its rate (or
+                    // the torque on it), estimated with a confidence the samples have just
+                    // refused: both start again from their initial spread, around the
+                    // values they had, or the angle runs off again at once.
+                    self.forget_component(3 + k, self.cfg.initial_rate_std_rad_s.powi(2));
+                    if self.columns() == 9 {
+                        self.forget_component(6 + k, self.initial_bias_variance(k));
+                    }
                 }
-                self.p[(k, k)] = r;
                 self.gated_score[k] = 0.0;
                 continue;
             }
@@ -817,5 +837,45 @@ mod tests {
             }
         }
         assert!(ekf.estimate().is_some(), "it never started");
+    }
+
+    /// From the angles alone, a rate the filter learnt confidently and the samples then
+    /// refuse (a wrong model: the vehicle stops where the filter's model says nothing stops
+    /// it) gates the angle until it restarts; the rate restarts with it, so the filter
+    /// settles on the samples instead of running off again after every restart.
+    #[test]
+    fn a_refused_angle_restarts_its_rate_from_the_angles_alone() {
+        // No rotational drag: a steady rate needs no torque, and the filter can be sure of
+        // one.
+        let p = VehicleParams {
+            rot_drag_nm_s: 0.0,
+            ..VehicleParams::default()
+        };
+        let hover = [p.hover_thrust_n() / 4.0; 4];
+        let mut ekf = Ekf::new(p, EkfConfig::gated()).unwrap();
+        let dt = 0.1;
+        let sample = |k: u64, roll: f64| Measurement::angles_only(k * 100_000, [roll, 0.0, 0.0]);
+        // Five seconds of a roll at 0.5 rad/s, noise-free: the filter is sure of the rate.
+        for k in 0..50u64 {
+            ekf.update(&sample(k, 0.5 * k as f64 * dt));
+            ekf.predict(hover, dt);
+        }
+        let learnt = ekf.estimate().unwrap();
+        assert!((learnt.rates_rad_s[0] - 0.5).abs() < 0.05, "{learnt:?}");
+        // Then the samples stay at 2.5 rad.
+        let mut worst_late = 0.0f64;
+        for k in 50..150u64 {
+            ekf.update(&sample(k, 2.5));
+            if k >= 100 {
+                let e = ekf.estimate().unwrap();
+                worst_late = worst_late.max((e.euler_rad[0] - 2.5).abs());
+            }
+            ekf.predict(hover, dt);
+        }
+        assert!(ekf.health().reinits >= 1);
+        let e = ekf.estimate().unwrap();
+        assert!(e.rates_rad_s[0].abs() < 0.05, "{e:?}");
+        // Over the last five seconds the angle stays on the samples.
+        assert!(worst_late < 0.1, "{worst_late} rad off, {e:?}");
     }
 }
