@@ -255,7 +255,7 @@ fn sitl(args: SimArgs) -> Outcome {
     let bar = progress::Progress::new(u64::from(args.seeds), &scn.name, "seeds", args.quiet);
     let result: Result<Summary, Failure> = rt.block_on(async {
         let ideal = run(&tern_sim::ideal(&scn), seed, false).map_err(Failure::run)?;
-        let each = tern_sim::bound::crlb_per_sample(&scn).ok().map(|(_, e)| e);
+        let (bound, each) = tern_sim::bound::crlb_per_sample(&scn).ok().unzip();
         let mut per_seed = Vec::new();
         for i in 0..args.seeds as u64 {
             // Ctrl-C drops the flight, and with it the daemons (killed on drop).
@@ -292,7 +292,7 @@ fn sitl(args: SimArgs) -> Outcome {
             );
             bar.inc();
         }
-        Ok(Summary::from_runs(&scn, seed, per_seed))
+        Ok(Summary::from_runs(&scn, seed, per_seed, bound))
     });
     bar.finish();
     print_summary(&result?, args.json)
@@ -469,10 +469,10 @@ fn report(args: ReportArgs) -> Outcome {
     }
     // The seed the log was flown with, where it says (the scenario's otherwise).
     let seed = log.flight.as_ref().map_or(scn.seed, |f| f.seed);
-    let each = tern_sim::bound::crlb_per_sample(&scn).ok().map(|(_, e)| e);
+    let (bound, each) = tern_sim::bound::crlb_per_sample(&scn).ok().unzip();
     let metrics =
         RunMetrics::compute(&log.record, &ideal).with_flight_bound(&log.record, each.as_ref());
-    let summary = Summary::from_runs(&scn, seed, vec![metrics]);
+    let summary = Summary::from_runs(&scn, seed, vec![metrics], bound);
     print_summary(&summary, args.json)
 }
 

@@ -124,16 +124,42 @@ fn json_has_the_documented_shape_and_is_byte_for_byte_repeatable() {
     let est = v["estimate"]["std_rad"][0].as_f64().unwrap();
     let noise = v["noise"]["std_rad"][0].as_f64().unwrap();
     assert!(est < noise / 2.0, "{est} vs {noise}");
-    // Another seed, other numbers.
-    let c = tern(&[
-        "sim",
-        "--scenario",
-        p.to_str().unwrap(),
-        "--seed",
-        "5",
-        "--json",
-    ]);
-    assert_ne!(a.stdout, c.stdout);
+    // Each seed alone: the steady state's mean over them and its 95 % interval (Student t,
+    // two degrees of freedom: t = 4.303) are the summary's.
+    let alone: Vec<serde_json::Value> = ["4", "5", "6"]
+        .iter()
+        .map(|seed| {
+            let o = tern(&[
+                "sim",
+                "--scenario",
+                p.to_str().unwrap(),
+                "--seed",
+                seed,
+                "--json",
+            ]);
+            assert!(o.status.success());
+            serde_json::from_slice(&o.stdout).unwrap()
+        })
+        .collect();
+    assert_ne!(alone[0], alone[1], "another seed, other numbers");
+    for k in 0..3 {
+        let ss: Vec<f64> = alone
+            .iter()
+            .map(|v| v["steady_state_rad"][k].as_f64().unwrap())
+            .collect();
+        let mean = ss.iter().sum::<f64>() / 3.0;
+        let sd = (ss.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 2.0).sqrt();
+        let half = v["steady_state_ci95_rad"][k].as_f64().unwrap();
+        assert!((v["steady_state_rad"][k].as_f64().unwrap() - mean).abs() < 1e-12);
+        assert!(
+            (half - 4.303 * sd / 3f64.sqrt()).abs() < 1e-3 * half,
+            "{half} vs {sd}"
+        );
+        assert_eq!(
+            alone[0]["steady_state_ci95_rad"][k], 0.0,
+            "one seed, no interval"
+        );
+    }
 }
 
 #[test]

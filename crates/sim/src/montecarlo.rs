@@ -1,6 +1,6 @@
 //! Many seeds of one scenario, in parallel, and their mean.
 
-use crate::bound::{crlb, crlb_per_sample, Bound};
+use crate::bound::{crlb_per_sample, Bound};
 use crate::metrics::RunMetrics;
 use crate::paper::{paper_row, PaperRow};
 use crate::run::{ideal, run, RunRecord};
@@ -54,6 +54,21 @@ impl Summary {
         }
     }
 
+    /// The steady-state error's mean over seeds per axis ([`RunMetrics::steady_state_rad`],
+    /// rad) with its 95 % interval: one flight's steady state varies with its estimate's
+    /// error over the last seconds, so a mean over a few dozen seeds is known to a few
+    /// tenths of a degree only.
+    pub fn steady_state_interval(&self) -> [crate::compare::Interval; 3] {
+        std::array::from_fn(|k| {
+            let v: Vec<f64> = self
+                .per_seed
+                .iter()
+                .map(|m| m.steady_state_rad[k])
+                .collect();
+            crate::compare::interval(&v)
+        })
+    }
+
     /// The pooled RMS estimate error over the bound, per axis (1 is as good as any
     /// observer can be): `sqrt(mean over flights of the mean square error / mean over
     /// flights of the bound's over the same samples)`.
@@ -66,8 +81,15 @@ impl Summary {
 }
 
 impl Summary {
-    /// The summary of `per_seed` (metrics of seeds `seed..`, in order) for `scn`.
-    pub fn from_runs(scn: &Scenario, seed: u64, per_seed: Vec<RunMetrics>) -> Self {
+    /// The summary of `per_seed` (metrics of seeds `seed..`, in order) for `scn`, with
+    /// `scn`'s bound as [`crlb_per_sample`] gave it (computed once by the caller, who also
+    /// holds each flight to it).
+    pub fn from_runs(
+        scn: &Scenario,
+        seed: u64,
+        per_seed: Vec<RunMetrics>,
+        bound: Option<Bound>,
+    ) -> Self {
         Summary {
             scenario: scn.name.clone(),
             seed,
@@ -81,7 +103,7 @@ impl Summary {
             mean: RunMetrics::mean(&per_seed),
             per_seed,
             paper: scn.paper_scenario.and_then(paper_row),
-            bound: crlb(scn).ok(),
+            bound,
         }
     }
 }
@@ -96,7 +118,7 @@ pub fn monte_carlo(
     tick: &(dyn Fn() + Sync),
 ) -> Result<Summary, FieldError> {
     let ideal_rec: RunRecord = run(&ideal(scn), seed, false)?;
-    let each = crlb_per_sample(scn).ok().map(|(_, e)| e);
+    let (bound, each) = crlb_per_sample(scn).ok().unzip();
     let per_seed: Result<Vec<RunMetrics>, FieldError> = (0..seeds as u64)
         .into_par_iter()
         .map(|i| {
@@ -105,5 +127,5 @@ pub fn monte_carlo(
             Ok(RunMetrics::compute(&rec, &ideal_rec).with_flight_bound(&rec, each.as_ref()))
         })
         .collect();
-    Ok(Summary::from_runs(scn, seed, per_seed?))
+    Ok(Summary::from_runs(scn, seed, per_seed?, bound))
 }

@@ -30,6 +30,7 @@ pub fn summary_json(s: &Summary) -> Value {
             "method": stats_json(&p.method),
         })),
         "steady_state_rad": s.mean.steady_state_rad,
+        "steady_state_ci95_rad": s.steady_state_interval().map(|i| i.half_width),
         "bound": s.bound_rms_rad().map(|b| json!({ "rms_rad": b })),
         "efficiency": s.efficiency(),
     })
@@ -84,14 +85,31 @@ pub fn tables(s: &Summary) -> String {
             4,
         ),
     ];
-    let ss = s.mean.steady_state_rad.map(f64::to_degrees);
+    let ss = s.steady_state_interval();
+    let ss: Vec<String> = ss
+        .iter()
+        .map(|i| {
+            if s.seeds > 1 {
+                format!(
+                    "{:.3} ± {:.3}",
+                    i.mean.to_degrees(),
+                    i.half_width.to_degrees()
+                )
+            } else {
+                format!("{:.3}", i.mean.to_degrees())
+            }
+        })
+        .collect();
+    let interval = if s.seeds > 1 {
+        ", mean ± 95 % interval over seeds"
+    } else {
+        ""
+    };
     let _ = writeln!(
         out,
-        "Steady-state error x - x_ref over the last {} s [deg]: {:.3} / {:.3} / {:.3}",
+        "Steady-state error x - x_ref over the last {} s [deg{interval}]: {}",
         crate::metrics::STEADY_STATE_S,
-        ss[0],
-        ss[1],
-        ss[2]
+        ss.join(" / ")
     );
     for (name, what, pick, prec) in tables {
         let _ = writeln!(out, "\n{name}: {what}");
