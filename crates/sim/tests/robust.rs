@@ -56,6 +56,26 @@ fn the_default_pf_is_near_the_bound_on_the_paper_s_sensors() {
     }
 }
 
+/// With a gyro the default PF is within 10 % of the bound on every axis too (the aim; over
+/// 100 seeds 0.97-1.03). Its per-axis ratio scatters more over few seeds than without one
+/// (seeds 0..15 give 1.15 on roll, where 100 give 1.01), so this flies 48 seeds, whose
+/// ratio is within 5 % of the 100-seed one, with the margin at 15 %.
+#[test]
+fn the_default_pf_is_near_the_bound_with_a_gyro() {
+    for name in ["paper-1-gyro", "paper-2-gyro"] {
+        let s = monte_carlo(&scenario(name), 0, 48, &|| {}).unwrap();
+        let eff = s.efficiency().unwrap();
+        for (axis, e) in eff.iter().enumerate() {
+            assert!(
+                (0.9..=1.15).contains(e),
+                "{name} axis {axis}: pooled RMS / bound = {e} ({:?} vs {:?})",
+                s.mean.estimate.rms_rad,
+                s.bound_rms_rad().unwrap()
+            );
+        }
+    }
+}
+
 /// With 20 % outliers nobody announced (the observers not told), the default PF's error
 /// stays within 1.5x of its Gaussian figure at these few seeds (1.30-1.31x over 100) and
 /// within the seeds' spread of the gated EKF's (over 100 seeds 6-11 % below it, where a few
