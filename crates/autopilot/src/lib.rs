@@ -190,6 +190,17 @@ pub struct TorqueBiasConfig {
     /// good gyro's own, as the PF's ([`tern_estimate::DEFAULT_RATE_VARIANCE_RAD2_S2`]), so
     /// that an inertia a little wrong is not taken for a torque.
     pub rate_variance_rad2_s2: f64,
+    /// Spread of the gyro's bias the companion starts from, rad/s (0, the default: it takes
+    /// the gyro's zero for exact). A gyro whose zero is off tells of a rate the angles do
+    /// not show, and a companion without this state takes that for a torque: measured on
+    /// paper-1 with a gyro, 40 seeds, a bias of 0.1 rad/s on each axis costs the default
+    /// nothing, 0.2 rad/s takes the vehicle 23-35° off its reference for good. At 0.01
+    /// the companion tells 0.2 rad/s from a torque and the flight is the companion-off
+    /// one, but it finds a real torque later: the torque flights with a gyro track 13-41 %
+    /// worse (`docs/science.md`, *Off the ideal*).
+    pub gyro_bias_std_rad_s: f64,
+    /// The random walk of the gyro's bias in the companion, (rad/s)²/s.
+    pub gyro_bias_walk_rad2_s3: f64,
     /// Significance that turns an axis's cancellation on, in standard deviations.
     pub on_sigma: f64,
     /// Significance below which it turns off again.
@@ -211,6 +222,8 @@ impl Default for TorqueBiasConfig {
             process_nm2_s: tern_estimate::DEFAULT_BIAS_PROCESS_NM2_S,
             gyro_process_nm2_s: tern_estimate::DEFAULT_GYRO_BIAS_PROCESS_NM2_S,
             rate_variance_rad2_s2: COMPANION_RATE_VARIANCE_RAD2_S2,
+            gyro_bias_std_rad_s: 0.0,
+            gyro_bias_walk_rad2_s3: tern_estimate::DEFAULT_GYRO_BIAS_WALK_RAD2_S3,
             on_sigma: 4.0,
             off_sigma: 1.0,
         }
@@ -235,6 +248,8 @@ impl TorqueBiasConfig {
         tern_model::require_non_negative("process_nm2_s", self.process_nm2_s)?;
         tern_model::require_non_negative("gyro_process_nm2_s", self.gyro_process_nm2_s)?;
         tern_model::require_positive("rate_variance_rad2_s2", self.rate_variance_rad2_s2)?;
+        tern_model::require_non_negative("gyro_bias_std_rad_s", self.gyro_bias_std_rad_s)?;
+        tern_model::require_non_negative("gyro_bias_walk_rad2_s3", self.gyro_bias_walk_rad2_s3)?;
         tern_model::require_non_negative("off_sigma", self.off_sigma)?;
         if !(self.on_sigma.is_finite() && self.on_sigma >= self.off_sigma) {
             return Err(FieldError::new(
@@ -451,6 +466,8 @@ fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
             initial_bias_std_nm: cfg.torque_bias.initial_std_nm,
             bias_process_nm2_s: cfg.torque_bias.process_nm2_s,
             rate_variance_rad2_s2: cfg.torque_bias.rate_variance_rad2_s2,
+            initial_gyro_bias_std_rad_s: cfg.torque_bias.gyro_bias_std_rad_s,
+            gyro_bias_process_rad2_s3: cfg.torque_bias.gyro_bias_walk_rad2_s3,
             // It runs beside the observer on every step: its covariance propagated once
             // per sample, not per step, keeps it to a small part of the step.
             jacobian_per_sample: true,

@@ -337,7 +337,22 @@ fn figures_are_written_as_png_and_svg() {
 fn sensor_set_and_disturbance_keys_are_validated_by_field() {
     let dir = scratch("robust-keys");
     type Edit = fn(String) -> String;
-    let cases: [(&str, Edit, &str); 5] = [
+    let cases: [(&str, Edit, &str); 8] = [
+        (
+            "NaN gyro bias",
+            |t| t + "\n[noise]\ngyro_bias_rad_s = [0.0, 0.0, nan]\n",
+            "noise.gyro_bias_rad_s[2]",
+        ),
+        (
+            "gyro bias beyond any gyro",
+            |t| t + "\n[noise]\ngyro_bias_rad_s = [2.0, 0.0, 0.0]\n",
+            "noise.gyro_bias_rad_s[0]",
+        ),
+        (
+            "gyro bias of two axes",
+            |t| t + "\n[noise]\ngyro_bias_rad_s = [0.01, 0.01]\n",
+            "gyro_bias_rad_s",
+        ),
         (
             "NaN torque",
             |t| t + "\n[disturbance]\ntorque_nm = [0.02, nan, 0.0]\n",

@@ -5,9 +5,9 @@ use nalgebra::{Matrix6, SMatrix, SVector};
 
 /// The filter's state: `[φ, θ, ψ, P, Q, R, b_φ, b_θ, b_ψ]`, the last three the torque on the
 /// vehicle its model does not explain, N·m.
-type Vec9 = SVector<f64, 9>;
+type Vec12 = SVector<f64, 12>;
 /// Its covariance.
-type Mat9 = SMatrix<f64, 9, 9>;
+type Mat12 = SMatrix<f64, 12, 12>;
 use serde::{Deserialize, Serialize};
 use tern_model::{
     require_non_negative, require_positive, torques_from_forces, wrap_pi, Dynamics, FieldError,
@@ -33,6 +33,13 @@ pub const DEFAULT_BIAS_PROCESS_NM2_S: f64 = 1e-8;
 /// torque-free flights unchanged (the companion never acts on them). From the angles
 /// alone the same walk made the torque flights up to 12 % worse.
 pub const DEFAULT_GYRO_BIAS_PROCESS_NM2_S: f64 = 1e-6;
+
+/// A random walk for the gyro's bias where it is estimated, (rad/s)²/s: a drift of about
+/// 0.002 rad/s (0.1 °/s) over a 20 s flight.
+pub const DEFAULT_GYRO_BIAS_WALK_RAD2_S3: f64 = 2e-7;
+
+/// Index of the first gyro-bias state.
+const GYRO_BIAS: usize = 9;
 
 /// Samples per component kept for a robust restart.
 const RECENT: usize = 9;
@@ -71,6 +78,14 @@ pub struct EkfConfig {
     pub initial_bias_std_nm: f64,
     /// Random walk of the unexplained torque, (N·m)²/s: how fast it may change.
     pub bias_process_nm2_s: f64,
+    /// Standard deviation of the gyro's bias the filter starts from, rad/s, around zero
+    /// (three states more: the measured rates are the body rates plus this bias, which
+    /// only the angles can tell from a rate). 0 (the default) estimates none: the gyro's
+    /// zero is taken for exact.
+    pub initial_gyro_bias_std_rad_s: f64,
+    /// Random walk of the gyro's bias, (rad/s)²/s (for example
+    /// [`DEFAULT_GYRO_BIAS_WALK_RAD2_S3`]).
+    pub gyro_bias_process_rad2_s3: f64,
     /// Whether the covariance is propagated once per sample: the mean at every step, the
     /// covariance at the next sample over all the steps since, through the Jacobian of the
     /// first of them (so between samples [`Ekf::covariance`] is the last sample's). At a
@@ -94,6 +109,8 @@ impl Default for EkfConfig {
             max_step_s: 0.005,
             initial_bias_std_nm: 0.0,
             bias_process_nm2_s: 0.0,
+            initial_gyro_bias_std_rad_s: 0.0,
+            gyro_bias_process_rad2_s3: 0.0,
             jacobian_per_sample: false,
         }
     }
@@ -124,24 +141,31 @@ impl EkfConfig {
         }
         require_non_negative("initial_bias_std_nm", self.initial_bias_std_nm)?;
         require_non_negative("bias_process_nm2_s", self.bias_process_nm2_s)?;
+        require_non_negative(
+            "initial_gyro_bias_std_rad_s",
+            self.initial_gyro_bias_std_rad_s,
+        )?;
+        require_non_negative("gyro_bias_process_rad2_s3", self.gyro_bias_process_rad2_s3)?;
         tern_model::require_step("max_step_s", self.max_step_s)
     }
 }
 
 /// An EKF over `[φ, θ, ψ, P, Q, R]` on the same model and inputs as the particle filter,
 /// and the torque its model does not explain (`b`, three states more, a random walk;
-/// [`EkfConfig::initial_bias_std_nm`] 0 leaves it out): the mean is propagated by RK4 with
-/// the known motor forces plus `b`, the covariance by the Jacobian of that very step
-/// (central differences; or once per sample, [`EkfConfig::jacobian_per_sample`]), and every
-/// sample is taken as scalar updates (exact for the diagonal measurement noise), each
+/// [`EkfConfig::initial_bias_std_nm`] 0 leaves it out), and the gyro's bias (`g`, three
+/// more, a random walk; a measured rate is the rate plus `g`;
+/// [`EkfConfig::initial_gyro_bias_std_rad_s`] 0 leaves it out): the mean is propagated by
+/// RK4 with the known motor forces plus `b`, the covariance by the Jacobian of that very
+/// step (central differences; or once per sample, [`EkfConfig::jacobian_per_sample`]), and
+/// every sample is taken as scalar updates (exact for the diagonal measurement noise), each
 /// optionally gated.
 #[derive(Debug, Clone)]
 pub struct Ekf {
     cfg: EkfConfig,
     model: VehicleParams,
     dynamics: Dynamics,
-    x: Option<Vec9>,
-    p: Mat9,
+    x: Option<Vec12>,
+    p: Mat12,
     health: ObserverHealth,
     /// Smoothed fraction of gated samples per component.
     gated_score: [f64; 6],
@@ -161,7 +185,7 @@ pub struct Ekf {
     /// The Jacobian of the first step since the last sample, the step length it is for and
     /// the steps taken since, whose covariance waits for the next sample
     /// ([`EkfConfig::jacobian_per_sample`]).
-    jacobian: Option<(Mat9, f64, u32)>,
+    jacobian: Option<(Mat12, f64, u32)>,
 }
 
 impl Ekf {
@@ -174,7 +198,7 @@ impl Ekf {
             model,
             dynamics: Dynamics::new(&model),
             x: None,
-            p: Mat9::zeros(),
+            p: Mat12::zeros(),
             health: ObserverHealth {
                 ess_fraction: 1.0,
                 ..Default::default()
@@ -285,19 +309,41 @@ impl Ekf {
     /// Starts from the angles `centres`, the rates of `m` (or what is known of them).
     fn initialize_at(&mut self, centres: [f64; 3], m: &Measurement) {
         let rates_so_far = self.x.map_or([0.0; 3], |x| [x[3], x[4], x[5]]);
+        // What was learnt of the gyro stays: a restart is the estimate's, not the gyro's.
+        let gyro_bias = self.x.map_or([0.0; 3], |x| self.gyro_bias_of(&x));
         let measured = m.rates_rad_s.is_some();
         let mut start = m.as_state_or(rates_so_far);
         start.euler_rad = centres;
+        if measured {
+            for k in 0..3 {
+                start.rates_rad_s[k] -= gyro_bias[k];
+            }
+        }
         let s = start.to_array();
-        self.x = Some(Vec9::from_fn(|i, _| if i < 6 { s[i] } else { 0.0 }));
+        self.x = Some(Vec12::from_fn(|i, _| match i {
+            0..=5 => s[i],
+            GYRO_BIAS.. => gyro_bias[i - GYRO_BIAS],
+            _ => 0.0,
+        }));
         let rate0 = self.cfg.initial_rate_std_rad_s.powi(2);
-        self.p = Mat9::from_fn(|i, j| match (i == j, i) {
+        let b0 = self.gyro_bias_variance();
+        self.p = Mat12::from_fn(|i, j| match (i == j, i) {
             (false, _) => 0.0,
             (true, 0..=2) => self.measurement_variance(i),
-            (true, 3..=5) if measured => self.measurement_variance(i),
+            // A measured rate is the rate plus the gyro's bias: the rate as uncertain as
+            // both together.
+            (true, 3..=5) if measured => self.measurement_variance(i) + b0,
             (true, 3..=5) => rate0,
-            (true, k) => self.initial_bias_variance(k - 6),
+            (true, 6..=8) => self.initial_bias_variance(i - 6),
+            (true, _) => b0,
         });
+        if measured && b0 > 0.0 {
+            // ...and the two anticorrelated: what the bias is, the rate is not.
+            for k in 0..3 {
+                self.p[(3 + k, GYRO_BIAS + k)] = -b0;
+                self.p[(GYRO_BIAS + k, 3 + k)] = -b0;
+            }
+        }
         self.gated_score = [0.0; 6];
         self.recent_len = 0;
         for k in 0..3 {
@@ -313,10 +359,26 @@ impl Ekf {
         self.cfg.initial_bias_std_nm.powi(2) * (inertia[k] / inertia[0]).powi(2)
     }
 
+    /// The variance the gyro's bias starts from, (rad/s)² (0 where it is not estimated).
+    fn gyro_bias_variance(&self) -> f64 {
+        self.cfg.initial_gyro_bias_std_rad_s.powi(2)
+    }
+
+    /// The gyro's bias in state `x`, rad/s (zeros where it is not estimated).
+    fn gyro_bias_of(&self, x: &Vec12) -> [f64; 3] {
+        std::array::from_fn(|k| x[GYRO_BIAS + k])
+    }
+
+    /// The gyro's bias as estimated, rad/s (`[P, Q, R]`; zeros before the start or when not
+    /// estimated, [`EkfConfig::initial_gyro_bias_std_rad_s`]).
+    pub fn gyro_bias_rad_s(&self) -> [f64; 3] {
+        self.x.map_or([0.0; 3], |x| self.gyro_bias_of(&x))
+    }
+
     /// Forgets what was known of state component `k`: no correlation with the others, and
     /// `variance` (its value is kept).
     fn forget_component(&mut self, k: usize, variance: f64) {
-        for j in 0..9 {
+        for j in 0..12 {
             self.p[(k, j)] = 0.0;
             self.p[(j, k)] = 0.0;
         }
@@ -336,12 +398,12 @@ impl Ekf {
     /// `columns` 9, else 6).
     fn jacobian_of_step(
         &self,
-        xa: &[f64; 9],
+        xa: &[f64; 12],
         torque: &[f64; 3],
         dt_s: f64,
         columns: usize,
-    ) -> Mat9 {
-        let mut f = Mat9::identity();
+    ) -> Mat12 {
+        let mut f = Mat12::identity();
         for j in 0..columns {
             let h = 1e-6 * (1.0 + xa[j].abs());
             let (mut plus, mut minus) = (*xa, *xa);
@@ -351,14 +413,16 @@ impl Ekf {
                 self.propagate(&plus, torque, dt_s),
                 self.propagate(&minus, torque, dt_s),
             );
-            for i in 0..9 {
+            for i in 0..12 {
                 f[(i, j)] = (a[i] - b[i]) / (2.0 * h);
             }
         }
         f
     }
 
-    /// How many states the covariance carries: 9 with the torque states, else 6.
+    /// How many states the step's Jacobian has columns for: 9 with the torque states, else
+    /// 6 (the gyro's bias does not act on the vehicle: its block of the Jacobian is the
+    /// identity).
     fn columns(&self) -> usize {
         if self.cfg.initial_bias_std_nm > 0.0 {
             9
@@ -369,17 +433,23 @@ impl Ekf {
 
     /// The process noise of one step of `dt_s` (the torque's only where it is estimated:
     /// `columns` 9).
-    fn process_noise(&self, dt_s: f64, columns: usize) -> Mat9 {
+    fn process_noise(&self, dt_s: f64, columns: usize) -> Mat12 {
         let bias_q = if columns == 9 {
             self.cfg.bias_process_nm2_s * dt_s
         } else {
             0.0
         };
-        Mat9::from_fn(|i, j| match (i == j, i) {
+        let gyro_q = if self.cfg.initial_gyro_bias_std_rad_s > 0.0 {
+            self.cfg.gyro_bias_process_rad2_s3 * dt_s
+        } else {
+            0.0
+        };
+        Mat12::from_fn(|i, j| match (i == j, i) {
             (false, _) => 0.0,
             (true, 0..=2) => self.cfg.process_angle_rad2_s * dt_s,
             (true, 3..=5) => self.cfg.process_rate_rad2_s3 * dt_s,
-            (true, _) => bias_q,
+            (true, 6..=8) => bias_q,
+            (true, _) => gyro_q,
         })
     }
 
@@ -396,7 +466,7 @@ impl Ekf {
         }
         let columns = self.columns();
         // Fⁿ by squaring.
-        let (mut power, mut base, mut n) = (Mat9::identity(), f, steps);
+        let (mut power, mut base, mut n) = (Mat12::identity(), f, steps);
         while n > 0 {
             if n & 1 == 1 {
                 power *= base;
@@ -412,7 +482,7 @@ impl Ekf {
     }
 
     /// The state after `dt_s` under the motors' `torque` plus the state's own bias.
-    fn propagate(&self, x: &[f64; 9], torque: &[f64; 3], dt_s: f64) -> [f64; 9] {
+    fn propagate(&self, x: &[f64; 12], torque: &[f64; 3], dt_s: f64) -> [f64; 12] {
         let n = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
         let h = dt_s / n as f64;
         let total = [torque[0] + x[6], torque[1] + x[7], torque[2] + x[8]];
@@ -420,7 +490,9 @@ impl Ekf {
         for _ in 0..n {
             s = self.dynamics.rk4_step_array(&s, &total, h);
         }
-        [s[0], s[1], s[2], s[3], s[4], s[5], x[6], x[7], x[8]]
+        [
+            s[0], s[1], s[2], s[3], s[4], s[5], x[6], x[7], x[8], x[9], x[10], x[11],
+        ]
     }
 }
 
@@ -445,10 +517,10 @@ impl Observer for Ekf {
         if !torque.iter().all(|t| t.is_finite()) {
             return;
         }
-        let xa: [f64; 9] = x.into();
+        let xa: [f64; 12] = x.into();
         let next = self.propagate(&xa, &torque, dt_s);
         let columns = self.columns();
-        let mut next = Vec9::from_column_slice(&next);
+        let mut next = Vec12::from_column_slice(&next);
         next[0] = wrap_pi(next[0]);
         next[2] = wrap_pi(next[2]);
         if !next.iter().all(|v| v.is_finite()) {
@@ -524,14 +596,23 @@ impl Observer for Ekf {
         }
         self.recent_len = (self.recent_len + 1).min(RECENT);
         self.health.innovation_rad = std::array::from_fn(|k| wrap_pi(z[k] - x[k]));
+        let gyro_bias = self.cfg.initial_gyro_bias_std_rad_s > 0.0;
         for k in 0..components {
             let r = self.measurement_variance(k);
+            // A measured rate is the rate plus the gyro's bias, where that is estimated:
+            // H = e_k + e_b.
+            let b = (gyro_bias && k >= 3).then_some(GYRO_BIAS + k - 3);
+            let predicted = x[k] + b.map_or(0.0, |b| x[b]);
             let y = if k == 0 || k == 2 {
-                wrap_pi(z[k] - x[k])
+                wrap_pi(z[k] - predicted)
             } else {
-                z[k] - x[k]
+                z[k] - predicted
             };
-            let s = self.p[(k, k)] + r;
+            let ph: Vec12 = match b {
+                Some(b) => self.p.column(k) + self.p.column(b),
+                None => self.p.column(k).into_owned(),
+            };
+            let s = ph[k] + b.map_or(0.0, |b| ph[b]) + r;
             let gated = self.cfg.gate_chi2 > 0.0 && y * y / s > self.cfg.gate_chi2;
             self.gated_score[k] = 0.8 * self.gated_score[k] + if gated { 0.2 } else { 0.0 };
             if gated {
@@ -544,7 +625,7 @@ impl Observer for Ekf {
                 // (not from this one, which tripped the gate and may well be an outlier)
                 // and forget what we knew of it.
                 self.health.reinits += 1;
-                x[k] = self.recent_median(k);
+                x[k] = self.recent_median(k) - b.map_or(0.0, |b| x[b]);
                 if k < 3 {
                     self.innovations.forget(k);
                 }
@@ -562,11 +643,10 @@ impl Observer for Ekf {
                 self.gated_score[k] = 0.0;
                 continue;
             }
-            // Scalar update with H = e_k; Joseph-equivalent symmetric form.
-            let pk: Vec9 = self.p.column(k).into_owned();
-            let gain = pk / s;
+            // Scalar update with H = e_k (+ e_b); Joseph-equivalent symmetric form.
+            let gain = ph / s;
             x += gain * y;
-            self.p -= gain * pk.transpose();
+            self.p -= gain * ph.transpose();
             self.p = 0.5 * (self.p + self.p.transpose());
         }
         x[0] = wrap_pi(x[0]);
@@ -673,6 +753,68 @@ mod tests {
             cov[(0, 0)]
         );
         assert!(cov[(0, 3)] > 0.0, "angle and rate become correlated");
+    }
+
+    /// A vehicle hovering level at rest under a gyro whose zero is off. With the gyro-bias
+    /// states the filter learns the bias from the angles, which show no rate, and its
+    /// angles are as good as from an exact gyro: after k samples at rest the angle's
+    /// variance is σ²/k, so over samples 200..299 the RMS is
+    /// `sqrt(σ² ln(300/200) / 100)` ≈ 0.011 rad. The bias is known to about 0.0013 rad/s
+    /// after 30 s (the angles pin the rate to `σ sqrt(12 / (f T³))` ≈ 0.0012 rad/s, the
+    /// gyro the rate plus bias to 0.01 / sqrt(300)). Without them the gyro's pull and the
+    /// model's damping fight, and the angles drift: twice the error.
+    #[test]
+    fn a_gyro_whose_zero_is_off_is_learnt_from_the_angles() {
+        let p = VehicleParams::default();
+        let bias = [0.05, -0.03, 0.02];
+        let s2 = 0.03;
+        let fly = |gyro_bias_std: f64| {
+            let mut ekf = Ekf::new(
+                p,
+                EkfConfig {
+                    initial_gyro_bias_std_rad_s: gyro_bias_std,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let angle = Normal::new(0.0, f64::sqrt(s2)).unwrap();
+            let gyro = Normal::new(0.0, 0.01).unwrap();
+            let mut late_sq = 0.0;
+            for k in 0..300u64 {
+                if k > 0 {
+                    ekf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
+                }
+                ekf.update(&Measurement {
+                    time_us: k * 100_000,
+                    euler_rad: std::array::from_fn(|_| angle.sample(&mut rng)),
+                    rates_rad_s: Some(std::array::from_fn(|i| bias[i] + gyro.sample(&mut rng))),
+                });
+                if k >= 200 {
+                    let e = ekf.estimate().unwrap().euler_rad;
+                    late_sq += e.iter().map(|a| a * a).sum::<f64>() / 3.0;
+                }
+            }
+            (ekf, (late_sq / 100.0).sqrt())
+        };
+        let closed_form = (s2 * 1.5f64.ln() / 100.0).sqrt();
+        let (with, rms) = fly(0.1);
+        assert!(
+            (0.6..1.5).contains(&(rms / closed_form)),
+            "{rms} vs {closed_form}"
+        );
+        let learnt = with.gyro_bias_rad_s();
+        for k in 0..3 {
+            let sd = with.p[(GYRO_BIAS + k, GYRO_BIAS + k)].sqrt();
+            assert!((0.0005..0.003).contains(&sd), "axis {k}: {sd}");
+            assert!(
+                (learnt[k] - bias[k]).abs() < 4.0 * sd,
+                "axis {k}: {learnt:?}"
+            );
+        }
+        let (without, drifted) = fly(0.0);
+        assert_eq!(without.gyro_bias_rad_s(), [0.0; 3]);
+        assert!(drifted > 1.5 * rms, "{drifted} vs {rms}");
     }
 
     #[test]

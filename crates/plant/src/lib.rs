@@ -27,7 +27,17 @@ use tern_model::{
     NoiseSpec, RateSensor, State, VehicleParams,
 };
 
-/// The noise sources of the sensors.
+/// The errors of the sensors: their noise, and the gyro's bias. In TOML (`[noise]` of a
+/// scenario):
+///
+/// ```toml
+/// [noise]
+/// gyro_bias_rad_s = [0.01, 0.0, -0.01]   # a gyro not calibrated quite right
+///
+/// [noise.gyro]
+/// family = "gaussian"
+/// variance = 1e-4
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensorNoise {
@@ -37,6 +47,11 @@ pub struct SensorNoise {
     pub external: NoiseSpec,
     /// Gyro noise on each measured body rate, (rad/s)² (default Gaussian 1e-4).
     pub gyro: NoiseSpec,
+    /// A constant error of each measured body rate `[P, Q, R]`, rad/s (none by default): a
+    /// gyro whose zero is a little off, as a MEMS gyro's is after its start-up calibration
+    /// (a few hundredths of a rad/s uncalibrated). The autopilot is not told.
+    #[serde(deserialize_with = "tern_model::exact_array")]
+    pub gyro_bias_rad_s: [f64; 3],
 }
 
 impl Default for SensorNoise {
@@ -45,9 +60,14 @@ impl Default for SensorNoise {
             internal: NoiseSpec::gaussian(0.01),
             external: NoiseSpec::gaussian(0.02),
             gyro: NoiseSpec::gaussian(1e-4),
+            gyro_bias_rad_s: [0.0; 3],
         }
     }
 }
+
+/// Largest gyro bias accepted on any axis, rad/s (about 57 °/s: far beyond any gyro that
+/// flies, and far from what breaks the arithmetic).
+pub const MAX_GYRO_BIAS_RAD_S: f64 = 1.0;
 
 impl SensorNoise {
     /// No noise at all (the "ideal" run).
@@ -56,6 +76,7 @@ impl SensorNoise {
             internal: NoiseSpec::gaussian(0.0),
             external: NoiseSpec::gaussian(0.0),
             gyro: NoiseSpec::gaussian(0.0),
+            gyro_bias_rad_s: [0.0; 3],
         }
     }
 
@@ -63,7 +84,16 @@ impl SensorNoise {
     pub fn validate(&self) -> Result<(), FieldError> {
         self.internal.validate().map_err(|e| e.within("internal"))?;
         self.external.validate().map_err(|e| e.within("external"))?;
-        self.gyro.validate().map_err(|e| e.within("gyro"))
+        self.gyro.validate().map_err(|e| e.within("gyro"))?;
+        for (k, b) in self.gyro_bias_rad_s.iter().enumerate() {
+            if !(b.is_finite() && b.abs() <= MAX_GYRO_BIAS_RAD_S) {
+                return Err(FieldError::new(
+                    format!("gyro_bias_rad_s[{k}]"),
+                    format!("must be finite and within ±{MAX_GYRO_BIAS_RAD_S} rad/s (got {b})"),
+                ));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -257,8 +287,8 @@ impl Plant {
                 + self.noise.external.sample(&mut self.rng);
             *a = if k == 1 { *a + n } else { wrap_pi(*a + n) };
         }
-        for r in &mut rates {
-            *r += self.noise.gyro.sample(&mut self.rng);
+        for (r, bias) in rates.iter_mut().zip(self.noise.gyro_bias_rad_s) {
+            *r += bias + self.noise.gyro.sample(&mut self.rng);
         }
 
         // Sensors report single precision, as MAVLink's ATTITUDE carries it.
@@ -342,6 +372,55 @@ mod tests {
                 })
                 .unwrap_err();
             assert_eq!(e.field, "disturbance.torque_nm[1]");
+        }
+    }
+
+    #[test]
+    fn a_gyro_bias_offsets_every_measured_rate_and_nothing_else() {
+        // At rest the measured rates average to the bias: over n samples of a 0.01 rad/s
+        // gyro noise, within 4 · 0.01 / sqrt(n). The angles are the unbiased plant's, draw
+        // for draw.
+        let p = VehicleParams::default();
+        let bias = [0.05, -0.2, 0.0];
+        let mk = |b| {
+            Plant::new(
+                p,
+                SensorNoise {
+                    gyro_bias_rad_s: b,
+                    ..SensorNoise::default()
+                },
+                State::default(),
+                1000,
+                3,
+            )
+            .unwrap()
+        };
+        let (mut biased, mut exact) = (mk(bias), mk([0.0; 3]));
+        let n = 400;
+        let mut sum = [0.0; 3];
+        for _ in 0..n {
+            let (a, b) = (biased.sample(), exact.sample());
+            assert_eq!(a.euler_rad, b.euler_rad);
+            let (ra, rb) = (a.rates_rad_s.unwrap(), b.rates_rad_s.unwrap());
+            for k in 0..3 {
+                assert!((ra[k] - rb[k] - bias[k]).abs() < 1e-6, "{ra:?} {rb:?}");
+                sum[k] += ra[k];
+            }
+        }
+        for k in 0..3 {
+            let mean = sum[k] / f64::from(n);
+            assert!(
+                (mean - bias[k]).abs() < 4.0 * 0.01 / f64::from(n).sqrt(),
+                "{mean}"
+            );
+        }
+        // Validated: finite and bounded.
+        for bad in [f64::NAN, 1.5] {
+            let noise = SensorNoise {
+                gyro_bias_rad_s: [0.0, bad, 0.0],
+                ..SensorNoise::default()
+            };
+            assert_eq!(noise.validate().unwrap_err().field, "gyro_bias_rad_s[1]");
         }
     }
 

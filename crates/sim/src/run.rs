@@ -94,7 +94,7 @@ pub fn ideal(scn: &Scenario) -> Scenario {
     s
 }
 
-/// The noise with every variance and outlier probability zero (the families kept).
+/// The noise with every variance, outlier probability and bias zero (the families kept).
 pub(crate) fn silent(n: SensorNoise) -> SensorNoise {
     let quiet = |s: NoiseSpec| match s {
         NoiseSpec::Outliers { half_width, .. } => NoiseSpec::Outliers {
@@ -108,6 +108,7 @@ pub(crate) fn silent(n: SensorNoise) -> SensorNoise {
         internal: quiet(n.internal),
         external: quiet(n.external),
         gyro: quiet(n.gyro),
+        gyro_bias_rad_s: [0.0; 3],
     }
 }
 

@@ -383,3 +383,32 @@ fn the_companion_s_torque_walks_by_the_sensor_set() {
         );
     }
 }
+
+/// A gyro whose zero is 0.1 rad/s off costs the default autopilot little: its PF's gyro
+/// likelihood is wide and the companion does not act. At 0.2 rad/s the companion needs its
+/// gyro-bias states (`gyro_bias_std_rad_s`) to tell the bias from a torque; with them the
+/// flight ends within a degree of its reference, as with the companion off (over 40 seeds,
+/// without them, 23-35° off: `docs/science.md`).
+#[test]
+fn a_gyro_whose_zero_is_off_is_not_taken_for_a_torque() {
+    let seeds = 4;
+    let nominal = monte_carlo(&scenario("paper-1-gyro"), 0, seeds, &|| {}).unwrap();
+    let biased = scenario("robust/gyro-bias");
+    assert_eq!(biased.noise.gyro_bias_rad_s, [0.1, -0.1, 0.1]);
+    let (default, off) = with_and_without_companion(&biased, seeds);
+    let mut far = biased.clone();
+    far.noise.gyro_bias_rad_s = [0.2, -0.2, 0.2];
+    far.autopilot.torque_bias.gyro_bias_std_rad_s = 0.01;
+    let told = monte_carlo(&far, 0, seeds, &|| {}).unwrap();
+    for axis in 0..3 {
+        let n = nominal.mean.tracking.std_rad[axis];
+        let d = default.mean.tracking.std_rad[axis];
+        assert!(d < 1.3 * n, "axis {axis}: {d} vs nominal {n}");
+        assert_eq!(d, off.mean.tracking.std_rad[axis], "the companion acted");
+        let t = told.mean.tracking.std_rad[axis];
+        // 1.3-1.6 times nominal over 40 seeds; without the states 9-15 times.
+        assert!(t < 3.0 * n, "axis {axis}: {t} vs nominal {n}");
+        let ss = told.mean.steady_state_rad[axis];
+        assert!(ss.abs() < 1f64.to_radians(), "axis {axis}: {ss}");
+    }
+}
