@@ -37,23 +37,29 @@ fn cell(rows: &[CellSummary], noise: NoiseFamily, e: EstimatorKind) -> &CellSumm
         .unwrap()
 }
 
+/// Flies each of `names` over `seeds` seeds and holds the default PF's pooled RMS over the
+/// bound within `range` on every axis.
+fn near_the_bound(names: [&str; 2], seeds: u32, range: std::ops::RangeInclusive<f64>) {
+    for name in names {
+        let s = monte_carlo(&scenario(name), 0, seeds, &|| {}).unwrap();
+        let eff = s.efficiency().unwrap();
+        for (axis, e) in eff.iter().enumerate() {
+            assert!(
+                range.contains(e),
+                "{name} axis {axis}: pooled RMS / bound = {e} ({:?} vs {:?})",
+                s.mean.estimate.rms_rad,
+                s.bound_rms_rad().unwrap()
+            );
+        }
+    }
+}
+
 /// Under the paper's Gaussian noise the default PF is within 10 % of the bound on every
 /// axis (the aim; 16 seeds put the pooled RMS within a few per cent of its 100-seed value,
 /// so the margin here is 15 %), and not below it by more than that sampling allows.
 #[test]
 fn the_default_pf_is_near_the_bound_on_the_paper_s_sensors() {
-    for name in ["paper-1", "paper-2"] {
-        let s = monte_carlo(&scenario(name), 0, 16, &|| {}).unwrap();
-        let eff = s.efficiency().unwrap();
-        for (axis, e) in eff.iter().enumerate() {
-            assert!(
-                (0.85..=1.15).contains(e),
-                "{name} axis {axis}: pooled RMS / bound = {e} ({:?} vs {:?})",
-                s.mean.estimate.rms_rad,
-                s.bound.unwrap().rms_rad
-            );
-        }
-    }
+    near_the_bound(["paper-1", "paper-2"], 16, 0.85..=1.15);
 }
 
 /// With a gyro the default PF is within 10 % of the bound on every axis too (the aim; over
@@ -62,18 +68,7 @@ fn the_default_pf_is_near_the_bound_on_the_paper_s_sensors() {
 /// ratio is within 5 % of the 100-seed one, with the margin at 15 %.
 #[test]
 fn the_default_pf_is_near_the_bound_with_a_gyro() {
-    for name in ["paper-1-gyro", "paper-2-gyro"] {
-        let s = monte_carlo(&scenario(name), 0, 48, &|| {}).unwrap();
-        let eff = s.efficiency().unwrap();
-        for (axis, e) in eff.iter().enumerate() {
-            assert!(
-                (0.9..=1.15).contains(e),
-                "{name} axis {axis}: pooled RMS / bound = {e} ({:?} vs {:?})",
-                s.mean.estimate.rms_rad,
-                s.bound_rms_rad().unwrap()
-            );
-        }
-    }
+    near_the_bound(["paper-1-gyro", "paper-2-gyro"], 48, 0.9..=1.15);
 }
 
 /// With 20 % outliers nobody announced (the observers not told), the default PF's error
