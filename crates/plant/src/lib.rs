@@ -48,8 +48,8 @@ pub struct SensorNoise {
     /// Gyro noise on each measured body rate, (rad/s)² (default Gaussian 1e-4).
     pub gyro: NoiseSpec,
     /// A constant error of each measured body rate `[P, Q, R]`, rad/s (none by default): a
-    /// gyro whose zero is a little off, as a MEMS gyro's is after its start-up calibration
-    /// (a few hundredths of a rad/s uncalibrated). The autopilot is not told.
+    /// gyro whose zero is off (a MEMS gyro's moves with temperature, and what a start-up
+    /// calibration leaves of it remains). The autopilot is not told.
     #[serde(deserialize_with = "tern_model::exact_array")]
     pub gyro_bias_rad_s: [f64; 3],
 }
