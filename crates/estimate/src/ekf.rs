@@ -44,9 +44,11 @@ const GYRO_BIAS: usize = 9;
 /// Samples per component kept for a robust restart.
 const RECENT: usize = 9;
 
-/// Settings of the EKF.
+/// Settings of the EKF. A table that names some of them (a scenario's `[autopilot.ekf]`)
+/// takes the rest from [`EkfConfig::gated`], the autopilot's default, so that setting one
+/// key does not take the gate away from `ekf_gated` (`ekf` ignores the gate anyway).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields, default = "EkfConfig::gated")]
 pub struct EkfConfig {
     /// Variance of the measured angles, rad² (the total attitude noise: 0.03 in the paper).
     pub angle_variance_rad2: f64,

@@ -531,6 +531,23 @@ euler_rad = [0.1, 0.0, 0.0]
         assert_eq!(s.autopilot_config().model, VehicleParams::default());
     }
 
+    /// A scenario that sets one EKF key keeps the autopilot's other EKF settings: the gated
+    /// EKF keeps its gate.
+    #[test]
+    fn one_ekf_key_keeps_the_gate() {
+        let s = Scenario::parse(
+            &format!("{MIN}[autopilot.ekf]\ninitial_gyro_bias_std_rad_s = 0.01\n"),
+            "x.toml",
+        )
+        .unwrap();
+        let want = EkfConfig {
+            initial_gyro_bias_std_rad_s: 0.01,
+            ..AutopilotConfig::default().ekf
+        };
+        assert_eq!(s.autopilot.ekf, want);
+        assert!(s.autopilot.ekf.gate_chi2 > 0.0);
+    }
+
     #[test]
     fn errors_name_the_file_and_the_field() {
         let e = err("[plant]\ninertia_kg_m2 = [5.9e-3, -1.0, 1.16e-3]\n");
