@@ -332,18 +332,13 @@ impl Ekf {
         self.p = Mat12::from_fn(|i, j| match (i == j, i) {
             (false, _) => 0.0,
             (true, 0..=2) => self.measurement_variance(i),
-            // A measured rate is the rate plus the gyro's bias: the rate as uncertain as
-            // both together.
-            (true, 3..=5) if measured => self.measurement_variance(i) + b0,
             (true, 3..=5) => rate0,
             (true, 6..=8) => self.initial_bias_variance(i - 6),
             (true, _) => b0,
         });
-        if measured && b0 > 0.0 {
-            // ...and the two anticorrelated: what the bias is, the rate is not.
+        if measured {
             for k in 0..3 {
-                self.p[(3 + k, GYRO_BIAS + k)] = -b0;
-                self.p[(GYRO_BIAS + k, 3 + k)] = -b0;
+                self.rate_from_gyro(k, self.measurement_variance(3 + k));
             }
         }
         self.gated_score = [0.0; 6];
@@ -375,6 +370,23 @@ impl Ekf {
     /// estimated, [`EkfConfig::initial_gyro_bias_std_rad_s`]).
     pub fn gyro_bias_rad_s(&self) -> [f64; 3] {
         self.x.map_or([0.0; 3], |x| self.gyro_bias_of(&x))
+    }
+
+    /// Takes body rate `k` (of `[P, Q, R]`) from a gyro reading of variance `r`, forgetting
+    /// what was known of it: the rate is the reading less the gyro's bias where that is
+    /// estimated, so its covariance with every other state is the bias's negated and its
+    /// variance `r` plus the bias's (what the bias is, the rate is not); otherwise just `r`.
+    fn rate_from_gyro(&mut self, k: usize, r: f64) {
+        let rate = 3 + k;
+        self.forget_component(rate, r);
+        if self.cfg.initial_gyro_bias_std_rad_s > 0.0 {
+            let g = GYRO_BIAS + k;
+            for j in (0..12).filter(|&j| j != rate) {
+                self.p[(rate, j)] = -self.p[(g, j)];
+                self.p[(j, rate)] = -self.p[(g, j)];
+            }
+            self.p[(rate, rate)] = r + self.p[(g, g)];
+        }
     }
 
     /// Forgets what was known of state component `k`: no correlation with the others, and
@@ -630,8 +642,10 @@ impl Observer for Ekf {
                 x[k] = self.recent_median(k) - b.map_or(0.0, |b| x[b]);
                 if k < 3 {
                     self.innovations.forget(k);
+                    self.forget_component(k, r);
+                } else {
+                    self.rate_from_gyro(k - 3, r);
                 }
-                self.forget_component(k, r);
                 if k < 3 && components == 3 {
                     // From the angles alone, what carried this angle away is its rate (or
                     // the torque on it), estimated with a confidence the samples have just
@@ -817,6 +831,45 @@ mod tests {
         let (without, drifted) = fly(0.0);
         assert_eq!(without.gyro_bias_rad_s(), [0.0; 3]);
         assert!(drifted > 1.5 * rms, "{drifted} vs {rms}");
+    }
+
+    /// A rate taken from a gyro reading (a start, or a restart the gate forced) is the
+    /// reading less the bias: the sum rate + bias is then exactly the reading, of its
+    /// variance and correlated with nothing, and the covariance stays positive definite.
+    #[test]
+    fn a_rate_from_the_gyro_is_the_reading_less_the_bias() {
+        let p = VehicleParams::default();
+        let mut ekf = Ekf::new(
+            p,
+            EkfConfig {
+                initial_gyro_bias_std_rad_s: 0.05,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        for k in 0..30u64 {
+            if k > 0 {
+                ekf.predict([p.hover_thrust_n() / 4.0; 4], 0.1);
+            }
+            ekf.update(&Measurement {
+                time_us: k * 100_000,
+                euler_rad: [0.01 * k as f64, 0.0, 0.0],
+                rates_rad_s: Some([0.02, 0.0, -0.01]),
+            });
+        }
+        let r = 1e-4;
+        ekf.rate_from_gyro(0, r);
+        let (rate, g) = (3, GYRO_BIAS);
+        let pp = ekf.p;
+        let sum_var = pp[(rate, rate)] + 2.0 * pp[(rate, g)] + pp[(g, g)];
+        assert!((sum_var - r).abs() < 1e-15, "{sum_var}");
+        for j in (0..12).filter(|&j| j != rate && j != g) {
+            assert!((pp[(rate, j)] + pp[(g, j)]).abs() < 1e-18, "state {j}");
+        }
+        // Over the states it carries (no torque states here).
+        let carried = [0, 1, 2, 3, 4, 5, 9, 10, 11];
+        let sub = nalgebra::SMatrix::<f64, 9, 9>::from_fn(|i, j| pp[(carried[i], carried[j])]);
+        assert!(sub.cholesky().is_some(), "not positive definite");
     }
 
     #[test]

@@ -85,11 +85,12 @@ pub fn tables(s: &Summary) -> String {
             4,
         ),
     ];
-    let ss = s.steady_state_interval();
-    let ss: Vec<String> = ss
+    let many = s.seeds > 1;
+    let ss: Vec<String> = s
+        .steady_state_interval()
         .iter()
         .map(|i| {
-            if s.seeds > 1 {
+            if many {
                 format!(
                     "{:.3} ± {:.3}",
                     i.mean.to_degrees(),
@@ -100,7 +101,7 @@ pub fn tables(s: &Summary) -> String {
             }
         })
         .collect();
-    let interval = if s.seeds > 1 {
+    let interval = if many {
         ", mean ± 95 % interval over seeds"
     } else {
         ""
