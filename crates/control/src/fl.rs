@@ -17,6 +17,8 @@ use tern_model::{State, VehicleParams};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FeedbackLinearization {
     inertia: [f64; 3],
+    /// `Iy − Iz, Iz − Ix, Ix − Iy`, kg·m² (times the inertia share where one is given).
+    coupling: [f64; 3],
     kr: f64,
     max_pitch_rad: f64,
 }
@@ -27,11 +29,25 @@ pub const DEFAULT_MAX_PITCH_RAD: f64 = 85.0 * std::f64::consts::PI / 180.0;
 impl FeedbackLinearization {
     /// The law for the model `p` with the default pitch guard.
     pub fn new(p: &VehicleParams) -> Self {
+        let [ix, iy, iz] = p.inertia_kg_m2;
         Self {
             inertia: p.inertia_kg_m2,
+            coupling: [iy - iz, iz - ix, ix - iy],
             kr: p.rot_drag_nm_s,
             max_pitch_rad: DEFAULT_MAX_PITCH_RAD,
         }
+    }
+
+    /// The law for a vehicle whose inertia is the model's times `share`, axis by axis, as
+    /// the torques on it feel it, the gyroscopic coupling keeping the model's ratios: the
+    /// exact inverse of `tern_model::Dynamics::with_inertia_share`, the dynamics the
+    /// observers propagate on such a share.
+    pub fn with_inertia_share(mut self, share: [f64; 3]) -> Self {
+        for k in 0..3 {
+            self.inertia[k] *= share[k];
+            self.coupling[k] *= share[k];
+        }
+        self
     }
 
     /// The same law with another pitch guard (clamped to (0, 89.9°]).
@@ -77,6 +93,7 @@ impl FeedbackLinearization {
         let theta = if theta.is_nan() { 0.0 } else { theta };
         let [p, q, r] = x.rates_rad_s;
         let [ix, iy, iz] = self.inertia;
+        let [cx, cy, cz] = self.coupling;
         let (sp, cp) = phi.sin_cos();
         let (st, ct) = theta.sin_cos();
         let tt = st / ct;
@@ -102,9 +119,9 @@ impl FeedbackLinearization {
             -sp * a[1] + cp * ct * a[2],
         ];
         let c = [
-            (iy - iz) * q * r - self.kr * p,
-            (iz - ix) * r * p - self.kr * q,
-            (ix - iy) * p * q - self.kr * r,
+            cx * q * r - self.kr * p,
+            cy * r * p - self.kr * q,
+            cz * p * q - self.kr * r,
         ];
         let u = [ix * l_a[0] - c[0], iy * l_a[1] - c[1], iz * l_a[2] - c[2]];
         u.map(|t| if t.is_finite() { t } else { 0.0 })
@@ -121,11 +138,28 @@ mod tests {
 
     #[test]
     fn eta_ddot_equals_v_to_1e_9_by_exact_chain_rule() {
-        // η̈ = Ẇ ω + W ω̇ with ω̇ from the model (eq. 8.20-8.22) and W, ∂W/∂φ, ∂W/∂θ
-        // written out from the spec's matrices, independently of the law's factorisation.
         let p = VehicleParams::default();
-        let fl = FeedbackLinearization::new(&p);
-        let d = Dynamics::new(&p);
+        assert_inverts(&FeedbackLinearization::new(&p), &Dynamics::new(&p));
+    }
+
+    /// On the dynamics of an inertia share (the observers' model of a learnt inertia) the
+    /// law of that share still makes `η̈ = v`, whether the share is the same on every axis
+    /// or not.
+    #[test]
+    fn the_law_of_an_inertia_share_inverts_the_dynamics_of_that_share() {
+        let p = VehicleParams::default();
+        for share in [[1.25; 3], [0.8, 1.0, 1.5]] {
+            assert_inverts(
+                &FeedbackLinearization::new(&p).with_inertia_share(share),
+                &Dynamics::new(&p).with_inertia_share(share),
+            );
+        }
+    }
+
+    /// η̈ = Ẇ ω + W ω̇ with ω̇ from `d` (eq. 8.20-8.22) and W, ∂W/∂φ, ∂W/∂θ written out
+    /// from the spec's matrices, independently of the law's factorisation, is `v` to 1e-9
+    /// under `fl`'s torque, over random states and inputs.
+    fn assert_inverts(fl: &FeedbackLinearization, d: &Dynamics) {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for _ in 0..1000 {
             let eta = [

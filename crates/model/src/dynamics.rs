@@ -120,6 +120,19 @@ impl Dynamics {
         }
     }
 
+    /// The same dynamics on a vehicle whose inertia is this one's times `share`, axis by
+    /// axis, as the torques on it feel it (the motors', the drag's), the gyroscopic coupling
+    /// keeping this inertia's ratios (exact where the share is the same on every axis: the
+    /// coupling depends on the ratios alone; an estimate of three shares that differ only
+    /// by their errors would move it otherwise).
+    pub fn with_inertia_share(mut self, share: [f64; 3]) -> Self {
+        for k in 0..3 {
+            self.inv_inertia[k] /= share[k];
+            self.gyro_coeff[k] *= share[k];
+        }
+        self
+    }
+
     /// `ẋ = f(x, u)`: the time derivative of the state for body torques `torque_nm`.
     #[inline]
     pub fn derivative(&self, x: &[f64; 6], torque_nm: &[f64; 3]) -> [f64; 6] {
@@ -732,6 +745,44 @@ fn sin_cos_lanes<const L: usize>(x: Lanes<L>) -> (Lanes<L>, Lanes<L>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A vehicle of the same inertia shares on every axis is a vehicle of that inertia
+    /// (the coupling depends on the inertia's ratios alone); with shares that differ, the
+    /// torques and the drag act on the scaled inertia and the coupling stays the model's.
+    #[test]
+    fn an_inertia_share_scales_what_the_torques_do() {
+        let p = VehicleParams::default();
+        let x = [0.3, -0.2, 0.9, 0.7, -1.1, 2.3];
+        let torque = [0.03, -0.02, 0.004];
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (1.0 + b.abs());
+        for s in [0.8, 1.25] {
+            let shared = Dynamics::new(&p)
+                .with_inertia_share([s; 3])
+                .derivative(&x, &torque);
+            let scaled = Dynamics::new(&p.with_inertia_share([s; 3])).derivative(&x, &torque);
+            for i in 0..6 {
+                assert!(close(shared[i], scaled[i]), "{s}: {shared:?} vs {scaled:?}");
+            }
+        }
+        let share = [0.8, 1.0, 1.5];
+        let model = Dynamics::new(&p);
+        let shared = model.with_inertia_share(share);
+        // The coupling alone (no torque, no drag): the model's.
+        let coupling = |d: &Dynamics| {
+            let no_drag = Dynamics { kr: 0.0, ..*d };
+            no_drag.derivative(&x, &[0.0; 3])
+        };
+        let (a, b) = (coupling(&shared), coupling(&model));
+        for i in 0..6 {
+            assert!(close(a[i], b[i]), "{a:?} vs {b:?}");
+        }
+        // A torque at rest: its acceleration over the scaled inertia.
+        let rest = shared.derivative(&[0.0; 6], &torque);
+        for k in 0..3 {
+            let want = torque[k] / (p.inertia_kg_m2[k] * share[k]);
+            assert!(close(rest[3 + k], want), "axis {k}: {rest:?}");
+        }
+    }
 
     #[test]
     fn the_analytic_rk4_jacobian_matches_central_differences() {

@@ -207,6 +207,15 @@ impl Default for VehicleParams {
 }
 
 impl VehicleParams {
+    /// The same vehicle with its inertia times `share`, axis by axis (what an estimate of
+    /// the inertia as a share of a model's gives).
+    pub fn with_inertia_share(&self, share: [f64; 3]) -> Self {
+        Self {
+            inertia_kg_m2: std::array::from_fn(|k| self.inertia_kg_m2[k] * share[k]),
+            ..*self
+        }
+    }
+
     /// Validates every field; the error names the field.
     pub fn validate(&self) -> Result<(), FieldError> {
         require_positive("mass_kg", self.mass_kg)?;
