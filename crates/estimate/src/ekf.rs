@@ -3,11 +3,15 @@
 use crate::{AnglePosterior, Observer, ObserverHealth};
 use nalgebra::{Matrix6, SMatrix, SVector};
 
-/// The filter's state: `[φ, θ, ψ, P, Q, R, b_φ, b_θ, b_ψ]`, the last three the torque on the
-/// vehicle its model does not explain, N·m.
-type Vec12 = SVector<f64, 12>;
+/// Length of the filter's state: `[φ, θ, ψ, P, Q, R, b_φ, b_θ, b_ψ, g_P, g_Q, g_R, j_x, j_y,
+/// j_z]`: angles (rad), body rates (rad/s), the torque on the vehicle its model does not
+/// explain (N·m), the gyro's bias (rad/s) and the vehicle's inertia as a share of the
+/// model's, less one (dimensionless: the inertia is `J (1 + j)` axis by axis).
+const N: usize = 15;
+/// The filter's state.
+type VecN = SVector<f64, N>;
 /// Its covariance.
-type Mat12 = SMatrix<f64, 12, 12>;
+type MatN = SMatrix<f64, N, N>;
 use serde::{Deserialize, Serialize};
 use tern_model::{
     require_non_negative, require_positive, torques_from_forces, wrap_pi, Dynamics, FieldError,
@@ -28,9 +32,9 @@ pub const DEFAULT_BIAS_PROCESS_NM2_S: f64 = 1e-8;
 /// (N·m)²/s: a gyro tells a torque from the noise within a few samples, and a looser walk
 /// lets its estimate follow what the model misses in a manoeuvre. Measured over 40 seeds
 /// of paper-1 at 10 Hz with a gyro, against [`DEFAULT_BIAS_PROCESS_NM2_S`]: a 0.02 N·m
-/// torque on roll and pitch tracked 5-13 % better with it and 4-9 % better against it,
-/// every model error at once 7-25 %, the steady roll error from +0.96 to -0.04 degree; the
-/// torque-free flights unchanged (the companion never acts on them). From the angles
+/// torque on roll and pitch tracked 6-15 % better with it and 5-9 % better against it,
+/// every model error at once 6-18 %, the steady roll error from +0.41 to -0.16 degree; the
+/// torque-free flights within 1 % (the companion's torque never acts on them). From the angles
 /// alone the same walk made the torque flights up to 12 % worse.
 pub const DEFAULT_GYRO_BIAS_PROCESS_NM2_S: f64 = 1e-6;
 
@@ -38,8 +42,21 @@ pub const DEFAULT_GYRO_BIAS_PROCESS_NM2_S: f64 = 1e-6;
 /// 0.002 rad/s (0.1 °/s) over a 20 s flight.
 pub const DEFAULT_GYRO_BIAS_WALK_RAD2_S3: f64 = 2e-7;
 
+/// Index of the first torque-bias state.
+const TORQUE_BIAS: usize = 6;
+
 /// Index of the first gyro-bias state.
 const GYRO_BIAS: usize = 9;
+
+/// Index of the first inertia state.
+const INERTIA: usize = 12;
+
+/// The largest spread of the inertia an EKF may start from (a share of the model's).
+pub const MAX_INERTIA_STD: f64 = 1.0;
+
+/// The range of the inertia share an EKF propagates with (a state beyond it is taken at its
+/// nearer end).
+pub const INERTIA_SHARE_RANGE: (f64, f64) = (0.25, 4.0);
 
 /// Samples per component kept for a robust restart.
 const RECENT: usize = 9;
@@ -88,6 +105,15 @@ pub struct EkfConfig {
     /// Random walk of the gyro's bias, (rad/s)²/s (for example
     /// [`DEFAULT_GYRO_BIAS_WALK_RAD2_S3`]).
     pub gyro_bias_process_rad2_s3: f64,
+    /// Standard deviation of the vehicle's inertia the filter starts from, as a share of
+    /// the model's, around one (a model a little wrong: a battery moved, a payload). Three
+    /// states more: the vehicle's inertia is the model's times `(1 + j)`, axis by axis, as
+    /// the torques on it feel it (the motors', the drag's; the gyroscopic coupling keeps the
+    /// model's ratios: `Dynamics::with_inertia_share`). 0 (the default) estimates none: the
+    /// model's inertia is taken for exact. At most [`MAX_INERTIA_STD`].
+    pub initial_inertia_std: f64,
+    /// Random walk of the inertia share, 1/s (a share squared per second).
+    pub inertia_process_1_s: f64,
     /// Whether the covariance is propagated once per sample: the mean at every step, the
     /// covariance at the next sample over all the steps since, through the Jacobian of the
     /// first of them (so between samples [`Ekf::covariance`] is the last sample's). At a
@@ -113,6 +139,8 @@ impl Default for EkfConfig {
             bias_process_nm2_s: 0.0,
             initial_gyro_bias_std_rad_s: 0.0,
             gyro_bias_process_rad2_s3: 0.0,
+            initial_inertia_std: 0.0,
+            inertia_process_1_s: 0.0,
             jacobian_per_sample: false,
         }
     }
@@ -148,6 +176,17 @@ impl EkfConfig {
             self.initial_gyro_bias_std_rad_s,
         )?;
         require_non_negative("gyro_bias_process_rad2_s3", self.gyro_bias_process_rad2_s3)?;
+        require_non_negative("initial_inertia_std", self.initial_inertia_std)?;
+        if self.initial_inertia_std > MAX_INERTIA_STD {
+            return Err(FieldError::new(
+                "initial_inertia_std",
+                format!(
+                    "must be at most {MAX_INERTIA_STD} (got {})",
+                    self.initial_inertia_std
+                ),
+            ));
+        }
+        require_non_negative("inertia_process_1_s", self.inertia_process_1_s)?;
         tern_model::require_step("max_step_s", self.max_step_s)
     }
 }
@@ -166,8 +205,8 @@ pub struct Ekf {
     cfg: EkfConfig,
     model: VehicleParams,
     dynamics: Dynamics,
-    x: Option<Vec12>,
-    p: Mat12,
+    x: Option<VecN>,
+    p: MatN,
     health: ObserverHealth,
     /// Smoothed fraction of gated samples per component.
     gated_score: [f64; 6],
@@ -184,10 +223,13 @@ pub struct Ekf {
     innovations: crate::relock::Innovations,
     /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
     extra_torque_nm: [f64; 3],
+    /// The inertia share to propagate with, where it is not estimated here
+    /// ([`Observer::set_inertia_share`]).
+    inertia_share: [f64; 3],
     /// The Jacobian of the first step since the last sample, the step length it is for and
     /// the steps taken since, whose covariance waits for the next sample
     /// ([`EkfConfig::jacobian_per_sample`]).
-    jacobian: Option<(Mat12, f64, u32)>,
+    jacobian: Option<(MatN, f64, u32)>,
 }
 
 impl Ekf {
@@ -200,7 +242,7 @@ impl Ekf {
             model,
             dynamics: Dynamics::new(&model),
             x: None,
-            p: Mat12::zeros(),
+            p: MatN::zeros(),
             health: ObserverHealth {
                 ess_fraction: 1.0,
                 ..Default::default()
@@ -213,6 +255,7 @@ impl Ekf {
             start: crate::start::Start::default(),
             innovations: crate::relock::Innovations::default(),
             extra_torque_nm: [0.0; 3],
+            inertia_share: [1.0; 3],
             jacobian: None,
         })
     }
@@ -313,6 +356,10 @@ impl Ekf {
         let rates_so_far = self.x.map_or([0.0; 3], |x| [x[3], x[4], x[5]]);
         // What was learnt of the gyro stays: a restart is the estimate's, not the gyro's.
         let gyro_bias = self.x.map_or([0.0; 3], |x| self.gyro_bias_of(&x));
+        // So does what was learnt of the vehicle's inertia.
+        let inertia = self
+            .x
+            .map_or([0.0; 3], |x| std::array::from_fn(|k| x[INERTIA + k]));
         let measured = m.rates_rad_s.is_some();
         let mut start = m.as_state_or(rates_so_far);
         start.euler_rad = centres;
@@ -322,19 +369,22 @@ impl Ekf {
             }
         }
         let s = start.to_array();
-        self.x = Some(Vec12::from_fn(|i, _| match i {
+        self.x = Some(VecN::from_fn(|i, _| match i {
             0..=5 => s[i],
-            GYRO_BIAS.. => gyro_bias[i - GYRO_BIAS],
+            GYRO_BIAS..INERTIA => gyro_bias[i - GYRO_BIAS],
+            INERTIA.. => inertia[i - INERTIA],
             _ => 0.0,
         }));
         let rate0 = self.cfg.initial_rate_std_rad_s.powi(2);
         let b0 = self.gyro_bias_variance();
-        self.p = Mat12::from_fn(|i, j| match (i == j, i) {
+        let j0 = self.cfg.initial_inertia_std.powi(2);
+        self.p = MatN::from_fn(|i, j| match (i == j, i) {
             (false, _) => 0.0,
             (true, 0..=2) => self.measurement_variance(i),
             (true, 3..=5) => rate0,
-            (true, 6..=8) => self.initial_bias_variance(i - 6),
-            (true, _) => b0,
+            (true, TORQUE_BIAS..GYRO_BIAS) => self.initial_bias_variance(i - TORQUE_BIAS),
+            (true, GYRO_BIAS..INERTIA) => b0,
+            (true, _) => j0,
         });
         if measured {
             for k in 0..3 {
@@ -362,7 +412,7 @@ impl Ekf {
     }
 
     /// The gyro's bias in state `x`, rad/s (zeros where it is not estimated).
-    fn gyro_bias_of(&self, x: &Vec12) -> [f64; 3] {
+    fn gyro_bias_of(&self, x: &VecN) -> [f64; 3] {
         std::array::from_fn(|k| x[GYRO_BIAS + k])
     }
 
@@ -370,6 +420,116 @@ impl Ekf {
     /// estimated, [`EkfConfig::initial_gyro_bias_std_rad_s`]).
     pub fn gyro_bias_rad_s(&self) -> [f64; 3] {
         self.x.map_or([0.0; 3], |x| self.gyro_bias_of(&x))
+    }
+
+    /// Each torque-bias estimate were the vehicle's inertia the model's (the posterior
+    /// conditioned on every inertia share at one, where they are estimated; else
+    /// [`Ekf::torque_bias_nm`]), N·m: the torque a filter that takes the model's inertia
+    /// for exact would estimate from the same samples, to first order. Its spread is
+    /// [`Ekf::torque_bias_std_given_inertia_nm`].
+    pub fn torque_bias_given_model_inertia_nm(&self) -> [f64; 3] {
+        self.torque_bias_given_unit_shares_nm([true; 3])
+    }
+
+    /// Each torque-bias estimate given the inertia share at one on the axes `at_one` names
+    /// (0 roll, 1 pitch, 2 yaw) and as estimated on the others, N·m: the torque that goes
+    /// with a share of one on those axes (none named: [`Ekf::torque_bias_nm`]; all:
+    /// [`Ekf::torque_bias_given_model_inertia_nm`]).
+    pub fn torque_bias_given_unit_shares_nm(&self, at_one: [bool; 3]) -> [f64; 3] {
+        let b = self.torque_bias_nm();
+        let (Some(x), Some(gain)) = (self.x, self.torque_on_inertia(at_one)) else {
+            return b;
+        };
+        let j = nalgebra::Vector3::from_fn(|k, _| x[INERTIA + k]);
+        let shift = gain * j;
+        std::array::from_fn(|k| {
+            let v = b[k] - shift[k];
+            if v.is_finite() {
+                v
+            } else {
+                b[k]
+            }
+        })
+    }
+
+    /// The regression of the torque-bias states on the inertia states `at_one` names,
+    /// `P_bs P_ss⁻¹` (zero columns for the others): what knowing those shares moves the
+    /// torque by, per unit. None before the start, where the inertia is not estimated, no
+    /// axis is named or that block of the covariance is singular.
+    fn torque_on_inertia(&self, at_one: [bool; 3]) -> Option<nalgebra::Matrix3<f64>> {
+        if self.x.is_none() || !self.has_inertia() || !at_one.contains(&true) {
+            return None;
+        }
+        // The axes not named take no part: identity rows in the inverted block, no
+        // correlation.
+        let pss = nalgebra::Matrix3::from_fn(|r, c| match (at_one[r], at_one[c]) {
+            (true, true) => self.p[(INERTIA + r, INERTIA + c)],
+            _ if r == c => 1.0,
+            _ => 0.0,
+        });
+        let pbs = nalgebra::Matrix3::from_fn(|r, c| {
+            if at_one[c] {
+                self.p[(TORQUE_BIAS + r, INERTIA + c)]
+            } else {
+                0.0
+            }
+        });
+        pss.try_inverse().map(|inv| pbs * inv)
+    }
+
+    /// Per axis, the correlation of the torque-bias estimate with the inertia-share estimate
+    /// (zeros before the start or where the inertia is not estimated). Near ±1 where the
+    /// flight has not told the two apart (the motors' torque one way all along, as at the
+    /// start of a manoeuvre: an inertia a little off and a torque explain the same
+    /// acceleration); it falls once the motors' torque has changed enough.
+    pub fn torque_bias_inertia_correlation(&self) -> [f64; 3] {
+        if self.x.is_none() || !self.has_inertia() {
+            return [0.0; 3];
+        }
+        std::array::from_fn(|k| {
+            let (b, j) = (TORQUE_BIAS + k, INERTIA + k);
+            let d = (self.p[(b, b)] * self.p[(j, j)]).sqrt();
+            let r = self.p[(b, j)] / d;
+            if r.is_finite() {
+                r.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            }
+        })
+    }
+
+    /// The standard deviation of each torque-bias estimate were the inertia known (given
+    /// the inertia states, where they are estimated; else [`Ekf::torque_bias_std_nm`]),
+    /// N·m.
+    pub fn torque_bias_std_given_inertia_nm(&self) -> [f64; 3] {
+        let Some(gain) = self.torque_on_inertia([true; 3]) else {
+            return self.torque_bias_std_nm();
+        };
+        let pbs = self.p.fixed_view::<3, 3>(TORQUE_BIAS, INERTIA);
+        let given = gain * pbs.transpose();
+        std::array::from_fn(|k| {
+            let i = TORQUE_BIAS + k;
+            (self.p[(i, i)] - given[(k, k)]).max(0.0).sqrt()
+        })
+    }
+
+    /// The vehicle's inertia as a share of the model's, as estimated, per axis (ones before
+    /// the start or when not estimated, [`EkfConfig::initial_inertia_std`]; within
+    /// [`INERTIA_SHARE_RANGE`]).
+    pub fn inertia_share(&self) -> [f64; 3] {
+        self.x.map_or([1.0; 3], |x| inertia_share_of(&x.into()))
+    }
+
+    /// The standard deviation of each inertia-share estimate (zeros before the start or
+    /// when not estimated).
+    pub fn inertia_share_std(&self) -> [f64; 3] {
+        match self.x {
+            Some(_) => std::array::from_fn(|k| {
+                let i = INERTIA + k;
+                self.p[(i, i)].max(0.0).sqrt()
+            }),
+            None => [0.0; 3],
+        }
     }
 
     /// Takes body rate `k` (of `[P, Q, R]`) from a gyro reading of variance `r`, forgetting
@@ -381,7 +541,7 @@ impl Ekf {
         self.forget_component(rate, r);
         if self.cfg.initial_gyro_bias_std_rad_s > 0.0 {
             let g = GYRO_BIAS + k;
-            for j in (0..12).filter(|&j| j != rate) {
+            for j in (0..N).filter(|&j| j != rate) {
                 self.p[(rate, j)] = -self.p[(g, j)];
                 self.p[(j, rate)] = -self.p[(g, j)];
             }
@@ -392,7 +552,7 @@ impl Ekf {
     /// Forgets what was known of state component `k`: no correlation with the others, and
     /// `variance` (its value is kept).
     fn forget_component(&mut self, k: usize, variance: f64) {
-        for j in 0..12 {
+        for j in 0..N {
             self.p[(k, j)] = 0.0;
             self.p[(j, k)] = 0.0;
         }
@@ -407,18 +567,12 @@ impl Ekf {
         tern_model::angle_medoid(self.recent[k][..n].iter().copied(), k == 0 || k == 2)
     }
 
-    /// The Jacobian of the discrete step from `xa` under `torque` over `dt_s`, column by
-    /// column by central differences (the bias's columns only where it is estimated:
-    /// `columns` 9, else 6).
-    fn jacobian_of_step(
-        &self,
-        xa: &[f64; 12],
-        torque: &[f64; 3],
-        dt_s: f64,
-        columns: usize,
-    ) -> Mat12 {
-        let mut f = Mat12::identity();
-        for j in 0..columns {
+    /// The Jacobian of the discrete step from `xa` under the motors' `torque` over `dt_s`,
+    /// column by column by central differences, over the states that act on the vehicle
+    /// ([`Ekf::acting`]; the others' columns are the identity's).
+    fn jacobian_of_step(&self, xa: &[f64; N], torque: &[f64; 3], dt_s: f64) -> MatN {
+        let mut f = MatN::identity();
+        for j in self.acting() {
             let h = 1e-6 * (1.0 + xa[j].abs());
             let (mut plus, mut minus) = (*xa, *xa);
             plus[j] += h;
@@ -427,29 +581,41 @@ impl Ekf {
                 self.propagate(&plus, torque, dt_s),
                 self.propagate(&minus, torque, dt_s),
             );
-            for i in 0..12 {
+            for i in 0..N {
                 f[(i, j)] = (a[i] - b[i]) / (2.0 * h);
             }
         }
         f
     }
 
-    /// How many states the step's Jacobian has columns for: 9 with the torque states, else
-    /// 6 (the gyro's bias does not act on the vehicle: its block of the Jacobian is the
-    /// identity).
-    fn columns(&self) -> usize {
-        if self.cfg.initial_bias_std_nm > 0.0 {
-            9
-        } else {
-            6
-        }
+    /// Whether the torque states are estimated.
+    fn has_torque_bias(&self) -> bool {
+        self.cfg.initial_bias_std_nm > 0.0
     }
 
-    /// The process noise of one step of `dt_s` (the torque's only where it is estimated:
-    /// `columns` 9).
-    fn process_noise(&self, dt_s: f64, columns: usize) -> Mat12 {
-        let bias_q = if columns == 9 {
+    /// Whether the inertia states are estimated.
+    fn has_inertia(&self) -> bool {
+        self.cfg.initial_inertia_std > 0.0
+    }
+
+    /// The states the step's Jacobian has columns for: the angles and rates, and the torque
+    /// and inertia states where they are estimated (the gyro's bias does not act on the
+    /// vehicle: its block of the Jacobian is the identity).
+    fn acting(&self) -> impl Iterator<Item = usize> {
+        let bias = if self.has_torque_bias() { 3 } else { 0 };
+        let inertia = if self.has_inertia() { 3 } else { 0 };
+        (0..TORQUE_BIAS + bias).chain(INERTIA..INERTIA + inertia)
+    }
+
+    /// The process noise of one step of `dt_s` (each state's only where it is estimated).
+    fn process_noise(&self, dt_s: f64) -> MatN {
+        let bias_q = if self.has_torque_bias() {
             self.cfg.bias_process_nm2_s * dt_s
+        } else {
+            0.0
+        };
+        let inertia_q = if self.has_inertia() {
+            self.cfg.inertia_process_1_s * dt_s
         } else {
             0.0
         };
@@ -458,12 +624,13 @@ impl Ekf {
         } else {
             0.0
         };
-        Mat12::from_fn(|i, j| match (i == j, i) {
+        MatN::from_fn(|i, j| match (i == j, i) {
             (false, _) => 0.0,
             (true, 0..=2) => self.cfg.process_angle_rad2_s * dt_s,
             (true, 3..=5) => self.cfg.process_rate_rad2_s3 * dt_s,
-            (true, 6..=8) => bias_q,
-            (true, _) => gyro_q,
+            (true, TORQUE_BIAS..GYRO_BIAS) => bias_q,
+            (true, GYRO_BIAS..INERTIA) => gyro_q,
+            (true, _) => inertia_q,
         })
     }
 
@@ -478,9 +645,8 @@ impl Ekf {
         if steps == 0 {
             return;
         }
-        let columns = self.columns();
         // Fⁿ by squaring.
-        let (mut power, mut base, mut n) = (Mat12::identity(), f, steps);
+        let (mut power, mut base, mut n) = (MatN::identity(), f, steps);
         while n > 0 {
             if n & 1 == 1 {
                 power *= base;
@@ -488,26 +654,49 @@ impl Ekf {
             base *= base;
             n >>= 1;
         }
-        let p =
-            power * self.p * power.transpose() + self.process_noise(dt_s, columns) * steps as f64;
+        let p = power * self.p * power.transpose() + self.process_noise(dt_s) * steps as f64;
         if p.iter().all(|v| v.is_finite()) {
             self.p = 0.5 * (p + p.transpose());
         }
     }
 
-    /// The state after `dt_s` under the motors' `torque` plus the state's own bias.
-    fn propagate(&self, x: &[f64; 12], torque: &[f64; 3], dt_s: f64) -> [f64; 12] {
+    /// The state after `dt_s` under the motors' `torque` plus the extra torque it is told
+    /// of and the state's own bias, on the vehicle of the state's own inertia where that is
+    /// estimated.
+    fn propagate(&self, x: &[f64; N], torque: &[f64; 3], dt_s: f64) -> [f64; N] {
         let n = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
         let h = dt_s / n as f64;
-        let total = [torque[0] + x[6], torque[1] + x[7], torque[2] + x[8]];
+        let total: [f64; 3] =
+            std::array::from_fn(|k| torque[k] + self.extra_torque_nm[k] + x[TORQUE_BIAS + k]);
+        let own;
+        let dynamics = if self.has_inertia() {
+            own = self.dynamics.with_inertia_share(inertia_share_of(x));
+            &own
+        } else {
+            &self.dynamics
+        };
         let mut s = [x[0], x[1], x[2], x[3], x[4], x[5]];
         for _ in 0..n {
-            s = self.dynamics.rk4_step_array(&s, &total, h);
+            s = dynamics.rk4_step_array(&s, &total, h);
         }
-        [
-            s[0], s[1], s[2], s[3], s[4], s[5], x[6], x[7], x[8], x[9], x[10], x[11],
-        ]
+        let mut next = *x;
+        next[..6].copy_from_slice(&s);
+        next
     }
+}
+
+/// The inertia share in state `x`, held to [`INERTIA_SHARE_RANGE`] (ones where it is not
+/// estimated: those states stay zero).
+fn inertia_share_of(x: &[f64; N]) -> [f64; 3] {
+    let (lo, hi) = INERTIA_SHARE_RANGE;
+    std::array::from_fn(|k| {
+        let s = 1.0 + x[INERTIA + k];
+        if s.is_finite() {
+            s.clamp(lo, hi)
+        } else {
+            1.0
+        }
+    })
 }
 
 impl Observer for Ekf {
@@ -524,17 +713,13 @@ impl Observer for Ekf {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return;
         }
-        let mut torque = torques_from_forces(&self.model, forces_n);
-        for k in 0..3 {
-            torque[k] += self.extra_torque_nm[k];
-        }
+        let torque = torques_from_forces(&self.model, forces_n);
         if !torque.iter().all(|t| t.is_finite()) {
             return;
         }
-        let xa: [f64; 12] = x.into();
+        let xa: [f64; N] = x.into();
         let next = self.propagate(&xa, &torque, dt_s);
-        let columns = self.columns();
-        let mut next = Vec12::from_column_slice(&next);
+        let mut next = VecN::from_column_slice(&next);
         next[0] = wrap_pi(next[0]);
         next[2] = wrap_pi(next[2]);
         if !next.iter().all(|v| v.is_finite()) {
@@ -546,7 +731,7 @@ impl Observer for Ekf {
                 Some((_, dt, _)) if dt == dt_s => {}
                 _ => {
                     self.propagate_covariance();
-                    let f = self.jacobian_of_step(&xa, &torque, dt_s, columns);
+                    let f = self.jacobian_of_step(&xa, &torque, dt_s);
                     self.jacobian = Some((f, dt_s, 0));
                 }
             }
@@ -556,8 +741,8 @@ impl Observer for Ekf {
             self.x = Some(next);
             return;
         }
-        let f = self.jacobian_of_step(&xa, &torque, dt_s, columns);
-        let p = f * self.p * f.transpose() + self.process_noise(dt_s, columns);
+        let f = self.jacobian_of_step(&xa, &torque, dt_s);
+        let p = f * self.p * f.transpose() + self.process_noise(dt_s);
         if p.iter().all(|v| v.is_finite()) {
             self.x = Some(next);
             self.p = 0.5 * (p + p.transpose());
@@ -622,7 +807,7 @@ impl Observer for Ekf {
             } else {
                 z[k] - predicted
             };
-            let ph: Vec12 = match b {
+            let ph: VecN = match b {
                 Some(b) => self.p.column(k) + self.p.column(b),
                 None => self.p.column(k).into_owned(),
             };
@@ -652,8 +837,8 @@ impl Observer for Ekf {
                     // refused: both start again from their initial spread, around the
                     // values they had, or the angle runs off again at once.
                     self.forget_component(3 + k, self.cfg.initial_rate_std_rad_s.powi(2));
-                    if self.columns() == 9 {
-                        self.forget_component(6 + k, self.initial_bias_variance(k));
+                    if self.has_torque_bias() {
+                        self.forget_component(TORQUE_BIAS + k, self.initial_bias_variance(k));
                     }
                 }
                 self.gated_score[k] = 0.0;
@@ -686,8 +871,18 @@ impl Observer for Ekf {
 
     fn set_extra_torque_nm(&mut self, torque_nm: [f64; 3]) {
         // One that estimates its own has it in its state already.
-        if self.cfg.initial_bias_std_nm == 0.0 && torque_nm.iter().all(|t| t.is_finite()) {
+        if !self.has_torque_bias() && torque_nm.iter().all(|t| t.is_finite()) {
             self.extra_torque_nm = torque_nm;
+        }
+    }
+
+    fn set_inertia_share(&mut self, share: [f64; 3]) {
+        if !self.has_inertia()
+            && share.iter().all(|s| s.is_finite() && *s > 0.0)
+            && share != self.inertia_share
+        {
+            self.inertia_share = share;
+            self.dynamics = Dynamics::new(&self.model).with_inertia_share(share);
         }
     }
 
@@ -833,6 +1028,221 @@ mod tests {
         assert!(drifted > 1.5 * rms, "{drifted} vs {rms}");
     }
 
+    /// Motor forces about the hover split that give the body torques `torque_nm` on `p`.
+    fn forces_for(p: &VehicleParams, torque_nm: [f64; 3]) -> [f64; 4] {
+        let h = p.hover_thrust_n() / 4.0;
+        let (l, d) = (p.arm_length_m, p.drag_thrust_ratio_m);
+        let [x, y, z] = torque_nm;
+        [
+            h - y / (2.0 * l) + z / (4.0 * d),
+            h - x / (2.0 * l) - z / (4.0 * d),
+            h + y / (2.0 * l) + z / (4.0 * d),
+            h + x / (2.0 * l) - z / (4.0 * d),
+        ]
+    }
+
+    /// Flies `ekf` on samples of `truth` every 0.1 s, `samples` of them: the angles with
+    /// noise of variance 0.03 rad², the rates with a gyro's of 0.01 rad/s (seeded by
+    /// `seed`). Between sample `k − 1` and `k` the motors give the torque `motors_nm(k)`
+    /// (the forces the filter is told of) and the vehicle feels `disturbance_nm` besides;
+    /// `after(k, ekf)` sees the filter once it has taken sample `k`.
+    fn fly_sampled(
+        ekf: &mut Ekf,
+        truth: &Dynamics,
+        seed: u64,
+        samples: u64,
+        motors_nm: impl Fn(u64) -> [f64; 3],
+        disturbance_nm: [f64; 3],
+        mut after: impl FnMut(u64, &Ekf),
+    ) {
+        let p = ekf.model;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let angle = Normal::new(0.0, f64::sqrt(0.03)).unwrap();
+        let gyro = Normal::new(0.0, 0.01).unwrap();
+        let mut x = State::default();
+        for k in 0..samples {
+            if k > 0 {
+                ekf.predict(forces_for(&p, motors_nm(k)), 0.1);
+            }
+            ekf.update(&Measurement {
+                time_us: k * 100_000,
+                euler_rad: std::array::from_fn(|i| x.euler_rad[i] + angle.sample(&mut rng)),
+                rates_rad_s: Some(std::array::from_fn(|i| {
+                    x.rates_rad_s[i] + gyro.sample(&mut rng)
+                })),
+            });
+            after(k, ekf);
+            // The next interval's forces act on the truth from here.
+            let motors = torques_from_forces(&p, forces_for(&p, motors_nm(k + 1)));
+            let torque = std::array::from_fn(|i| motors[i] + disturbance_nm[i]);
+            for _ in 0..100 {
+                x = truth.rk4_step(&x, torque, 0.001);
+            }
+        }
+    }
+
+    /// On a vehicle whose inertia is 1.25 times its model's, rocked by torques that change
+    /// sign every half second, an EKF with the inertia states learns the share from a gyro:
+    /// within four of its own standard deviations of the truth on every axis, and those
+    /// under 0.05; without the states it stays at one.
+    #[test]
+    fn an_inertia_the_model_has_wrong_is_learnt_from_a_gyro() {
+        let p = VehicleParams::default();
+        let truth_share = [1.25; 3];
+        let truth = Dynamics::new(&p.with_inertia_share(truth_share));
+        let torque_nm = [0.01, -0.01, 0.002];
+        assert_eq!(
+            torques_from_forces(&p, forces_for(&p, torque_nm)).map(|t| (t * 1e9).round()),
+            torque_nm.map(|t| (t * 1e9).round())
+        );
+        let fly = |inertia_std: f64| {
+            let mut ekf = Ekf::new(
+                p,
+                EkfConfig {
+                    initial_inertia_std: inertia_std,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            // +, then -, +, ... from a quarter period in: the rates swing about zero.
+            let motors_nm = |k: u64| {
+                let sign = if ((k + 2) / 5).is_multiple_of(2) {
+                    1.0
+                } else {
+                    -1.0
+                };
+                torque_nm.map(|t| sign * t)
+            };
+            fly_sampled(&mut ekf, &truth, 11, 100, motors_nm, [0.0; 3], |_, _| {});
+            ekf
+        };
+        let with = fly(0.3);
+        let (share, sd) = (with.inertia_share(), with.inertia_share_std());
+        for k in 0..3 {
+            assert!(sd[k] < 0.05, "axis {k}: {sd:?}");
+            assert!(
+                (share[k] - truth_share[k]).abs() < 4.0 * sd[k],
+                "axis {k}: {share:?} ± {sd:?}"
+            );
+        }
+        assert_eq!(fly(0.0).inertia_share(), [1.0; 3]);
+    }
+
+    /// Under a torque the model does not know and motors held one way (the start of a
+    /// manoeuvre, where an inertia error and a torque look alike), an EKF with inertia
+    /// states splits the unexplained acceleration between the two; its torque given the
+    /// model's inertia is what a filter without the inertia states estimates from the same
+    /// samples (to first order: within 5 % of the torque, and closer than the joint
+    /// estimate), and its spread given the inertia is that filter's spread (within 5 %).
+    /// Without the states both are the torque's own, exactly.
+    #[test]
+    fn the_torque_given_the_model_s_inertia_is_a_filter_without_inertia_states() {
+        let p = VehicleParams::default();
+        let truth = Dynamics::new(&p);
+        let disturbance_nm = [-0.02, -0.02, 0.0];
+        let motors_nm = [0.2, 0.2, 0.02];
+        let fly = |inertia_std: f64| {
+            let mut ekf = Ekf::new(
+                p,
+                EkfConfig {
+                    initial_bias_std_nm: 0.02,
+                    initial_inertia_std: inertia_std,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            fly_sampled(
+                &mut ekf,
+                &truth,
+                5,
+                3,
+                |_| motors_nm,
+                disturbance_nm,
+                |_, _| {},
+            );
+            ekf
+        };
+        let (with, without) = (fly(0.1), fly(0.0));
+        let (given, alone) = (
+            with.torque_bias_given_model_inertia_nm(),
+            without.torque_bias_nm(),
+        );
+        let (sd_given, sd_alone) = (
+            with.torque_bias_std_given_inertia_nm(),
+            without.torque_bias_std_nm(),
+        );
+        for k in 0..2 {
+            // The joint estimate gives the inertia a share of the deficit; the conditioned
+            // one takes it back.
+            let joint = with.torque_bias_nm()[k];
+            assert!(
+                (given[k] - alone[k]).abs() < 0.05 * disturbance_nm[k].abs(),
+                "axis {k}: {given:?} vs {alone:?}"
+            );
+            assert!(
+                (given[k] - alone[k]).abs() < 0.5 * (joint - alone[k]).abs(),
+                "axis {k}: given {given:?}, joint {joint}, without the states {alone:?}"
+            );
+            assert!(
+                (sd_given[k] / sd_alone[k] - 1.0).abs() < 0.05,
+                "axis {k}: {sd_given:?} vs {sd_alone:?}"
+            );
+        }
+        assert_eq!(without.torque_bias_given_model_inertia_nm(), alone);
+        assert_eq!(without.torque_bias_std_given_inertia_nm(), sd_alone);
+    }
+
+    /// The torque and the inertia share are one explanation while the motors' torque is
+    /// one way (their estimates' correlation near ±1 on the loaded axes, the torque given a
+    /// unit share there that of the model's inertia), and two once it has reversed (the
+    /// correlation well under the autopilot's 0.55). Conditioning on no axis is the joint
+    /// estimate.
+    #[test]
+    fn a_torque_and_an_inertia_share_are_told_apart_once_the_motors_reverse() {
+        let p = VehicleParams::default();
+        let truth = Dynamics::new(&p);
+        let mut ekf = Ekf::new(
+            p,
+            EkfConfig {
+                initial_bias_std_nm: 0.02,
+                initial_inertia_std: 0.1,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        // One way for the first 0.3 s, then reversing every half second.
+        let motors_nm = |k: u64| {
+            let sign = if k < 3 || (k / 5).is_multiple_of(2) {
+                1.0
+            } else {
+                -1.0
+            };
+            [0.2, 0.2, 0.0].map(|t| sign * t)
+        };
+        let mut after_one_way = None;
+        fly_sampled(&mut ekf, &truth, 9, 60, motors_nm, [0.0; 3], |k, ekf| {
+            if k == 3 {
+                after_one_way = Some(ekf.torque_bias_inertia_correlation());
+            }
+        });
+        let one_way = after_one_way.unwrap();
+        let reversed = ekf.torque_bias_inertia_correlation();
+        for k in 0..2 {
+            assert!(one_way[k].abs() > 0.8, "axis {k}: {one_way:?}");
+            assert!(reversed[k].abs() < 0.3, "axis {k}: {reversed:?}");
+        }
+        assert_eq!(
+            ekf.torque_bias_given_unit_shares_nm([false; 3]),
+            ekf.torque_bias_nm()
+        );
+        assert_eq!(
+            ekf.torque_bias_given_unit_shares_nm([true; 3]),
+            ekf.torque_bias_given_model_inertia_nm()
+        );
+        let without = Ekf::new(p, EkfConfig::default()).unwrap();
+        assert_eq!(without.torque_bias_inertia_correlation(), [0.0; 3]);
+    }
+
     /// A rate taken from a gyro reading (a start, or a restart the gate forced) is the
     /// reading less the bias: the sum rate + bias is then exactly the reading, of its
     /// variance and correlated with nothing, and the covariance stays positive definite.
@@ -863,7 +1273,7 @@ mod tests {
         let pp = ekf.p;
         let sum_var = pp[(rate, rate)] + 2.0 * pp[(rate, g)] + pp[(g, g)];
         assert!((sum_var - r).abs() < 1e-15, "{sum_var}");
-        for j in (0..12).filter(|&j| j != rate && j != g) {
+        for j in (0..N).filter(|&j| j != rate && j != g) {
             assert!((pp[(rate, j)] + pp[(g, j)]).abs() < 1e-18, "state {j}");
         }
         // Over the states it carries (no torque states here).

@@ -58,7 +58,8 @@ mod start;
 
 pub use ekf::{
     Ekf, EkfConfig, DEFAULT_BIAS_PROCESS_NM2_S, DEFAULT_BIAS_STD_NM,
-    DEFAULT_GYRO_BIAS_PROCESS_NM2_S, DEFAULT_GYRO_BIAS_WALK_RAD2_S3,
+    DEFAULT_GYRO_BIAS_PROCESS_NM2_S, DEFAULT_GYRO_BIAS_WALK_RAD2_S3, INERTIA_SHARE_RANGE,
+    MAX_INERTIA_STD,
 };
 pub use particle::{
     ParticleFilter, PfConfig, DEFAULT_RATE_VARIANCE_RAD2_S2, MAX_PARTICLES, PARALLEL_MIN_PARTICLES,
@@ -133,6 +134,11 @@ pub trait Observer: Send {
     /// unexplained torque another observer estimates). Ignored by observers that estimate
     /// their own or use none.
     fn set_extra_torque_nm(&mut self, _torque_nm: [f64; 3]) {}
+    /// Tells the observer of the vehicle's inertia as a share of its model's, per axis
+    /// (what another observer estimates: 1 where the model is right), to propagate with.
+    /// A value that is not finite and positive is ignored, as it is by observers that
+    /// estimate their own or use none.
+    fn set_inertia_share(&mut self, _share: [f64; 3]) {}
     /// Restarts axis `k` (0 roll, 1 pitch, 2 yaw) around what another observer, whose model
     /// explains the flight better, estimates: the angle (rad) and body rate (rad/s), each
     /// with its standard deviation. Ignored by observers that cannot.

@@ -187,6 +187,9 @@ pub struct ParticleFilter {
     start: crate::start::Start,
     /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
     extra_torque_nm: [f64; 3],
+    /// The vehicle's inertia as a share of the model's, per axis, that `dynamics` is of
+    /// ([`Observer::set_inertia_share`]).
+    inertia_share: [f64; 3],
     /// Where the propagation of large clouds may run ([`ParticleFilter::set_threads`]).
     threads: &'static dyn Threads,
 }
@@ -244,6 +247,7 @@ impl ParticleFilter {
             innovations: crate::relock::Innovations::default(),
             start: crate::start::Start::default(),
             extra_torque_nm: [0.0; 3],
+            inertia_share: [1.0; 3],
             threads: &CallerOnly,
         })
     }
@@ -1142,6 +1146,13 @@ impl Observer for ParticleFilter {
             self.extra_torque_nm = torque_nm;
         }
     }
+
+    fn set_inertia_share(&mut self, share: [f64; 3]) {
+        if share.iter().all(|s| s.is_finite() && *s > 0.0) && share != self.inertia_share {
+            self.inertia_share = share;
+            self.dynamics = Dynamics::new(&self.model).with_inertia_share(share);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -1204,6 +1215,53 @@ mod tests {
 
     fn rms(v: &[f64]) -> f64 {
         (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt()
+    }
+
+    /// A filter told the vehicle's inertia is `s` times its model's propagates a torque on
+    /// that inertia: from rest the roll rate under a constant torque `τ` against the drag
+    /// `k_r` is `τ / k_r (1 − exp(−k_r t / (J s)))` (the coupling is nil with the other
+    /// axes at rest), so the rate after 0.1 s is that closed form's ratio to the model's
+    /// own flight. One told an invalid share keeps the one it had.
+    #[test]
+    fn a_filter_told_an_inertia_share_propagates_on_it() {
+        let p = VehicleParams::default();
+        let cfg = PfConfig {
+            threads: 1,
+            ..PfConfig::default()
+        };
+        let roll_rate_after = |share: Option<[f64; 3]>| {
+            let mut pf = ParticleFilter::new(p, cfg, 4).unwrap();
+            let m = Measurement {
+                time_us: 0,
+                euler_rad: [0.0; 3],
+                rates_rad_s: Some([0.0; 3]),
+            };
+            pf.update(&m);
+            pf.update(&m);
+            if let Some(s) = share {
+                pf.set_inertia_share(s);
+            }
+            let h = p.hover_thrust_n() / 4.0;
+            // 0.02 N·m on roll.
+            let d = 0.01 / p.arm_length_m;
+            let rate0 = pf.estimate().unwrap().rates_rad_s[0];
+            pf.predict([h, h - d, h, h + d], 0.1);
+            pf.estimate().unwrap().rates_rad_s[0] - rate0
+        };
+        let nominal = roll_rate_after(None);
+        assert!(nominal > 0.3, "{nominal}");
+        let a = p.rot_drag_nm_s * 0.1 / p.inertia_kg_m2[0];
+        for s in [0.8, 2.0] {
+            let ratio = roll_rate_after(Some([s, 1.0, 1.0])) / nominal;
+            let want = (1.0 - (-a / s).exp()) / (1.0 - (-a).exp());
+            assert!(
+                (ratio / want - 1.0).abs() < 0.01,
+                "share {s}: {ratio} vs {want}"
+            );
+        }
+        for bad in [[f64::NAN, 1.0, 1.0], [0.0, 1.0, 1.0], [-1.0, 1.0, 1.0]] {
+            assert_eq!(roll_rate_after(Some(bad)), nominal, "{bad:?}");
+        }
     }
 
     #[test]
