@@ -139,14 +139,17 @@ pub struct AutopilotConfig {
 /// its own standard deviation, until it falls below `off_sigma`), the observer starts that
 /// axis again from the companion's estimate and propagates with the torque, and the
 /// controller cancels it. A bias that is not significant is not acted on, so the nominal
-/// flight stays the observer's alone, bit for bit.
+/// flight stays the observer's alone, bit for bit. Where the samples carry rates it also
+/// learns the vehicle's inertia as a share of the model's ([`TorqueBiasConfig::inertia_std`]),
+/// which the observer and the law take on each axis while the flight tells it from a torque
+/// ([`SHARE_TOLD_MAX_CORRELATION`]).
 ///
 /// When it may act:
 /// - where the samples carry body rates (`with_gyro`, on by default): measured over 40
-///   seeds of paper-1 with a gyro at 10 Hz, it leaves the Gaussian, Student-t, uniform and
-///   outlier flights unchanged bit for bit and brings a 0.02 N·m torque on roll and pitch
-///   from a runaway to 0.8-1.35 times the nominal tracking error (the torque pushing the
-///   way the reference step goes, or against it);
+///   seeds of paper-1 with a gyro at 10 Hz, its torque never acts on the Gaussian,
+///   Student-t, uniform and outlier flights (its inertia share moves them within 2 %) and it
+///   brings a 0.02 N·m torque on roll and pitch from a runaway to 0.8-1.4 times the nominal
+///   tracking error (the torque pushing the way the reference step goes, or against it);
 /// - from the angles alone, once the observer has lost the vehicle (`when_lost`, on by
 ///   default): the companion predicted some axis's last 30 samples decisively better (the
 ///   autopilot's evidence, scored under the observer's robust likelihood, which outliers
@@ -194,13 +197,31 @@ pub struct TorqueBiasConfig {
     /// the gyro's zero for exact). A gyro whose zero is off tells of a rate the angles do
     /// not show, and a companion without this state takes that for a torque: measured on
     /// paper-1 with a gyro, 40 seeds, a bias of 0.1 rad/s on each axis costs the default
-    /// nothing, 0.2 rad/s takes the vehicle 23-35° off its reference for good. At 0.01
-    /// the companion tells 0.2 rad/s from a torque and the flight is the companion-off
-    /// one, but it finds a real torque later: the torque flights with a gyro track 13-41 %
-    /// worse (`docs/science.md`, *Off the ideal*).
+    /// nothing, 0.2 rad/s takes the vehicle 22-34° off its reference for good. At 0.01
+    /// the companion tells 0.2 rad/s from a torque, but it finds a real torque later: the
+    /// torque flights with a gyro track 11-42 % worse (`docs/science.md`, *Off the
+    /// ideal*).
     pub gyro_bias_std_rad_s: f64,
     /// The random walk of the gyro's bias in the companion, (rad/s)²/s.
     pub gyro_bias_walk_rad2_s3: f64,
+    /// Spread of the vehicle's inertia the companion starts from, as a share of the
+    /// model's, around one (0: it takes the model's inertia for exact). An inertia a little
+    /// wrong turns every torque on the vehicle into an acceleration the model does not
+    /// predict, in proportion to the torque: no constant torque explains it. Measured on
+    /// paper-1 with a gyro, 100 seeds, 0.1 against 0: the inertia 20 % low tracks 1.20 /
+    /// 1.28 / 1.09 times nominal against 1.31 / 1.33 / 1.15, every model error at once 1.21 /
+    /// 1.27 / 1.18 against 1.36 / 1.57 / 1.30, a torque against the reference step 1.26 /
+    /// 1.32 / 1.13 against 1.27 / 1.31 / 1.14 (`docs/science.md`, *Off the ideal*). Wherever
+    /// the companion's torque may act, the controller's law and the observer take the
+    /// model's inertia times the companion's estimate, axis by axis (within
+    /// [`INERTIA_SHARE_ACTED_ON`]), where the samples carry rates (from the angles alone the
+    /// share is barely told from the noise) and while the flight tells the share from a
+    /// torque ([`SHARE_TOLD_MAX_CORRELATION`]); no significance switch: the estimate is its
+    /// posterior mean, which the small prior spread keeps near one until the flight tells
+    /// otherwise.
+    pub inertia_std: f64,
+    /// The random walk of the inertia share in the companion, 1/s.
+    pub inertia_process_1_s: f64,
     /// Significance that turns an axis's cancellation on, in standard deviations.
     pub on_sigma: f64,
     /// Significance below which it turns off again.
@@ -210,6 +231,26 @@ pub struct TorqueBiasConfig {
 /// The companion's default gyro variance, (rad/s)² (measured: 1e-3 takes a 20 % inertia
 /// error for a torque in some flights, 3e-2 finds a 0.02 N·m torque a third as well).
 pub const COMPANION_RATE_VARIANCE_RAD2_S2: f64 = 3e-3;
+
+/// The range of the inertia share (of the model's) the controller and the observer act on.
+pub const INERTIA_SHARE_ACTED_ON: (f64, f64) = (0.5, 2.0);
+
+/// The largest correlation of the companion's torque and inertia-share estimates on an
+/// axis at which the share is acted on. Above it the flight has not told the two apart
+/// (the motors' torque one way all along, as at the start of a manoeuvre), and the
+/// autopilot takes the model's inertia on that axis, and the torque that goes with it
+/// (`tern_estimate::Ekf::torque_bias_given_unit_shares_nm`). Measured on paper-1 with a gyro,
+/// 100 seeds, against acting on the share throughout: the torque against the reference
+/// step tracks 1.26 / 1.32 / 1.13 times nominal against 1.37 / 1.36 / 1.16, every model
+/// error at once 1.21 / 1.27 / 1.18 against 1.28 / 1.28 / 1.21, the rest the same within
+/// 1 % (`docs/science.md`, *Off the ideal*).
+pub const SHARE_TOLD_MAX_CORRELATION: f64 = 0.55;
+
+/// The companion's default spread of the inertia share.
+pub const DEFAULT_INERTIA_STD: f64 = 0.1;
+
+/// The companion's default random walk of the inertia share, 1/s.
+pub const DEFAULT_INERTIA_PROCESS_1_S: f64 = 1e-5;
 
 impl Default for TorqueBiasConfig {
     fn default() -> Self {
@@ -224,6 +265,8 @@ impl Default for TorqueBiasConfig {
             rate_variance_rad2_s2: COMPANION_RATE_VARIANCE_RAD2_S2,
             gyro_bias_std_rad_s: 0.0,
             gyro_bias_walk_rad2_s3: tern_estimate::DEFAULT_GYRO_BIAS_WALK_RAD2_S3,
+            inertia_std: DEFAULT_INERTIA_STD,
+            inertia_process_1_s: DEFAULT_INERTIA_PROCESS_1_S,
             on_sigma: 4.0,
             off_sigma: 1.0,
         }
@@ -250,6 +293,18 @@ impl TorqueBiasConfig {
         tern_model::require_positive("rate_variance_rad2_s2", self.rate_variance_rad2_s2)?;
         tern_model::require_non_negative("gyro_bias_std_rad_s", self.gyro_bias_std_rad_s)?;
         tern_model::require_non_negative("gyro_bias_walk_rad2_s3", self.gyro_bias_walk_rad2_s3)?;
+        tern_model::require_non_negative("inertia_std", self.inertia_std)?;
+        if self.inertia_std > tern_estimate::MAX_INERTIA_STD {
+            return Err(FieldError::new(
+                "inertia_std",
+                format!(
+                    "must be at most {} (got {})",
+                    tern_estimate::MAX_INERTIA_STD,
+                    self.inertia_std
+                ),
+            ));
+        }
+        tern_model::require_non_negative("inertia_process_1_s", self.inertia_process_1_s)?;
         tern_model::require_non_negative("off_sigma", self.off_sigma)?;
         if !(self.on_sigma.is_finite() && self.on_sigma >= self.off_sigma) {
             return Err(FieldError::new(
@@ -389,6 +444,10 @@ pub struct Autopilot {
     companion: Option<Ekf>,
     /// Per axis, whether the companion's estimate is being cancelled.
     bias_on: [bool; 3],
+    /// Per axis, whether the companion's inertia share is acted on (where its torque may
+    /// be, the samples carry rates, and the flight has told the share from a torque:
+    /// [`SHARE_TOLD_MAX_CORRELATION`]).
+    inertia_acts: [bool; 3],
     /// How much better the companion predicted the recent samples than the observer did.
     evidence: Evidence,
     /// Whether the observer has lost the vehicle since its start (predicted some axis's
@@ -448,6 +507,14 @@ fn build_observer(cfg: &AutopilotConfig, seed: u64) -> Result<Box<dyn Observer>,
     })
 }
 
+/// The feedback-linearizing law of `cfg`'s model and pitch guard, on the model's inertia
+/// times `share` (as the observers propagate on it: [`FeedbackLinearization::with_inertia_share`]).
+fn law(cfg: &AutopilotConfig, share: [f64; 3]) -> FeedbackLinearization {
+    FeedbackLinearization::new(&cfg.model)
+        .with_inertia_share(share)
+        .with_max_pitch_rad(cfg.max_pitch_deg.to_radians())
+}
+
 /// The companion EKF that estimates the unexplained torque.
 fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
     let t = cfg.torque_bias;
@@ -468,6 +535,8 @@ fn build_companion(cfg: &AutopilotConfig) -> Result<Option<Ekf>, FieldError> {
             rate_variance_rad2_s2: cfg.torque_bias.rate_variance_rad2_s2,
             initial_gyro_bias_std_rad_s: cfg.torque_bias.gyro_bias_std_rad_s,
             gyro_bias_process_rad2_s3: cfg.torque_bias.gyro_bias_walk_rad2_s3,
+            initial_inertia_std: cfg.torque_bias.inertia_std,
+            inertia_process_1_s: cfg.torque_bias.inertia_process_1_s,
             // It runs beside the observer on every step: its covariance propagated once
             // per sample, not per step, keeps it to a small part of the step.
             jacobian_per_sample: true,
@@ -486,12 +555,12 @@ impl Autopilot {
             observer: build_observer(&cfg, seed)?,
             companion: build_companion(&cfg)?,
             bias_on: [false; 3],
+            inertia_acts: [false; 3],
             evidence: Evidence::default(),
             observer_lost: false,
             hover_lqr,
             pid: Pid::new(cfg.pid, &cfg.model),
-            fl: FeedbackLinearization::new(&cfg.model)
-                .with_max_pitch_rad(cfg.max_pitch_deg.to_radians()),
+            fl: law(&cfg, [1.0; 3]),
             lqr,
             mixer: Mixer::new(&cfg.model),
             // Tern's plant starts airborne, motors at the hover force.
@@ -556,8 +625,7 @@ impl Autopilot {
         }
         self.lqr = lqr;
         self.hover_lqr = hover_lqr;
-        self.fl = FeedbackLinearization::new(&cfg.model)
-            .with_max_pitch_rad(cfg.max_pitch_deg.to_radians());
+        self.fl = law(&cfg, [1.0; 3]);
         self.mixer = Mixer::new(&cfg.model);
         self.cfg = cfg;
         Ok(())
@@ -687,6 +755,7 @@ impl Autopilot {
     /// vehicle (a new observer or companion starts from nothing).
     fn forget_torque_bias(&mut self) {
         self.bias_on = [false; 3];
+        self.inertia_acts = [false; 3];
         self.evidence = Evidence::default();
         self.observer_lost = false;
     }
@@ -720,12 +789,33 @@ impl Autopilot {
         let Some(c) = &self.companion else {
             return [0.0; 3];
         };
-        let b = c.torque_bias_nm();
+        // The torque that goes with the share acted on: the joint estimate where the
+        // share is, the one given a share of one where it is not.
+        let b = c.torque_bias_given_unit_shares_nm(self.inertia_acts.map(|acts| !acts));
         std::array::from_fn(|k| {
             if self.bias_on[k] && b[k].is_finite() {
                 b[k]
             } else {
                 0.0
+            }
+        })
+    }
+
+    /// The vehicle's inertia as a share of the model's, as acted on now, per axis (ones
+    /// where the companion may not act, the samples carry no rates or the flight has not
+    /// told the share from a torque on that axis ([`SHARE_TOLD_MAX_CORRELATION`]), and
+    /// without [`TorqueBiasConfig::inertia_std`]; within [`INERTIA_SHARE_ACTED_ON`]).
+    pub fn inertia_share(&self) -> [f64; 3] {
+        let Some(c) = &self.companion else {
+            return [1.0; 3];
+        };
+        let s = c.inertia_share();
+        let (lo, hi) = INERTIA_SHARE_ACTED_ON;
+        std::array::from_fn(|k| {
+            if self.inertia_acts[k] && s[k].is_finite() {
+                s[k].clamp(lo, hi)
+            } else {
+                1.0
             }
         })
     }
@@ -753,7 +843,17 @@ impl Autopilot {
     fn refresh_bias_switches(&mut self) {
         let leads = self.companion_leads();
         let Some(c) = &self.companion else { return };
-        let (b, sd) = (c.torque_bias_nm(), c.torque_bias_std_nm());
+        // A torque is significant as a companion that takes the model's inertia for exact
+        // would judge it: its estimate and spread given every inertia share at one. At the
+        // start of a manoeuvre (the motors near their limit for a while) an inertia a
+        // little off and a torque explain the missing acceleration alike, and the joint
+        // estimate splits it between them; judged on that split, a real torque turned on a
+        // sample or two later. Once on, what is cancelled is the torque that goes with the
+        // share acted on (`torque_bias_nm`, `inertia_share`).
+        let (b, sd) = (
+            c.torque_bias_given_model_inertia_nm(),
+            c.torque_bias_std_given_inertia_nm(),
+        );
         let t = self.cfg.torque_bias;
         // From the angles alone, only once the observer has lost the vehicle: before, a
         // torque is not told from outliers nobody announced.
@@ -781,6 +881,13 @@ impl Autopilot {
                 self.bias_on[k] = false;
             }
         }
+        // From the angles alone an inertia share is barely told from the noise (measured on
+        // the model-error scenarios: no gain), so only where the samples carry rates; and
+        // on an axis only while the flight tells it from a torque.
+        let rho = c.torque_bias_inertia_correlation();
+        self.inertia_acts = std::array::from_fn(|k| {
+            may_act && self.gyro_seen && rho[k].abs() < SHARE_TOLD_MAX_CORRELATION
+        });
     }
 
     /// The estimate the controller flies on now: the observer's, or, once the observer has
@@ -888,6 +995,11 @@ impl Autopilot {
         self.refresh_bias_switches();
         let bias_nm = self.torque_bias_nm();
         self.observer.set_extra_torque_nm(bias_nm);
+        // The observer propagates on, and the law is of, the inertia the companion explains
+        // the flight with.
+        let share = self.inertia_share();
+        self.observer.set_inertia_share(share);
+        self.fl = law(&self.cfg, share);
         let estimate = self.estimate();
         if let Some(x) = estimate {
             if self.history.len() == HISTORY_LEN {
@@ -910,8 +1022,15 @@ impl Autopilot {
                         );
                         self.fl.torque(&x, v)
                     }
-                    ControllerKind::LqrHover => self.hover_lqr.torque(&x, &self.reference_rad),
-                    ControllerKind::Pid => self.pid.torque(&x, &self.reference_rad, dt_s),
+                    // Designed on the model's inertia, linear in it.
+                    ControllerKind::LqrHover => {
+                        let u = self.hover_lqr.torque(&x, &self.reference_rad);
+                        std::array::from_fn(|k| u[k] * share[k])
+                    }
+                    ControllerKind::Pid => {
+                        let u = self.pid.torque(&x, &self.reference_rad, dt_s);
+                        std::array::from_fn(|k| u[k] * share[k])
+                    }
                 };
                 let u: [f64; 3] = std::array::from_fn(|k| u[k] - bias_nm[k]);
                 let u = u.map(|t| if t.is_finite() { t } else { 0.0 });

@@ -337,7 +337,7 @@ fn figures_are_written_as_png_and_svg() {
 fn sensor_set_and_disturbance_keys_are_validated_by_field() {
     let dir = scratch("robust-keys");
     type Edit = fn(String) -> String;
-    let cases: [(&str, Edit, &str); 8] = [
+    let cases: [(&str, Edit, &str); 11] = [
         (
             "NaN gyro bias",
             |t| t + "\n[noise]\ngyro_bias_rad_s = [0.0, 0.0, nan]\n",
@@ -372,6 +372,21 @@ fn sensor_set_and_disturbance_keys_are_validated_by_field() {
             "unknown disturbance key",
             |t| t + "\n[disturbance]\nforce_n = 1.0\n",
             "force_n",
+        ),
+        (
+            "NaN inertia spread",
+            |t| t + "\n[autopilot.torque_bias]\ninertia_std = nan\n",
+            "autopilot.torque_bias.inertia_std",
+        ),
+        (
+            "inertia spread beyond a share",
+            |t| t + "\n[autopilot.torque_bias]\ninertia_std = 1.5\n",
+            "autopilot.torque_bias.inertia_std",
+        ),
+        (
+            "negative EKF inertia walk",
+            |t| t + "\n[autopilot.ekf]\ninertia_process_1_s = -1e-5\n",
+            "autopilot.ekf.inertia_process_1_s",
         ),
         (
             "unknown sensor set",

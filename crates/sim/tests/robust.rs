@@ -63,7 +63,7 @@ fn the_default_pf_is_near_the_bound_on_the_paper_s_sensors() {
 }
 
 /// With a gyro the default PF is within 10 % of the bound on every axis too (the aim; over
-/// 100 seeds 0.97-1.03). Its per-axis ratio scatters more over few seeds than without one
+/// 100 seeds 0.97-1.02). Its per-axis ratio scatters more over few seeds than without one
 /// (seeds 0..15 give 1.15 on roll, where 100 give 1.01), so this flies 48 seeds, whose
 /// ratio is within 5 % of the 100-seed one, with the margin at 15 %.
 #[test]
@@ -124,23 +124,7 @@ fn a_torque_the_model_does_not_know_is_estimated_and_cancelled() {
     let mut scn = scenario("robust/torque");
     scn.autopilot.torque_bias.enabled = true;
     let d = scn.disturbance.torque_nm;
-    let seed = 3;
-    let mut plant = plant_for(&scn, seed).unwrap();
-    let mut ap = Autopilot::new(
-        scn.autopilot_config(),
-        tern_sim::derive_seed(seed, AUTOPILOT_STREAM),
-    )
-    .unwrap();
-    ap.arm();
-    ap.set_reference([0.2, 0.1, 0.0]).unwrap();
-    let dt_us = scn.control_period_us();
-    for k in 0..scn.control_steps() {
-        let m = (k % scn.steps_per_sample() == 0).then(|| plant.sample());
-        let out = ap.step(k * dt_us, m.as_ref());
-        plant.set_controls(out.controls);
-        plant.advance(dt_us);
-    }
-    let b = ap.torque_bias_nm();
+    let b = flown_autopilot(&scn, 3, [0.2, 0.1, 0.0]).torque_bias_nm();
     for axis in 0..2 {
         assert!(
             (b[axis] - d[axis]).abs() < 0.3 * d[axis].abs(),
@@ -267,8 +251,14 @@ fn from_the_angles_alone_the_default_companion_leaves_torque_free_flights_alone(
 /// Asserts that the default companion leaves `name`'s flights under Gaussian noise and
 /// under 20 % outliers the same bit for bit as with it off, over `seeds` seeds.
 fn assert_the_companion_leaves_alone(name: &str, seeds: u64) {
+    assert_the_companion_leaves_scenario_alone(&scenario(name), seeds);
+}
+
+/// [`assert_the_companion_leaves_alone`] for a scenario as given.
+fn assert_the_companion_leaves_scenario_alone(scn: &Scenario, seeds: u64) {
+    let name = &scn.name;
     for family in [NoiseFamily::Gaussian, NoiseFamily::Outliers] {
-        let scn = scenario(name).with_noise_family(family);
+        let scn = scn.clone().with_noise_family(family);
         let mut off = scn.clone();
         off.autopilot.torque_bias = tern_autopilot::TorqueBiasConfig::off();
         for seed in 0..seeds {
@@ -297,7 +287,7 @@ fn the_torque_bias_companion_leaves_a_nominal_flight_alone() {
 /// With a gyro (Tern's other sensor set), the default autopilot finds a 0.02 N·m torque on
 /// roll and pitch it was not told of and cancels it, whether the torque pushes the way the
 /// reference step goes or against it: tracking (against the nominal flight) within 1.6
-/// times the nominal scenario's on every axis at these few seeds (over 40 seeds 0.81-0.93
+/// times the nominal scenario's on every axis at these few seeds (over 40 seeds 0.80-0.93
 /// with the step, 1.09-1.35 against it) and a steady state within a degree (over 8 seeds
 /// the nominal flight's own is about half a degree), where with the companion off it
 /// tracks several times worse.
@@ -335,13 +325,53 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
     }
 }
 
-/// Where a gyro is, the companion is on by default and does not act on these flights without
-/// a torque, outliers included: they are the same bit for bit with it off. (In a few of 100
-/// outlier flights the observer loses the vehicle to the outliers, and the controller then
-/// flies on the companion: `docs/science.md`, *Off the ideal*.)
+/// Where a gyro is, the companion is on by default and its torque does not act on these
+/// flights without a torque, outliers included: without its inertia states they are the
+/// same bit for bit with it off. (In a few of 100 outlier flights the observer loses the
+/// vehicle to the outliers, and the controller then flies on the companion:
+/// `docs/science.md`, *Off the ideal*.) Its inertia share, which acts with a gyro wherever the
+/// flight tells it from a torque, keeps them within a few per cent of the companion-less flights (over 100
+/// seeds within 1 % on every axis), its estimate within a few per cent of one.
 #[test]
 fn with_a_gyro_the_default_companion_leaves_torque_free_flights_alone() {
-    assert_the_companion_leaves_alone("paper-1-gyro", 4);
+    let mut no_inertia = scenario("paper-1-gyro");
+    no_inertia.autopilot.torque_bias.inertia_std = 0.0;
+    assert_the_companion_leaves_scenario_alone(&no_inertia, 4);
+    let seeds = 8;
+    let (with, without) = with_and_without_companion(&scenario("paper-1-gyro"), seeds);
+    for axis in 0..3 {
+        let (w, o) = (
+            with.mean.tracking.std_rad[axis],
+            without.mean.tracking.std_rad[axis],
+        );
+        assert!((w / o - 1.0).abs() < 0.05, "axis {axis}: {w} against {o}");
+    }
+    let scn = scenario("paper-1-gyro");
+    let ap = flown_autopilot(&scn, 0, scn.reference[0].euler_rad);
+    for (axis, s) in ap.inertia_share().iter().enumerate() {
+        assert!((s - 1.0).abs() < 0.05, "axis {axis}: share {s}");
+    }
+}
+
+/// Flies `scn` with `seed` towards `reference_rad` on an autopilot and a plant of its own
+/// (armed at the start, a sample every sensor period) and hands the autopilot back.
+fn flown_autopilot(scn: &Scenario, seed: u64, reference_rad: [f64; 3]) -> Autopilot {
+    let mut plant = plant_for(scn, seed).unwrap();
+    let mut ap = Autopilot::new(
+        scn.autopilot_config(),
+        tern_sim::derive_seed(seed, AUTOPILOT_STREAM),
+    )
+    .unwrap();
+    ap.arm();
+    ap.set_reference(reference_rad).unwrap();
+    let dt_us = scn.control_period_us();
+    for k in 0..scn.control_steps() {
+        let m = (k % scn.steps_per_sample() == 0).then(|| plant.sample());
+        let out = ap.step(k * dt_us, m.as_ref());
+        plant.set_controls(out.controls);
+        plant.advance(dt_us);
+    }
+    ap
 }
 
 /// The companion's torque walks by the sensor set: where the samples carry rates by
@@ -380,7 +410,8 @@ fn the_companion_s_torque_walks_by_the_sensor_set() {
 }
 
 /// A gyro whose zero is 0.1 rad/s off costs the default autopilot little: its PF's gyro
-/// likelihood is wide and the companion does not act. At 0.2 rad/s the companion needs its
+/// likelihood is wide and the companion's torque does not act (without its inertia states
+/// the flight is the companion-less one). At 0.2 rad/s the companion needs its
 /// gyro-bias states (`gyro_bias_std_rad_s`) to tell the bias from a torque; with them the
 /// flight ends within a degree of its reference, as with the companion off (over 40 seeds,
 /// without them, 23-35° off: `docs/science.md`).
@@ -390,7 +421,10 @@ fn a_gyro_whose_zero_is_off_is_not_taken_for_a_torque() {
     let nominal = monte_carlo(&scenario("paper-1-gyro"), 0, seeds, &|| {}).unwrap();
     let biased = scenario("robust/gyro-bias");
     assert_eq!(biased.noise.gyro_bias_rad_s, [0.1, -0.1, 0.1]);
-    let (default, off) = with_and_without_companion(&biased, seeds);
+    let default = monte_carlo(&biased, 0, seeds, &|| {}).unwrap();
+    let mut no_inertia = biased.clone();
+    no_inertia.autopilot.torque_bias.inertia_std = 0.0;
+    let (no_inertia, off) = with_and_without_companion(&no_inertia, seeds);
     let mut far = biased.clone();
     far.noise.gyro_bias_rad_s = [0.2, -0.2, 0.2];
     far.autopilot.torque_bias.gyro_bias_std_rad_s = 0.01;
@@ -399,11 +433,64 @@ fn a_gyro_whose_zero_is_off_is_not_taken_for_a_torque() {
         let n = nominal.mean.tracking.std_rad[axis];
         let d = default.mean.tracking.std_rad[axis];
         assert!(d < 1.3 * n, "axis {axis}: {d} vs nominal {n}");
-        assert_eq!(d, off.mean.tracking.std_rad[axis], "the companion acted");
+        assert_eq!(
+            no_inertia.mean.tracking.std_rad[axis], off.mean.tracking.std_rad[axis],
+            "the companion's torque acted"
+        );
         let t = told.mean.tracking.std_rad[axis];
         // 1.3-1.6 times nominal over 40 seeds; without the states 9-15 times.
         assert!(t < 3.0 * n, "axis {axis}: {t} vs nominal {n}");
         let ss = told.mean.steady_state_rad[axis];
         assert!(ss.abs() < 1f64.to_radians(), "axis {axis}: {ss}");
+    }
+}
+
+/// With a gyro the companion learns an inertia the model has wrong, and the default
+/// autopilot flies on it: after the flight every axis's share is on the right side of one
+/// (the vehicle's inertia is 1.25 times the model's in `inertia-0.8`, 0.83 times in
+/// `inertia-1.2`; the prior spread of 0.1 keeps the estimates a share of the way there), a
+/// flight with a torque and the right inertia keeps it within a few per cent of one, and
+/// the inertia-0.8 flights track better than with the companion's inertia states off (over
+/// 100 seeds 1.19 / 1.28 / 1.09 times nominal against 1.31 / 1.34 / 1.15).
+#[test]
+fn with_a_gyro_the_default_autopilot_learns_an_inertia_the_model_has_wrong() {
+    let gyro = |name| {
+        let mut s = scenario(name);
+        s.sensor.rates = tern_model::RateSensor::Gyro;
+        s
+    };
+    for (name, heavier) in [("robust/inertia-0.8", true), ("robust/inertia-1.2", false)] {
+        let scn = gyro(name);
+        for seed in 0..3 {
+            let share = flown_autopilot(&scn, seed, scn.reference[0].euler_rad).inertia_share();
+            for (axis, s) in share.iter().enumerate() {
+                assert_eq!(
+                    *s > 1.0,
+                    heavier,
+                    "{name} seed {seed} axis {axis}: {share:?}"
+                );
+                assert!((s - 1.0).abs() < 0.3, "{name} seed {seed}: {share:?}");
+            }
+        }
+    }
+    let scn = gyro("robust/torque-against");
+    let share = flown_autopilot(&scn, 0, scn.reference[0].euler_rad).inertia_share();
+    assert!(share.iter().all(|s| (s - 1.0).abs() < 0.03), "{share:?}");
+
+    let seeds = 12;
+    let scn = gyro("robust/inertia-0.8");
+    let mut states_off = scn.clone();
+    states_off.autopilot.torque_bias.inertia_std = 0.0;
+    let with = monte_carlo(&scn, 0, seeds, &|| {}).unwrap();
+    let without = monte_carlo(&states_off, 0, seeds, &|| {}).unwrap();
+    for axis in 0..3 {
+        let (w, o) = (
+            with.mean.tracking.std_rad[axis],
+            without.mean.tracking.std_rad[axis],
+        );
+        assert!(
+            w < o,
+            "axis {axis}: {w} with the inertia states, {o} without"
+        );
     }
 }
