@@ -58,6 +58,19 @@ pub const MAX_INERTIA_STD: f64 = 1.0;
 /// nearer end).
 pub const INERTIA_SHARE_RANGE: (f64, f64) = (0.25, 4.0);
 
+/// Consecutive gyro samples of one axis beyond the gate, off the prediction the same way,
+/// at which the gated EKF takes that axis's rate from the gyro, moves and widens its angles
+/// by the rotation it missed, and starts the torque on that axis again from its initial
+/// spread (where the torque and not the gyro's bias is estimated): a torque that begins
+/// after the filter has pinned the torque down turns the vehicle faster than its random walk
+/// lets the estimate follow, and the gate would refuse the gyro until the vehicle had
+/// turned over. Two, not one: a lone spike of the gyro's does not restart the rate (with 5 %
+/// of the gyro's samples uniform within ±1 rad/s one did, and cost three times the tracking
+/// error). Measured on paper-1 with a gyro and a 0.02 N·m torque on roll and pitch from
+/// 10 s (`sitl/scenarios/robust/torque-late.toml`, `docs/science.md`, *Off the ideal*); the
+/// flights of every other table there are the same bit for bit.
+pub const GYRO_RUN: i32 = 2;
+
 /// Samples per component kept for a robust restart.
 const RECENT: usize = 9;
 
@@ -210,6 +223,11 @@ pub struct Ekf {
     health: ObserverHealth,
     /// Smoothed fraction of gated samples per component.
     gated_score: [f64; 6],
+    /// Consecutive gated samples per component whose innovations had the same sign
+    /// (negative for negative innovations), for a torque that began after the start.
+    gated_run: [i32; 6],
+    /// The time of the last sample taken, µs, and the spacing of the last two, s.
+    last_sample: Option<(u64, f64)>,
     /// The last [`RECENT`] samples of each component, newest at `recent_at`.
     recent: [[f64; RECENT]; 6],
     recent_len: usize,
@@ -248,6 +266,8 @@ impl Ekf {
                 ..Default::default()
             },
             gated_score: [0.0; 6],
+            gated_run: [0; 6],
+            last_sample: None,
             recent: [[0.0; RECENT]; 6],
             recent_len: 0,
             recent_at: 0,
@@ -392,6 +412,7 @@ impl Ekf {
             }
         }
         self.gated_score = [0.0; 6];
+        self.gated_run = [0; 6];
         self.recent_len = 0;
         for k in 0..3 {
             self.innovations.forget(k);
@@ -754,6 +775,7 @@ impl Observer for Ekf {
             return;
         }
         self.health.updates += 1;
+        self.last_sample = Some(crate::sample_clock(self.last_sample, m.time_us));
         self.propagate_covariance();
         let robust = self.cfg.gate_chi2 > 0.0;
         let Some(mut x) = self.x else {
@@ -796,6 +818,8 @@ impl Observer for Ekf {
         self.recent_len = (self.recent_len + 1).min(RECENT);
         self.health.innovation_rad = std::array::from_fn(|k| wrap_pi(z[k] - x[k]));
         let gyro_bias = self.cfg.initial_gyro_bias_std_rad_s > 0.0;
+        // The body rotation each rate restarted from the gyro missed, rad ([`GYRO_RUN`]).
+        let mut missed_rad = [0.0; 3];
         for k in 0..components {
             let r = self.measurement_variance(k);
             // A measured rate is the rate plus the gyro's bias, where that is estimated:
@@ -814,8 +838,37 @@ impl Observer for Ekf {
             let s = ph[k] + b.map_or(0.0, |b| ph[b]) + r;
             let gated = self.cfg.gate_chi2 > 0.0 && y * y / s > self.cfg.gate_chi2;
             self.gated_score[k] = 0.8 * self.gated_score[k] + if gated { 0.2 } else { 0.0 };
+            let run = self.gated_run[k];
+            self.gated_run[k] = match (gated, y > 0.0) {
+                (false, _) => 0,
+                (true, true) => run.max(0) + 1,
+                (true, false) => run.min(0) - 1,
+            };
             if gated {
                 self.gated_total += 1;
+                if b.is_none()
+                    && k >= 3
+                    && self.has_torque_bias()
+                    && self.gated_run[k].abs() >= GYRO_RUN
+                {
+                    // The gyro has read the rate the same way off the prediction, beyond the
+                    // gate, sample after sample: the vehicle turns under a torque that began
+                    // after the filter had pinned the torque down. The rate is the gyro's, and
+                    // the torque on it starts again from its initial spread around the value
+                    // it had, so that the next samples move it; else the rate runs off again.
+                    self.health.reinits += 1;
+                    // The rate's miss now times the run's length: what the angles took in
+                    // over the run is about half of it (the miss grew from nothing).
+                    let run_s =
+                        self.gated_run[k].abs() as f64 * self.last_sample.map_or(0.0, |(_, p)| p);
+                    missed_rad[k - 3] = (z[k] - x[k]) * run_s;
+                    x[k] = z[k];
+                    self.rate_from_gyro(k - 3, r);
+                    self.forget_component(TORQUE_BIAS + k - 3, self.initial_bias_variance(k - 3));
+                    self.gated_run[k] = 0;
+                    self.gated_score[k] = 0.0;
+                    continue;
+                }
                 if self.gated_score[k] <= self.cfg.gate_reset_fraction {
                     continue;
                 }
@@ -849,6 +902,21 @@ impl Observer for Ekf {
             x += gain * y;
             self.p -= gain * ph.transpose();
             self.p = 0.5 * (self.p + self.p.transpose());
+        }
+        if missed_rad.iter().any(|&m| m != 0.0) {
+            // The angles took the missed rotation in, through η̇ = W(φ, θ) ω: half the
+            // rate's miss times the run, known to about as much again. They move there,
+            // and their covariance grows by its outer product, so that the next samples
+            // move them on.
+            let e = crate::euler_rates_of(x[0], x[1], missed_rad).map(|v| 0.5 * v);
+            if e.iter().all(|v| v.is_finite()) {
+                for i in 0..3 {
+                    x[i] += e[i];
+                    for j in 0..3 {
+                        self.p[(i, j)] += e[i] * e[j];
+                    }
+                }
+            }
         }
         x[0] = wrap_pi(x[0]);
         x[2] = wrap_pi(x[2]);

@@ -147,3 +147,26 @@ pub trait Observer: Send {
     /// with no work to share.
     fn set_threads(&mut self, _threads: &'static dyn Threads) {}
 }
+
+/// `W(φ, θ) ω`: the Euler angle rates of body rates `omega` (roll φ, pitch θ, rad),
+/// `η̇ = W ω` (the spec's kinematics; singular at θ = ±90°, where the result is not finite).
+pub(crate) fn euler_rates_of(phi: f64, theta: f64, omega: [f64; 3]) -> [f64; 3] {
+    let (sp, cp) = phi.sin_cos();
+    let (st, ct) = theta.sin_cos();
+    let [p, q, r] = omega;
+    [
+        p + (q * sp + r * cp) * st / ct,
+        q * cp - r * sp,
+        (q * sp + r * cp) / ct,
+    ]
+}
+
+/// The clock of the samples an observer took: the time of the newest, µs, and the spacing
+/// of the last two, s (kept over a sample that is not newer; 0 until there are two).
+pub(crate) fn sample_clock(last: Option<(u64, f64)>, time_us: u64) -> (u64, f64) {
+    match last {
+        Some((t, _)) if time_us > t => (time_us, (time_us - t) as f64 * 1e-6),
+        Some((_, period_s)) => (time_us, period_s),
+        None => (time_us, 0.0),
+    }
+}

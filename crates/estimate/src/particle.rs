@@ -177,6 +177,8 @@ pub struct ParticleFilter {
     axis_misses: [u32; 3],
     /// Consecutive updates per axis whose measured rate is outside the gate.
     rate_misses: [u32; 3],
+    /// The time of the last sample taken, µs, and the spacing of the last two, s.
+    last_sample: Option<(u64, f64)>,
     /// The last [`RECENT`] measured angles per axis, newest at `recent_at`.
     recent: [[f64; RECENT]; 3],
     recent_len: usize,
@@ -241,6 +243,7 @@ impl ParticleFilter {
             misses: 0,
             axis_misses: [0; 3],
             rate_misses: [0; 3],
+            last_sample: None,
             recent: [[0.0; RECENT]; 3],
             recent_len: 0,
             recent_at: 0,
@@ -960,6 +963,7 @@ impl Observer for ParticleFilter {
             return;
         }
         self.health.updates += 1;
+        self.last_sample = Some(crate::sample_clock(self.last_sample, m.time_us));
         self.remember(m);
         if !self.initialized {
             self.innovations.wait(m.euler_rad);
@@ -1011,19 +1015,38 @@ impl Observer for ParticleFilter {
         }
         // The same for a measured rate: a cloud whose rates a wrong model has carried away
         // from the gyro's, several updates in a row, takes that axis's rates from the gyro
-        // again (its angles are kept).
+        // again, and its angles take in the rotation it missed (below).
         if let Some(r) = m.rates_rad_s {
             let sr = self.cfg.rate_variance_rad2_s2.sqrt();
+            let run_s = RATE_GATE_COUNT as f64 * self.last_sample.map_or(0.0, |(_, p)| p);
+            let mut missed_rad = [0.0; 3];
             for k in 0..3 {
                 let miss = self.cfg.gate_sigma > 0.0
                     && (r[k] - self.estimate.rates_rad_s[k]).abs() > self.cfg.gate_sigma * sr;
                 self.rate_misses[k] = if miss { self.rate_misses[k] + 1 } else { 0 };
                 if self.rate_misses[k] >= RATE_GATE_COUNT {
                     self.rate_misses[k] = 0;
+                    missed_rad[k] = (r[k] - self.estimate.rates_rad_s[k]) * run_s;
                     for i in 0..self.cfg.particles {
                         self.x[3 + k][i] = r[k] + sr * self.normal();
                     }
                     restarted = true;
+                }
+            }
+            if missed_rad.iter().any(|&v| v != 0.0) {
+                // The angles took the rotation the cloud missed over the run in, through
+                // η̇ = W(φ, θ) ω: half the rate's miss times the run (it grew from nothing),
+                // known to about as much again. The cloud moves there and spreads along it.
+                let [phi, theta, _] = self.estimate.euler_rad;
+                let e = crate::euler_rates_of(phi, theta, missed_rad).map(|v| 0.5 * v);
+                if e.iter().all(|v| v.is_finite()) {
+                    for i in 0..self.cfg.particles {
+                        let spread = 1.0 + self.normal();
+                        for (a, ea) in e.iter().enumerate() {
+                            let v = self.x[a][i] + ea * spread;
+                            self.x[a][i] = if a == 1 { v } else { wrap_pi(v) };
+                        }
+                    }
                 }
             }
         }

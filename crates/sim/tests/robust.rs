@@ -17,6 +17,13 @@ fn scenario(name: &str) -> Scenario {
     Scenario::load(&p).unwrap()
 }
 
+/// Scenario `name` with a gyro beside the angles.
+fn with_gyro(name: &str) -> Scenario {
+    let mut s = scenario(name);
+    s.sensor.rates = tern_model::RateSensor::Gyro;
+    s
+}
+
 fn sweep(scn: Scenario, noise: &[NoiseFamily], seeds: u32) -> Vec<CellSummary> {
     let m = Matrix {
         scenarios: vec![scn.name.clone()],
@@ -293,15 +300,10 @@ fn the_torque_bias_companion_leaves_a_nominal_flight_alone() {
 /// tracks several times worse.
 #[test]
 fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
-    let gyro = |name| {
-        let mut s = scenario(name);
-        s.sensor.rates = tern_model::RateSensor::Gyro;
-        s
-    };
     let seeds = 8;
-    let nominal = monte_carlo(&gyro("paper-1"), 0, seeds, &|| {}).unwrap();
+    let nominal = monte_carlo(&with_gyro("paper-1"), 0, seeds, &|| {}).unwrap();
     for name in ["robust/torque", "robust/torque-against"] {
-        let (with, without) = with_and_without_companion(&gyro(name), seeds);
+        let (with, without) = with_and_without_companion(&with_gyro(name), seeds);
         for axis in 0..3 {
             let (w, n) = (
                 with.mean.tracking.std_rad[axis],
@@ -322,6 +324,31 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
                 with.mean.tracking.std_rad
             );
         }
+    }
+}
+
+/// A torque that begins 10 s into the flight, once the companion has pinned the torque
+/// down to a small spread around zero, is found from the gyro all the same: the companion's
+/// gate refuses the gyro's first readings of the turn it starts, and two of them the same
+/// way restart that axis's rate from the gyro and its torque from its initial spread
+/// (`tern_estimate::GYRO_RUN`). Without that restart the companion refuses the gyro until
+/// the vehicle has turned over (tens of times the nominal tracking error).
+#[test]
+fn with_a_gyro_the_default_autopilot_finds_a_torque_that_begins_in_flight() {
+    let seeds = 8;
+    let nominal = monte_carlo(&with_gyro("paper-1"), 0, seeds, &|| {}).unwrap();
+    let late = monte_carlo(&with_gyro("robust/torque-late"), 0, seeds, &|| {}).unwrap();
+    for axis in 0..3 {
+        let (l, n) = (
+            late.mean.tracking.std_rad[axis],
+            nominal.mean.tracking.std_rad[axis],
+        );
+        assert!(l < 5.0 * n, "axis {axis}: {l} against nominal {n}");
+        assert!(
+            late.mean.steady_state_rad[axis].abs() < 4f64.to_radians(),
+            "axis {axis}: {:?}",
+            late.mean.steady_state_rad
+        );
     }
 }
 
@@ -454,13 +481,8 @@ fn a_gyro_whose_zero_is_off_is_not_taken_for_a_torque() {
 /// 100 seeds 1.19 / 1.28 / 1.09 times nominal against 1.31 / 1.34 / 1.15).
 #[test]
 fn with_a_gyro_the_default_autopilot_learns_an_inertia_the_model_has_wrong() {
-    let gyro = |name| {
-        let mut s = scenario(name);
-        s.sensor.rates = tern_model::RateSensor::Gyro;
-        s
-    };
     for (name, heavier) in [("robust/inertia-0.8", true), ("robust/inertia-1.2", false)] {
-        let scn = gyro(name);
+        let scn = with_gyro(name);
         for seed in 0..3 {
             let share = flown_autopilot(&scn, seed, scn.reference[0].euler_rad).inertia_share();
             for (axis, s) in share.iter().enumerate() {
@@ -473,12 +495,12 @@ fn with_a_gyro_the_default_autopilot_learns_an_inertia_the_model_has_wrong() {
             }
         }
     }
-    let scn = gyro("robust/torque-against");
+    let scn = with_gyro("robust/torque-against");
     let share = flown_autopilot(&scn, 0, scn.reference[0].euler_rad).inertia_share();
     assert!(share.iter().all(|s| (s - 1.0).abs() < 0.03), "{share:?}");
 
     let seeds = 12;
-    let scn = gyro("robust/inertia-0.8");
+    let scn = with_gyro("robust/inertia-0.8");
     let mut states_off = scn.clone();
     states_off.autopilot.torque_bias.inertia_std = 0.0;
     let with = monte_carlo(&scn, 0, seeds, &|| {}).unwrap();
