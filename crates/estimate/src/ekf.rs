@@ -908,8 +908,7 @@ impl Observer for Ekf {
             // rate's miss times the run, known to about as much again. They move there,
             // and their covariance grows by its outer product, so that the next samples
             // move them on.
-            let e = crate::euler_rates_of(x[0], x[1], missed_rad).map(|v| 0.5 * v);
-            if e.iter().all(|v| v.is_finite()) {
+            if let Some(e) = crate::missed_rotation_rad(x[0], x[1], missed_rad) {
                 for i in 0..3 {
                     x[i] += e[i];
                     for j in 0..3 {
@@ -1112,7 +1111,7 @@ mod tests {
     /// Flies `ekf` on samples of `truth` every 0.1 s, `samples` of them: the angles with
     /// noise of variance 0.03 rad², the rates with a gyro's of 0.01 rad/s (seeded by
     /// `seed`). Between sample `k − 1` and `k` the motors give the torque `motors_nm(k)`
-    /// (the forces the filter is told of) and the vehicle feels `disturbance_nm` besides;
+    /// (the forces the filter is told of) and the vehicle feels `disturbance_nm(k)` besides;
     /// `after(k, ekf)` sees the filter once it has taken sample `k`.
     fn fly_sampled(
         ekf: &mut Ekf,
@@ -1120,7 +1119,7 @@ mod tests {
         seed: u64,
         samples: u64,
         motors_nm: impl Fn(u64) -> [f64; 3],
-        disturbance_nm: [f64; 3],
+        disturbance_nm: impl Fn(u64) -> [f64; 3],
         mut after: impl FnMut(u64, &Ekf),
     ) {
         let p = ekf.model;
@@ -1142,7 +1141,8 @@ mod tests {
             after(k, ekf);
             // The next interval's forces act on the truth from here.
             let motors = torques_from_forces(&p, forces_for(&p, motors_nm(k + 1)));
-            let torque = std::array::from_fn(|i| motors[i] + disturbance_nm[i]);
+            let disturbance = disturbance_nm(k + 1);
+            let torque = std::array::from_fn(|i| motors[i] + disturbance[i]);
             for _ in 0..100 {
                 x = truth.rk4_step(&x, torque, 0.001);
             }
@@ -1181,7 +1181,15 @@ mod tests {
                 };
                 torque_nm.map(|t| sign * t)
             };
-            fly_sampled(&mut ekf, &truth, 11, 100, motors_nm, [0.0; 3], |_, _| {});
+            fly_sampled(
+                &mut ekf,
+                &truth,
+                11,
+                100,
+                motors_nm,
+                |_| [0.0; 3],
+                |_, _| {},
+            );
             ekf
         };
         let with = fly(0.3);
@@ -1225,7 +1233,7 @@ mod tests {
                 5,
                 3,
                 |_| motors_nm,
-                disturbance_nm,
+                |_| disturbance_nm,
                 |_, _| {},
             );
             ekf
@@ -1260,6 +1268,56 @@ mod tests {
         assert_eq!(without.torque_bias_std_given_inertia_nm(), sd_alone);
     }
 
+    /// A torque that begins 5 s into a flight at rest, once the gated filter has pinned its
+    /// torque states down near zero, is learnt from the gyro within a second: the first
+    /// two readings of the turn fall outside the gate the same way ([`GYRO_RUN`]), and the
+    /// rate and the torque start again from the gyro and the torque's initial spread. The
+    /// gate alone would refuse the gyro for most of a second and leave the torque pinned.
+    #[test]
+    fn a_torque_that_begins_in_flight_is_learnt_from_a_gyro() {
+        let p = VehicleParams::default();
+        let truth = Dynamics::new(&p);
+        let mut ekf = Ekf::new(
+            p,
+            EkfConfig {
+                initial_bias_std_nm: 0.02,
+                bias_process_nm2_s: DEFAULT_GYRO_BIAS_PROCESS_NM2_S,
+                rate_variance_rad2_s2: 3e-3,
+                ..EkfConfig::gated()
+            },
+        )
+        .unwrap();
+        let torque_nm = [0.01, -0.01, 0.0];
+        let onset = 50;
+        let mut before = None;
+        fly_sampled(
+            &mut ekf,
+            &truth,
+            4,
+            onset + 10,
+            |_| [0.0; 3],
+            |k| if k > onset { torque_nm } else { [0.0; 3] },
+            |k, ekf| {
+                if k == onset {
+                    before = Some((ekf.torque_bias_nm(), ekf.torque_bias_std_nm()));
+                }
+            },
+        );
+        let (b0, sd0) = before.unwrap();
+        let b = ekf.torque_bias_nm();
+        for k in 0..2 {
+            // Pinned down before: the torque to come is many spreads away.
+            assert!(
+                b0[k].abs() < 0.002 && torque_nm[k].abs() > 5.0 * sd0[k],
+                "axis {k}: {b0:?} ± {sd0:?}"
+            );
+            assert!(
+                (b[k] - torque_nm[k]).abs() < 0.3 * torque_nm[k].abs(),
+                "axis {k}: {b:?} a second after {torque_nm:?} began"
+            );
+        }
+    }
+
     /// The torque and the inertia share are one explanation while the motors' torque is
     /// one way (their estimates' correlation near ±1 on the loaded axes, the torque given a
     /// unit share there that of the model's inertia), and two once it has reversed (the
@@ -1288,11 +1346,19 @@ mod tests {
             [0.2, 0.2, 0.0].map(|t| sign * t)
         };
         let mut after_one_way = None;
-        fly_sampled(&mut ekf, &truth, 9, 60, motors_nm, [0.0; 3], |k, ekf| {
-            if k == 3 {
-                after_one_way = Some(ekf.torque_bias_inertia_correlation());
-            }
-        });
+        fly_sampled(
+            &mut ekf,
+            &truth,
+            9,
+            60,
+            motors_nm,
+            |_| [0.0; 3],
+            |k, ekf| {
+                if k == 3 {
+                    after_one_way = Some(ekf.torque_bias_inertia_correlation());
+                }
+            },
+        );
         let one_way = after_one_way.unwrap();
         let reversed = ekf.torque_bias_inertia_correlation();
         for k in 0..2 {

@@ -58,7 +58,7 @@ mod start;
 
 pub use ekf::{
     Ekf, EkfConfig, DEFAULT_BIAS_PROCESS_NM2_S, DEFAULT_BIAS_STD_NM,
-    DEFAULT_GYRO_BIAS_PROCESS_NM2_S, DEFAULT_GYRO_BIAS_WALK_RAD2_S3, INERTIA_SHARE_RANGE,
+    DEFAULT_GYRO_BIAS_PROCESS_NM2_S, DEFAULT_GYRO_BIAS_WALK_RAD2_S3, GYRO_RUN, INERTIA_SHARE_RANGE,
     MAX_INERTIA_STD,
 };
 pub use particle::{
@@ -148,9 +148,28 @@ pub trait Observer: Send {
     fn set_threads(&mut self, _threads: &'static dyn Threads) {}
 }
 
+/// The most a restart from the gyro moves an angle by, rad: beyond it (a long gap between
+/// samples, a pitch near ±90°) the samples, not the guess, are to move it.
+pub const MAX_MISSED_ROTATION_RAD: f64 = 0.5;
+
+/// What the angles took in while the rates were missed by `rate_miss_times_run_rad` (body
+/// frame, the rates' miss at the end of a run of samples times the run's length, rad), at
+/// roll `phi` and pitch `theta`: half of it through `η̇ = W(φ, θ) ω` (the miss grew from
+/// nothing over the run), each angle within ±[`MAX_MISSED_ROTATION_RAD`]; `None` where it is
+/// not finite.
+pub(crate) fn missed_rotation_rad(
+    phi: f64,
+    theta: f64,
+    rate_miss_times_run_rad: [f64; 3],
+) -> Option<[f64; 3]> {
+    let e = euler_rates_of(phi, theta, rate_miss_times_run_rad)
+        .map(|v| (0.5 * v).clamp(-MAX_MISSED_ROTATION_RAD, MAX_MISSED_ROTATION_RAD));
+    e.iter().all(|v| v.is_finite()).then_some(e)
+}
+
 /// `W(φ, θ) ω`: the Euler angle rates of body rates `omega` (roll φ, pitch θ, rad),
 /// `η̇ = W ω` (the spec's kinematics; singular at θ = ±90°, where the result is not finite).
-pub(crate) fn euler_rates_of(phi: f64, theta: f64, omega: [f64; 3]) -> [f64; 3] {
+fn euler_rates_of(phi: f64, theta: f64, omega: [f64; 3]) -> [f64; 3] {
     let (sp, cp) = phi.sin_cos();
     let (st, ct) = theta.sin_cos();
     let [p, q, r] = omega;
@@ -168,5 +187,35 @@ pub(crate) fn sample_clock(last: Option<(u64, f64)>, time_us: u64) -> (u64, f64)
         Some((t, _)) if time_us > t => (time_us, (time_us - t) as f64 * 1e-6),
         Some((_, period_s)) => (time_us, period_s),
         None => (time_us, 0.0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Level, a body rate is its Euler rate; rolled 90°, a pitch rate turns yaw (by 1/cos θ
+    /// at pitch θ); the move is half the miss, held to its bound (at 90° pitch too).
+    #[test]
+    fn the_missed_rotation_is_half_the_miss_through_the_kinematics() {
+        assert_eq!(
+            missed_rotation_rad(0.0, 0.0, [0.2, -0.1, 0.04]),
+            Some([0.1, -0.05, 0.02])
+        );
+        let theta = 0.6_f64;
+        let e = missed_rotation_rad(std::f64::consts::FRAC_PI_2, theta, [0.0, 0.2, 0.0]).unwrap();
+        assert!((e[0] - 0.1 * theta.tan()).abs() < 1e-12, "{e:?}");
+        assert!(e[1].abs() < 1e-12, "{e:?}");
+        assert!((e[2] - 0.1 / theta.cos()).abs() < 1e-12, "{e:?}");
+        assert_eq!(
+            missed_rotation_rad(0.0, 0.0, [5.0, -5.0, 0.0]),
+            Some([MAX_MISSED_ROTATION_RAD, -MAX_MISSED_ROTATION_RAD, 0.0])
+        );
+        assert_eq!(missed_rotation_rad(0.0, 0.0, [f64::NAN, 0.0, 0.0]), None);
+        let e = missed_rotation_rad(0.0, std::f64::consts::FRAC_PI_2, [0.0, 0.0, 0.2]).unwrap();
+        assert!(
+            e.iter().all(|v| v.abs() <= MAX_MISSED_ROTATION_RAD) && e[2] == MAX_MISSED_ROTATION_RAD,
+            "{e:?}"
+        );
     }
 }

@@ -1038,8 +1038,7 @@ impl Observer for ParticleFilter {
                 // η̇ = W(φ, θ) ω: half the rate's miss times the run (it grew from nothing),
                 // known to about as much again. The cloud moves there and spreads along it.
                 let [phi, theta, _] = self.estimate.euler_rad;
-                let e = crate::euler_rates_of(phi, theta, missed_rad).map(|v| 0.5 * v);
-                if e.iter().all(|v| v.is_finite()) {
+                if let Some(e) = crate::missed_rotation_rad(phi, theta, missed_rad) {
                     for i in 0..self.cfg.particles {
                         let spread = 1.0 + self.normal();
                         for (a, ea) in e.iter().enumerate() {
