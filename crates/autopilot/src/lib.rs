@@ -137,7 +137,8 @@ pub struct AutopilotConfig {
 /// (`ekf`'s settings, gated, with its own gyro likelihood) estimates it from the same samples
 /// and forces as the observer; once an axis's estimate is significant (beyond `on_sigma` of
 /// its own standard deviation, until it falls below `off_sigma`), the observer starts that
-/// axis again from the companion's estimate and propagates with the torque, and the
+/// axis again from the companion's estimate (every axis, where the companion found the
+/// torque in flight: `tern_estimate::GYRO_RUN`) and propagates with the torque, and the
 /// controller cancels it. A bias that is not significant is not acted on, so the nominal
 /// flight stays the observer's alone, bit for bit. Where the samples carry rates it also
 /// learns the vehicle's inertia as a share of the model's ([`TorqueBiasConfig::inertia_std`]),
@@ -448,6 +449,9 @@ pub struct Autopilot {
     /// be, the samples carry rates, and the flight has told the share from a torque:
     /// [`SHARE_TOLD_MAX_CORRELATION`]).
     inertia_acts: [bool; 3],
+    /// The companion's gyro restarts (`Ekf::gyro_restarts`) as of the last axis the
+    /// observer took from it.
+    restarts_adopted: u64,
     /// How much better the companion predicted the recent samples than the observer did.
     evidence: Evidence,
     /// Whether the observer has lost the vehicle since its start (predicted some axis's
@@ -556,6 +560,7 @@ impl Autopilot {
             companion: build_companion(&cfg)?,
             bias_on: [false; 3],
             inertia_acts: [false; 3],
+            restarts_adopted: 0,
             evidence: Evidence::default(),
             observer_lost: false,
             hover_lqr,
@@ -756,6 +761,7 @@ impl Autopilot {
     fn forget_torque_bias(&mut self) {
         self.bias_on = [false; 3];
         self.inertia_acts = [false; 3];
+        self.restarts_adopted = 0;
         self.evidence = Evidence::default();
         self.observer_lost = false;
     }
@@ -868,12 +874,23 @@ impl Autopilot {
                 // this axis again from the companion's estimate, which explained it (not
                 // where the companion leads: the observer rests then).
                 if !self.bias_on[k] && !leads {
+                    // Where the companion found the torque in flight (it restarted a rate
+                    // from the gyro since the observer last took an axis from it), the turn
+                    // before it was found reached every angle through the kinematics (at a
+                    // pitch, a roll and pitch turn moves yaw): the observer takes every axis
+                    // not yet cancelling from the companion, not just this one.
+                    let found_in_flight = c.gyro_restarts() > self.restarts_adopted;
+                    self.restarts_adopted = c.gyro_restarts();
                     if let (Some(x), Some(p)) = (c.estimate(), c.covariance()) {
-                        self.observer.adopt_axis(
-                            k,
-                            (x.euler_rad[k], p[(k, k)].max(0.0).sqrt()),
-                            (x.rates_rad_s[k], p[(3 + k, 3 + k)].max(0.0).sqrt()),
-                        );
+                        for j in 0..3 {
+                            if j == k || (found_in_flight && !self.bias_on[j]) {
+                                self.observer.adopt_axis(
+                                    j,
+                                    (x.euler_rad[j], p[(j, j)].max(0.0).sqrt()),
+                                    (x.rates_rad_s[j], p[(3 + j, 3 + j)].max(0.0).sqrt()),
+                                );
+                            }
+                        }
                     }
                 }
                 self.bias_on[k] = true;

@@ -234,6 +234,8 @@ pub struct Ekf {
     recent_at: usize,
     /// Measurement components refused by the gate so far.
     gated_total: u64,
+    /// Rates restarted from the gyro by a run of gated samples so far ([`GYRO_RUN`]).
+    gyro_restarts: u64,
     /// The samples seen before the start.
     start: crate::start::Start,
     /// Recent angle innovations, for leaving a wrong mode (the gated filter only;
@@ -272,6 +274,7 @@ impl Ekf {
             recent_len: 0,
             recent_at: 0,
             gated_total: 0,
+            gyro_restarts: 0,
             start: crate::start::Start::default(),
             innovations: crate::relock::Innovations::default(),
             extra_torque_nm: [0.0; 3],
@@ -288,6 +291,12 @@ impl Ekf {
     /// Measurement components the gate has refused so far.
     pub fn gated(&self) -> u64 {
         self.gated_total
+    }
+
+    /// Rates restarted from the gyro by a run of gated samples so far ([`GYRO_RUN`]): each a
+    /// change the filter's model did not have, found in flight.
+    pub fn gyro_restarts(&self) -> u64 {
+        self.gyro_restarts
     }
 
     /// The covariance of the estimate (rad², (rad/s)²), once initialised (with
@@ -857,6 +866,7 @@ impl Observer for Ekf {
                     // the torque on it starts again from its initial spread around the value
                     // it had, so that the next samples move it; else the rate runs off again.
                     self.health.reinits += 1;
+                    self.gyro_restarts += 1;
                     // The rate's miss now times the run's length: what the angles took in
                     // over the run is about half of it (the miss grew from nothing).
                     let run_s =

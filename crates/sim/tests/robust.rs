@@ -331,8 +331,10 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
 /// down to a small spread around zero, is found from the gyro all the same: the companion's
 /// gate refuses the gyro's first readings of the turn it starts, and two of them the same
 /// way restart that axis's rate from the gyro and its torque from its initial spread
-/// (`tern_estimate::GYRO_RUN`). Without that restart the companion refuses the gyro until
-/// the vehicle has turned over (tens of times the nominal tracking error).
+/// (`tern_estimate::GYRO_RUN`), and once the torque is significant the observer takes every
+/// axis from the companion (the turn moved yaw too, through the kinematics). Without that
+/// restart the companion refuses the gyro until the vehicle has turned over (tens of times
+/// the nominal tracking error); without the other axes, yaw ends about 2° off.
 #[test]
 fn with_a_gyro_the_default_autopilot_finds_a_torque_that_begins_in_flight() {
     let seeds = 8;
@@ -343,9 +345,9 @@ fn with_a_gyro_the_default_autopilot_finds_a_torque_that_begins_in_flight() {
             late.mean.tracking.std_rad[axis],
             nominal.mean.tracking.std_rad[axis],
         );
-        assert!(l < 5.0 * n, "axis {axis}: {l} against nominal {n}");
+        assert!(l < 3.5 * n, "axis {axis}: {l} against nominal {n}");
         assert!(
-            late.mean.steady_state_rad[axis].abs() < 4f64.to_radians(),
+            late.mean.steady_state_rad[axis].abs() < 2f64.to_radians(),
             "axis {axis}: {:?}",
             late.mean.steady_state_rad
         );
