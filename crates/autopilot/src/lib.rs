@@ -761,7 +761,8 @@ impl Autopilot {
     fn forget_torque_bias(&mut self) {
         self.bias_on = [false; 3];
         self.inertia_acts = [false; 3];
-        self.restarts_adopted = 0;
+        // The companion's restarts so far are of the estimate forgotten.
+        self.restarts_adopted = self.companion.as_ref().map_or(0, Ekf::gyro_restarts);
         self.evidence = Evidence::default();
         self.observer_lost = false;
     }

@@ -68,7 +68,8 @@ pub const INERTIA_SHARE_RANGE: (f64, f64) = (0.25, 4.0);
 /// of the gyro's samples uniform within ±1 rad/s one did, and cost three times the tracking
 /// error). Measured on paper-1 with a gyro and a 0.02 N·m torque on roll and pitch from
 /// 10 s (`sitl/scenarios/robust/torque-late.toml`, `docs/science.md`, *Off the ideal*); the
-/// flights of every other table there are the same bit for bit.
+/// other gyro flights of the tables there, checked over 40 seeds each, are the same bit for
+/// bit (it never fires in them).
 pub const GYRO_RUN: i32 = 2;
 
 /// Samples per component kept for a robust restart.
