@@ -32,7 +32,9 @@ fn check(name: &str, particles: usize, sensor_hz: u32, seed: u64) {
     check_args(name, args(name, particles, sensor_hz), seed);
 }
 
-fn check_args(name: &str, a: ScenarioArgs, seed: u64) {
+/// Flies `a` over SITL and in-process, holds the two equal sample by sample, and hands back
+/// the metrics against the ideal flight.
+fn check_args(name: &str, a: ScenarioArgs, seed: u64) -> tern_sim::RunMetrics {
     let scn = a.load().unwrap();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -46,10 +48,12 @@ fn check_args(name: &str, a: ScenarioArgs, seed: u64) {
     }
     // And the metrics, therefore, too.
     let ideal = tern_sim::run(&tern_sim::ideal(&scn), seed, false).unwrap();
+    let metrics = tern_sim::RunMetrics::compute(&local, &ideal);
     assert_eq!(
         tern_sim::RunMetrics::compute(&flight.record, &ideal),
-        tern_sim::RunMetrics::compute(&local, &ideal)
+        metrics
     );
+    metrics
 }
 
 #[test]
@@ -71,6 +75,20 @@ fn lockstep_sitl_equals_in_process_with_the_baselines_and_matched_outliers() {
     a.controller = Some(tern_control::ControllerKind::Pid);
     a.matched = true;
     check_args("paper-2 ekf_gated/pid", a, 5);
+}
+
+#[test]
+fn lockstep_sitl_equals_in_process_with_a_torque_that_begins_in_flight() {
+    // With a gyro, the companion restarts a rate from the gyro once the torque begins and the
+    // observer takes every axis from it (`tern_estimate::GYRO_RUN`): the daemon's clock of
+    // samples and its restarts fly bit for bit as in-process.
+    let mut a = args("robust/torque-late", 300, 10);
+    a.rates = Some(tern_model::RateSensor::Gyro);
+    let m = check_args("torque-late with a gyro", a, 2);
+    // The torque was found: without the restart the vehicle turns over (radians off).
+    for (axis, e) in m.tracking.max_abs_rad.iter().enumerate() {
+        assert!(*e < 0.5, "axis {axis}: {:?}", m.tracking.max_abs_rad);
+    }
 }
 
 mod wire {
