@@ -224,9 +224,9 @@ pub struct Ekf {
     health: ObserverHealth,
     /// Smoothed fraction of gated samples per component.
     gated_score: [f64; 6],
-    /// Consecutive gated samples per component whose innovations had the same sign
-    /// (negative for negative innovations), for a torque that began after the start.
-    gated_run: [i32; 6],
+    /// Consecutive gated gyro samples per axis whose innovations had the same sign (negative
+    /// for negative innovations), for a torque that began after the start ([`GYRO_RUN`]).
+    gyro_run: [i32; 3],
     /// The time of the last sample taken, µs, and the spacing of the last two, s.
     last_sample: Option<(u64, f64)>,
     /// The last [`RECENT`] samples of each component, newest at `recent_at`.
@@ -269,7 +269,7 @@ impl Ekf {
                 ..Default::default()
             },
             gated_score: [0.0; 6],
-            gated_run: [0; 6],
+            gyro_run: [0; 3],
             last_sample: None,
             recent: [[0.0; RECENT]; 6],
             recent_len: 0,
@@ -422,7 +422,7 @@ impl Ekf {
             }
         }
         self.gated_score = [0.0; 6];
-        self.gated_run = [0; 6];
+        self.gyro_run = [0; 3];
         self.recent_len = 0;
         for k in 0..3 {
             self.innovations.forget(k);
@@ -848,18 +848,20 @@ impl Observer for Ekf {
             let s = ph[k] + b.map_or(0.0, |b| ph[b]) + r;
             let gated = self.cfg.gate_chi2 > 0.0 && y * y / s > self.cfg.gate_chi2;
             self.gated_score[k] = 0.8 * self.gated_score[k] + if gated { 0.2 } else { 0.0 };
-            let run = self.gated_run[k];
-            self.gated_run[k] = match (gated, y > 0.0) {
-                (false, _) => 0,
-                (true, true) => run.max(0) + 1,
-                (true, false) => run.min(0) - 1,
-            };
+            if k >= 3 {
+                let run = self.gyro_run[k - 3];
+                self.gyro_run[k - 3] = match (gated, y > 0.0) {
+                    (false, _) => 0,
+                    (true, true) => run.max(0) + 1,
+                    (true, false) => run.min(0) - 1,
+                };
+            }
             if gated {
                 self.gated_total += 1;
                 if b.is_none()
                     && k >= 3
                     && self.has_torque_bias()
-                    && self.gated_run[k].abs() >= GYRO_RUN
+                    && self.gyro_run[k - 3].abs() >= GYRO_RUN
                 {
                     // The gyro has read the rate the same way off the prediction, beyond the
                     // gate, sample after sample: the vehicle turns under a torque that began
@@ -870,13 +872,12 @@ impl Observer for Ekf {
                     self.gyro_restarts += 1;
                     // The rate's miss now times the run's length: what the angles took in
                     // over the run is about half of it (the miss grew from nothing).
-                    let run_s =
-                        self.gated_run[k].abs() as f64 * self.last_sample.map_or(0.0, |(_, p)| p);
+                    let run_s = GYRO_RUN as f64 * self.last_sample.map_or(0.0, |(_, p)| p);
                     missed_rad[k - 3] = (z[k] - x[k]) * run_s;
                     x[k] = z[k];
                     self.rate_from_gyro(k - 3, r);
                     self.forget_component(TORQUE_BIAS + k - 3, self.initial_bias_variance(k - 3));
-                    self.gated_run[k] = 0;
+                    self.gyro_run[k - 3] = 0;
                     self.gated_score[k] = 0.0;
                     continue;
                 }
