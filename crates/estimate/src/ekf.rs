@@ -346,6 +346,18 @@ impl Ekf {
     /// sample seen already in them), the rates of `m` (or what is known of them).
     fn initialize_from(&mut self, posteriors: &[AnglePosterior; 3], m: &Measurement) {
         self.initialize_at(posteriors.each_ref().map(AnglePosterior::mean), m);
+        if self.cfg.gate_chi2 > 0.0 {
+            // A rate whose last two samples disagree starts wide, for the next to settle.
+            let doubts = self.start.doubtful_rates(self.cfg.rate_variance_rad2_s2);
+            let r = self.cfg.rate_variance_rad2_s2;
+            for (k, median) in doubts.into_iter().enumerate() {
+                let last = m.rates_rad_s.map_or(f64::NAN, |w| w[k]);
+                if let (Some(median), Some(x)) = (median, self.x.as_mut()) {
+                    x[3 + k] = median - x[GYRO_BIAS + k];
+                    self.forget_component(3 + k, r + (last - median).powi(2));
+                }
+            }
+        }
         for (k, p) in posteriors.iter().enumerate() {
             self.p[(k, k)] = p.variance().max(1e-12);
             if k != 1 {
@@ -577,6 +589,28 @@ impl Ekf {
                 self.p[(j, rate)] = -self.p[(g, j)];
             }
             self.p[(rate, rate)] = r + self.p[(g, g)];
+        }
+    }
+
+    /// What a rate restarted from a run of gyro samples ([`GYRO_RUN`]) is doubted by beyond
+    /// the gyro's own variance, (rad/s)², for gyro component `k` whose last sample is off the
+    /// prediction by `y`: the square of the step from the sample before where the run
+    /// shrinks (this sample nearer the prediction than that one), else nothing. A turn the
+    /// model misses grows its miss sample after sample; two spikes of the gyro's shrink as
+    /// often as they grow, and a rate started tight on the second would refuse the true
+    /// samples after it and restart again. With 5 % of the gyro's samples uniform within ±1
+    /// rad/s (`sitl/scenarios/robust/gyro-spikes.toml`, 40 seeds) the default autopilot
+    /// tracks 1.21 / 1.35 / 1.14 times nominal with this and the start's doubt
+    /// (`Start::doubtful_rates`), 1.56 / 1.54 / 1.34 with neither; a torque
+    /// beginning in flight flies the same, and doubting every run as wide cost it half as
+    /// much again (3.9 / 2.1 / 2.3 against 2.6 / 1.8 / 1.7 times nominal).
+    fn shrinking_run_variance(&self, k: usize, y: f64) -> f64 {
+        let before = self.recent[k][(self.recent_at + RECENT - 1) % RECENT];
+        let step = self.recent[k][self.recent_at] - before;
+        if self.recent_len >= 2 && step.is_finite() && step * y < 0.0 {
+            step * step
+        } else {
+            0.0
         }
     }
 
@@ -850,11 +884,7 @@ impl Observer for Ekf {
             self.gated_score[k] = 0.8 * self.gated_score[k] + if gated { 0.2 } else { 0.0 };
             if k >= 3 {
                 let run = self.gyro_run[k - 3];
-                self.gyro_run[k - 3] = match (gated, y > 0.0) {
-                    (false, _) => 0,
-                    (true, true) => run.max(0) + 1,
-                    (true, false) => run.min(0) - 1,
-                };
+                self.gyro_run[k - 3] = crate::extend_gyro_run(run, gated, y > 0.0);
             }
             if gated {
                 self.gated_total += 1;
@@ -875,7 +905,7 @@ impl Observer for Ekf {
                     let run_s = GYRO_RUN as f64 * self.last_sample.map_or(0.0, |(_, p)| p);
                     missed_rad[k - 3] = (z[k] - x[k]) * run_s;
                     x[k] = z[k];
-                    self.rate_from_gyro(k - 3, r);
+                    self.rate_from_gyro(k - 3, r + self.shrinking_run_variance(k, y));
                     self.forget_component(TORQUE_BIAS + k - 3, self.initial_bias_variance(k - 3));
                     self.gyro_run[k - 3] = 0;
                     self.gated_score[k] = 0.0;
@@ -1328,6 +1358,76 @@ mod tests {
                 "axis {k}: {b:?} a second after {torque_nm:?} began"
             );
         }
+    }
+
+    /// The companion's EKF (gated, with torque states) on a vehicle at rest, the gyro at
+    /// zero but for `spikes` (sample, roll rate read, rad/s): its roll rate and roll torque
+    /// after `samples` samples, and its gyro restarts ([`Ekf::gyro_restarts`]).
+    fn at_rest_with_gyro_spikes(spikes: &[(u64, f64)], samples: u64) -> (f64, f64, u64) {
+        let mut ekf = Ekf::new(
+            VehicleParams::default(),
+            EkfConfig {
+                initial_bias_std_nm: 0.02,
+                bias_process_nm2_s: DEFAULT_GYRO_BIAS_PROCESS_NM2_S,
+                ..EkfConfig::gated()
+            },
+        )
+        .unwrap();
+        let hover = forces_for(&ekf.model, [0.0; 3]);
+        for k in 0..samples {
+            if k > 0 {
+                ekf.predict(hover, 0.1);
+            }
+            let roll_rate = spikes.iter().find(|s| s.0 == k).map_or(0.0, |s| s.1);
+            ekf.update(&Measurement {
+                time_us: k * 100_000,
+                euler_rad: [0.0; 3],
+                rates_rad_s: Some([roll_rate, 0.0, 0.0]),
+            });
+        }
+        let x = ekf.estimate().unwrap();
+        (
+            x.rates_rad_s[0],
+            ekf.torque_bias_nm()[0],
+            ekf.gyro_restarts(),
+        )
+    }
+
+    /// A start does not take a rate from a sample that disagrees with the one before: on a
+    /// spike of the gyro's at the sample the filter starts on, its rate starts wide, the next
+    /// samples settle it, and no torque is made of it. Started tight on the spike, the gate
+    /// refused the true samples after it until a run of them restarted the rate.
+    #[test]
+    fn a_gyro_spike_at_the_start_is_not_taken_for_the_rate() {
+        // Exact angles settle the start on the second sample (the first estimate's).
+        let start = crate::start::FIRST_ESTIMATE_SAMPLES as u64 - 1;
+        for spike_at in [start, start - 1] {
+            let (rate, _, restarts) = at_rest_with_gyro_spikes(&[(spike_at, 0.5)], start + 2);
+            assert!(rate.abs() < 0.05, "spike at {spike_at}: {rate} rad/s");
+            assert_eq!(restarts, 0, "spike at {spike_at}");
+            let (_, torque, _) = at_rest_with_gyro_spikes(&[(spike_at, 0.5)], start + 4);
+            assert!(torque.abs() < 0.002, "spike at {spike_at}: {torque} N·m");
+        }
+    }
+
+    /// Two gyro spikes the same way, beyond the gate, make a run and restart the rate; where
+    /// the second is the nearer to the prediction (a run that shrinks, as no missed turn
+    /// grows) the rate starts as wide as the two disagree, so that the true samples after it
+    /// settle it at once instead of starting a run of their own the other way. A run that
+    /// grows is held tight, as a turn the model misses is, and the true samples after it
+    /// restart it once more, back.
+    #[test]
+    fn a_pair_of_gyro_spikes_that_shrinks_does_not_hold_the_rate() {
+        let k0 = 20;
+        let shrinking = [(k0, 0.8), (k0 + 1, 0.3)];
+        let (rate, _, restarts) = at_rest_with_gyro_spikes(&shrinking, k0 + 3);
+        assert_eq!(restarts, 1);
+        assert!(rate.abs() < 0.05, "{rate} rad/s");
+        let (_, torque, restarts) = at_rest_with_gyro_spikes(&shrinking, k0 + 5);
+        assert_eq!(restarts, 1);
+        assert!(torque.abs() < 0.002, "{torque} N·m");
+        let (_, _, restarts) = at_rest_with_gyro_spikes(&[(k0, 0.3), (k0 + 1, 0.8)], k0 + 5);
+        assert_eq!(restarts, 2);
     }
 
     /// The torque and the inertia share are one explanation while the motors' torque is

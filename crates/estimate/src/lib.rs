@@ -148,6 +148,18 @@ pub trait Observer: Send {
     fn set_threads(&mut self, _threads: &'static dyn Threads) {}
 }
 
+/// A run of gyro samples off the prediction the same way, extended by one sample: the
+/// run's length with its sign (positive for a gyro above the prediction), or 0 where this
+/// sample is inside the gate. A sample beyond the gate on the other side starts a run of
+/// its own: a lone spike of the gyro's, either way, is no run.
+pub(crate) fn extend_gyro_run(run: i32, beyond_gate: bool, above: bool) -> i32 {
+    match (beyond_gate, above) {
+        (false, _) => 0,
+        (true, true) => run.max(0) + 1,
+        (true, false) => run.min(0) - 1,
+    }
+}
+
 /// The most a restart from the gyro moves an angle by, rad: beyond it (a long gap between
 /// samples, a pitch near ±90°) the samples, not the guess, are to move it.
 pub const MAX_MISSED_ROTATION_RAD: f64 = 0.5;

@@ -175,8 +175,9 @@ pub struct ParticleFilter {
     misses: u32,
     /// Consecutive gated updates per angle axis.
     axis_misses: [u32; 3],
-    /// Consecutive updates per axis whose measured rate is outside the gate.
-    rate_misses: [u32; 3],
+    /// Consecutive updates per axis whose measured rate is outside the gate the same way
+    /// (negative for a gyro below the estimate).
+    rate_misses: [i32; 3],
     /// The time of the last sample taken, µs, and the spacing of the last two, s.
     last_sample: Option<(u64, f64)>,
     /// The last [`RECENT`] measured angles per axis, newest at `recent_at`.
@@ -208,7 +209,7 @@ impl std::fmt::Debug for dyn Threads {
 /// width), so a miss is the model's; measured over 40 seeds of the off-the-ideal scenarios
 /// with a gyro it changes only the flight with every model error at once, and the fewest
 /// misses did best there.
-const RATE_GATE_COUNT: u32 = 2;
+const RATE_GATE_COUNT: i32 = 2;
 
 /// Angle samples per axis kept for a robust re-initialisation.
 const RECENT: usize = 9;
@@ -1021,10 +1022,10 @@ impl Observer for ParticleFilter {
             let run_s = RATE_GATE_COUNT as f64 * self.last_sample.map_or(0.0, |(_, p)| p);
             let mut missed_rad = [0.0; 3];
             for k in 0..3 {
-                let miss = self.cfg.gate_sigma > 0.0
-                    && (r[k] - self.estimate.rates_rad_s[k]).abs() > self.cfg.gate_sigma * sr;
-                self.rate_misses[k] = if miss { self.rate_misses[k] + 1 } else { 0 };
-                if self.rate_misses[k] >= RATE_GATE_COUNT {
+                let off = r[k] - self.estimate.rates_rad_s[k];
+                let miss = self.cfg.gate_sigma > 0.0 && off.abs() > self.cfg.gate_sigma * sr;
+                self.rate_misses[k] = crate::extend_gyro_run(self.rate_misses[k], miss, off > 0.0);
+                if self.rate_misses[k].abs() >= RATE_GATE_COUNT {
                     self.rate_misses[k] = 0;
                     missed_rad[k] = (r[k] - self.estimate.rates_rad_s[k]) * run_s;
                     for i in 0..self.cfg.particles {
@@ -1359,6 +1360,35 @@ mod tests {
             gated.rates_rad_s[1].abs() < 0.1,
             "the other axes kept: {gated:?}"
         );
+    }
+
+    /// Two gyro samples beyond the gate on opposite sides (spikes, each way once) are no
+    /// run: the cloud keeps its rates. Counted regardless of side they restarted the rate
+    /// from the second spike.
+    #[test]
+    fn two_gyro_spikes_the_opposite_ways_do_not_restart_the_rates() {
+        let cfg = PfConfig {
+            threads: 1,
+            ..PfConfig::default()
+        };
+        let mut pf = ParticleFilter::new(VehicleParams::default(), cfg, 9).unwrap();
+        let gate = cfg.gate_sigma * cfg.rate_variance_rad2_s2.sqrt();
+        for (k, rate) in (0..22).map(|k| match k {
+            20 => (k, 1.5 * gate),
+            21 => (k, -1.5 * gate),
+            _ => (k, 0.0),
+        }) {
+            pf.update(&Measurement {
+                time_us: k * 100_000,
+                euler_rad: [0.0; 3],
+                rates_rad_s: Some([rate, 0.0, 0.0]),
+            });
+        }
+        let reinits = pf.health().reinits;
+        let est = pf.estimate().unwrap();
+        assert_eq!(reinits, 0, "{est:?}");
+        // Both spikes weigh in the likelihood and pull about equally the two ways.
+        assert!(est.rates_rad_s[0].abs() < 0.5 * gate, "{est:?}");
     }
 
     #[test]

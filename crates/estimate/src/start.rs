@@ -185,21 +185,62 @@ impl AnglePosterior {
 #[derive(Debug, Clone, Default)]
 pub struct Start {
     seen: Vec<[f64; 3]>,
+    /// The measured body rates of the samples seen (those that carry them), rad/s, kept
+    /// after a start until the next sample is offered ([`Self::doubtful_rates`]).
+    rates: Vec<[f64; 3]>,
+    /// Whether the last offer started the observer.
+    started: bool,
 }
 
 impl Start {
     /// Forgets the samples seen.
     pub fn clear(&mut self) {
         self.seen.clear();
+        self.rates.clear();
+        self.started = false;
+    }
+
+    /// The gyro axes a start just made is not to take from its last sample: per axis
+    /// (roll, pitch, yaw rate), `Some(median of the rates seen)` where the last sample's
+    /// rate and the one before it differ by more than [`WINDOW_SIGMA`] standard deviations
+    /// of a difference of two samples of a gyro of variance `variance_rad2_s2`, (rad/s)²;
+    /// `None` where they agree or one sample is all there is. While the observer waits the
+    /// vehicle is held level and its rates barely change, so two samples that disagree hold
+    /// a spike of the gyro's, and which one it is only the next samples tell: the observer
+    /// starts that rate wide, around the median, for them to settle. Empty before a start.
+    pub fn doubtful_rates(&self, variance_rad2_s2: f64) -> [Option<f64>; 3] {
+        let n = self.rates.len();
+        if !self.started || n < 2 {
+            return [None; 3];
+        }
+        let limit = WINDOW_SIGMA * (2.0 * variance_rad2_s2).sqrt();
+        std::array::from_fn(|k| {
+            ((self.rates[n - 1][k] - self.rates[n - 2][k]).abs() > limit).then(|| {
+                let mut v: Vec<f64> = self.rates.iter().map(|r| r[k]).collect();
+                v.sort_by(f64::total_cmp);
+                if n % 2 == 1 {
+                    v[n / 2]
+                } else {
+                    0.5 * (v[n / 2 - 1] + v[n / 2])
+                }
+            })
+        })
     }
 
     /// Offers the valid sample `m`, weighed by the angle likelihood `lik`. Returns each
     /// angle's posterior near its mode once every angle is settled (or the wait is over),
     /// with `m` in it; `None` while the observer must wait (`m` is kept).
     pub fn offer(&mut self, m: &Measurement, lik: &NoiseSpec) -> Option<[AnglePosterior; 3]> {
+        if self.started {
+            self.clear();
+        }
+        if let Some(r) = m.rates_rad_s {
+            self.rates.push(r);
+        }
         if let NoiseSpec::Gaussian { variance } = *lik {
             // One sample settles a Gaussian posterior, which is the sample itself.
-            self.clear();
+            self.seen.clear();
+            self.started = true;
             return Some(m.euler_rad.map(|a| AnglePosterior::Gaussian {
                 mean_rad: a,
                 variance_rad2: variance,
@@ -215,7 +256,8 @@ impl Start {
         if !(settled || self.seen.len() >= MAX_WAIT) {
             return None;
         }
-        self.clear();
+        self.seen.clear();
+        self.started = true;
         Some(posteriors.map(|(p, _)| p))
     }
 }
@@ -422,6 +464,68 @@ mod tests {
 
     fn sample(a: [f64; 3]) -> Measurement {
         Measurement::angles_only(0, a)
+    }
+
+    fn gyro_sample(k: u64, rates: Option<[f64; 3]>) -> Measurement {
+        Measurement {
+            time_us: k * 100_000,
+            euler_rad: [0.1, -0.2, 0.3],
+            rates_rad_s: rates,
+        }
+    }
+
+    /// Per gyro axis, two samples that disagree by more than WINDOW_SIGMA standard
+    /// deviations of their difference are a doubt, answered with their median; agreeing
+    /// ones, a lone one and a gyro-less start none; the next offer forgets them.
+    #[test]
+    fn a_start_doubts_a_rate_whose_last_two_samples_disagree() {
+        let v: f64 = 1e-4;
+        let limit = WINDOW_SIGMA * (2.0 * v).sqrt();
+        let mut s = Start::default();
+        assert_eq!(s.doubtful_rates(v), [None; 3], "before any start");
+        assert!(s
+            .offer(&gyro_sample(0, Some([0.0, 0.0, 0.0])), &robust())
+            .is_none());
+        let started = s.offer(
+            &gyro_sample(1, Some([0.9 * limit, 1.1 * limit, -1.1 * limit])),
+            &robust(),
+        );
+        assert!(started.is_some());
+        let d = s.doubtful_rates(v);
+        assert_eq!(d[0], None);
+        assert!((d[1].unwrap() - 0.55 * limit).abs() < 1e-12, "{d:?}");
+        assert!((d[2].unwrap() + 0.55 * limit).abs() < 1e-12, "{d:?}");
+        // A Gaussian likelihood starts on one sample: nothing to doubt it by.
+        assert!(s
+            .offer(&gyro_sample(2, Some([1.0; 3])), &NoiseSpec::gaussian(0.03))
+            .is_some());
+        assert_eq!(s.doubtful_rates(v), [None; 3]);
+        // Without a gyro there are no rates to doubt.
+        let mut s = Start::default();
+        s.offer(&gyro_sample(0, None), &robust());
+        assert!(s.offer(&gyro_sample(1, None), &robust()).is_some());
+        assert_eq!(s.doubtful_rates(v), [None; 3]);
+    }
+
+    /// The median of every rate seen, so that of three samples the odd one is outvoted.
+    #[test]
+    fn a_doubted_rate_is_the_median_of_the_samples_seen() {
+        let mut s = Start::default();
+        let lik = robust();
+        // An angle far off in the second sample keeps the start waiting for a third.
+        let mut m = gyro_sample(1, Some([0.0, 0.5, 0.0]));
+        m.euler_rad[0] = 2.5;
+        s.offer(&gyro_sample(0, Some([0.0, 0.0, 0.0])), &lik);
+        assert!(s.offer(&m, &lik).is_none(), "waits");
+        assert!(s
+            .offer(&gyro_sample(2, Some([0.02, 0.0, 1.0])), &lik)
+            .is_some());
+        let d = s.doubtful_rates(1e-4);
+        // Roll: 0.02 then 0.0 agree (the limit is 0.057 rad/s).
+        assert_eq!(d[0], None, "{d:?}");
+        // Pitch: 0.0, 0.5, 0.0; yaw: 0.0, 0.0, 1.0. The odd one out either way.
+        assert_eq!(d[1], Some(0.0), "{d:?}");
+        assert_eq!(d[2], Some(0.0), "{d:?}");
     }
 
     fn robust() -> NoiseSpec {
