@@ -242,9 +242,9 @@ pub const INERTIA_SHARE_ACTED_ON: (f64, f64) = (0.5, 2.0);
 /// autopilot takes the model's inertia on that axis, and the torque that goes with it
 /// (`tern_estimate::Ekf::torque_bias_given_unit_shares_nm`). Measured on paper-1 with a gyro,
 /// 100 seeds, against acting on the share throughout: the torque against the reference
-/// step tracks 1.26 / 1.32 / 1.13 times nominal against 1.37 / 1.36 / 1.16, every model
-/// error at once 1.21 / 1.27 / 1.18 against 1.28 / 1.28 / 1.21, the rest the same within
-/// 1 % (`docs/science.md`, *Off the ideal*).
+/// step tracks 1.31 / 1.35 / 1.10 times nominal against 1.34 / 1.39 / 1.12, every model
+/// error at once 1.13 / 1.16 / 1.10 against 1.16 / 1.16 / 1.13, the rest the same within
+/// 2 % (`docs/science.md`, *Off the ideal*).
 pub const SHARE_TOLD_MAX_CORRELATION: f64 = 0.55;
 
 /// The companion's default spread of the inertia share.

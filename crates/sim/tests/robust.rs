@@ -294,8 +294,8 @@ fn the_torque_bias_companion_leaves_a_nominal_flight_alone() {
 /// With a gyro (Tern's other sensor set), the default autopilot finds a 0.02 N·m torque on
 /// roll and pitch it was not told of and cancels it, whether the torque pushes the way the
 /// reference step goes or against it: tracking (against the nominal flight) within 1.6
-/// times the nominal scenario's on every axis at these few seeds (over 40 seeds 0.80-0.93
-/// with the step, 1.09-1.35 against it) and a steady state within a degree (over 8 seeds
+/// times the nominal scenario's on every axis at these few seeds (over 40 seeds 0.80-0.94
+/// with the step, 1.05-1.35 against it) and a steady state within a degree (over 8 seeds
 /// the nominal flight's own is about half a degree), where with the companion off it
 /// tracks several times worse.
 #[test]
@@ -471,6 +471,32 @@ fn a_gyro_whose_zero_is_off_is_not_taken_for_a_torque() {
         assert!(t < 3.0 * n, "axis {axis}: {t} vs nominal {n}");
         let ss = told.mean.steady_state_rad[axis];
         assert!(ss.abs() < 1f64.to_radians(), "axis {axis}: {ss}");
+    }
+}
+
+/// A gyro that spikes (5 % of its samples anywhere within ±1 rad/s, nobody told) costs the
+/// default autopilot a little: its companion starts no rate on a sample that disagrees with
+/// the one before, a pair of spikes the same way that shrinks restarts the rate only as
+/// wide as the two disagree, and the PF takes two spikes the opposite ways for no run. Over
+/// 40 seeds 1.21 / 1.35 / 1.14 times the nominal tracking (with the companion off 1.05 /
+/// 1.15 / 1.04); started tight on a spike and taking every run, 1.56 / 1.54 / 1.34, and
+/// these eight seeds 1.53 / 1.59 / 1.49 (`docs/science.md`).
+#[test]
+fn a_gyro_that_spikes_costs_the_default_autopilot_little() {
+    let seeds = 8;
+    let nominal = monte_carlo(&scenario("paper-1-gyro"), 0, seeds, &|| {}).unwrap();
+    let spiky = scenario("robust/gyro-spikes");
+    assert!(matches!(
+        spiky.noise.gyro,
+        tern_model::NoiseSpec::Outliers { probability, .. } if probability == 0.05
+    ));
+    let flown = monte_carlo(&spiky, 0, seeds, &|| {}).unwrap();
+    for axis in 0..3 {
+        let (f, n) = (
+            flown.mean.tracking.std_rad[axis],
+            nominal.mean.tracking.std_rad[axis],
+        );
+        assert!(f < 1.35 * n, "axis {axis}: {f} against nominal {n}");
     }
 }
 
