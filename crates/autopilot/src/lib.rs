@@ -1515,6 +1515,45 @@ mod tests {
     }
 
     proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// The default autopilot (PF and torque-bias companion) on a gyro that reads the
+        /// truth (rest) but for spikes of any size, anywhere: its rate restarts, their undoing
+        /// and the start's doubt keep the motor commands finite and in range and the
+        /// estimate finite.
+        #[test]
+        fn a_gyro_that_spikes_anywhere_never_breaks_the_default_autopilot(
+            spikes in proptest::collection::vec(
+                (0usize..30, 0usize..3, prop_oneof![-1e3f64..1e3, -2f64..2.0]),
+                0..12,
+            ),
+        ) {
+            let mut cfg = AutopilotConfig::default();
+            cfg.pf.particles = 64;
+            let mut ap = Autopilot::new(cfg, 3).unwrap();
+            ap.arm();
+            let _ = ap.set_reference([0.3, -0.2, 0.5]);
+            for k in 0..750u64 {
+                let t_us = k * 4000;
+                let sample = (k % 25 == 0).then(|| {
+                    let n = (k / 25) as usize;
+                    let mut rates = [0.0; 3];
+                    for &(at, axis, v) in &spikes {
+                        if at == n {
+                            rates[axis] = v;
+                        }
+                    }
+                    Measurement { time_us: t_us, euler_rad: [0.0; 3], rates_rad_s: Some(rates) }
+                });
+                let out = ap.step(t_us, sample.as_ref());
+                prop_assert!(out.motor_cmd_n.iter().all(|f| f.is_finite() && (0.0..=5.0).contains(f)));
+                if let Some(x) = ap.estimate() {
+                    prop_assert!(x.euler_rad.iter().chain(&x.rates_rad_s).all(|v| v.is_finite()), "{x:?}");
+                }
+            }
+        }
+    }
+
+    proptest! {
         #[test]
         fn outputs_are_finite_and_in_range_for_any_measurement_and_reference(
             a in proptest::array::uniform3(-1e3f64..1e3),

@@ -66,10 +66,16 @@ pub const INERTIA_SHARE_RANGE: (f64, f64) = (0.25, 4.0);
 /// lets the estimate follow, and the gate would refuse the gyro until the vehicle had
 /// turned over. Two, not one: a lone spike of the gyro's does not restart the rate (with 5 %
 /// of the gyro's samples uniform within ±1 rad/s one did, and cost three times the tracking
-/// error). Measured on paper-1 with a gyro and a 0.02 N·m torque on roll and pitch from
-/// 10 s (`sitl/scenarios/robust/torque-late.toml`, `docs/science.md`, *Off the ideal*); the
+/// error). Two spikes the same way still make a run, so the sample after a restart judges
+/// it: where the gyro reads the rate nearer the state before the restart (propagated
+/// alongside) than the restart, the filter goes back to that state, and only a restart the
+/// next sample bears out counts ([`Ekf::gyro_restarts`]). With those spikes the default
+/// autopilot tracks 1.04 / 1.20 / 1.01 times nominal, as with its companion off
+/// (`sitl/scenarios/robust/gyro-spikes.toml`, 40 seeds). Measured on paper-1 with a gyro
+/// and a 0.02 N·m torque on roll and pitch from 10 s
+/// (`sitl/scenarios/robust/torque-late.toml`, `docs/science.md`, *Off the ideal*); the
 /// other gyro flights of the tables there, checked over 40 seeds each, are the same bit for
-/// bit (it never fires in them).
+/// bit with it and without (it never fires in them).
 pub const GYRO_RUN: i32 = 2;
 
 /// Samples per component kept for a robust restart.
@@ -235,8 +241,13 @@ pub struct Ekf {
     recent_at: usize,
     /// Measurement components refused by the gate so far.
     gated_total: u64,
-    /// Rates restarted from the gyro by a run of gated samples so far ([`GYRO_RUN`]).
+    /// Rates restarted from the gyro by a run of gated samples so far ([`GYRO_RUN`]), each
+    /// counted once the next sample has borne it out.
     gyro_restarts: u64,
+    /// The state as it was before a restart from the gyro at the last sample, propagated
+    /// alongside until the next sample says which of the two the gyro bears out, and the
+    /// axes restarted ([`GYRO_RUN`]).
+    before_restart: Option<(VecN, [bool; 3])>,
     /// The samples seen before the start.
     start: crate::start::Start,
     /// Recent angle innovations, for leaving a wrong mode (the gated filter only;
@@ -276,6 +287,7 @@ impl Ekf {
             recent_at: 0,
             gated_total: 0,
             gyro_restarts: 0,
+            before_restart: None,
             start: crate::start::Start::default(),
             innovations: crate::relock::Innovations::default(),
             extra_torque_nm: [0.0; 3],
@@ -294,8 +306,9 @@ impl Ekf {
         self.gated_total
     }
 
-    /// Rates restarted from the gyro by a run of gated samples so far ([`GYRO_RUN`]): each a
-    /// change the filter's model did not have, found in flight.
+    /// Rates restarted from the gyro by a run of gated samples so far ([`GYRO_RUN`]) that
+    /// the sample after bore out: each a change the filter's model did not have, found in
+    /// flight. A restart the next sample undoes (two spikes of the gyro's) does not count.
     pub fn gyro_restarts(&self) -> u64 {
         self.gyro_restarts
     }
@@ -435,6 +448,7 @@ impl Ekf {
         }
         self.gated_score = [0.0; 6];
         self.gyro_run = [0; 3];
+        self.before_restart = None;
         self.recent_len = 0;
         for k in 0..3 {
             self.innovations.forget(k);
@@ -589,28 +603,6 @@ impl Ekf {
                 self.p[(j, rate)] = -self.p[(g, j)];
             }
             self.p[(rate, rate)] = r + self.p[(g, g)];
-        }
-    }
-
-    /// What a rate restarted from a run of gyro samples ([`GYRO_RUN`]) is doubted by beyond
-    /// the gyro's own variance, (rad/s)², for gyro component `k` whose last sample is off the
-    /// prediction by `y`: the square of the step from the sample before where the run
-    /// shrinks (this sample nearer the prediction than that one), else nothing. A turn the
-    /// model misses grows its miss sample after sample; two spikes of the gyro's shrink as
-    /// often as they grow, and a rate started tight on the second would refuse the true
-    /// samples after it and restart again. With 5 % of the gyro's samples uniform within ±1
-    /// rad/s (`sitl/scenarios/robust/gyro-spikes.toml`, 40 seeds) the default autopilot
-    /// tracks 1.21 / 1.35 / 1.14 times nominal with this and the start's doubt
-    /// (`Start::doubtful_rates`), 1.56 / 1.54 / 1.34 with neither; a torque
-    /// beginning in flight flies the same, and doubting every run as wide cost it half as
-    /// much again (3.9 / 2.1 / 2.3 against 2.6 / 1.8 / 1.7 times nominal).
-    fn shrinking_run_variance(&self, k: usize, y: f64) -> f64 {
-        let before = self.recent[k][(self.recent_at + RECENT - 1) % RECENT];
-        let step = self.recent[k][self.recent_at] - before;
-        if self.recent_len >= 2 && step.is_finite() && step * y < 0.0 {
-            step * step
-        } else {
-            0.0
         }
     }
 
@@ -784,6 +776,12 @@ impl Observer for Ekf {
         }
         let xa: [f64; N] = x.into();
         let next = self.propagate(&xa, &torque, dt_s);
+        if let Some((before, axes)) = self.before_restart {
+            let mut b = VecN::from_column_slice(&self.propagate(&before.into(), &torque, dt_s));
+            b[0] = wrap_pi(b[0]);
+            b[2] = wrap_pi(b[2]);
+            self.before_restart = b.iter().all(|v| v.is_finite()).then_some((b, axes));
+        }
         let mut next = VecN::from_column_slice(&next);
         next[0] = wrap_pi(next[0]);
         next[2] = wrap_pi(next[2]);
@@ -854,6 +852,23 @@ impl Observer for Ekf {
             }
         }
         let z = m.as_state_or([f64::NAN; 3]).to_array();
+        if let Some((before, axes)) = self.before_restart.take() {
+            // The sample after a restart from the gyro says which it was. A turn the model
+            // missed goes on, and the gyro reads the restarted rate nearer the restart than
+            // the state before it; two spikes of the gyro's are gone, and it reads the rate
+            // nearer the state before: the filter goes back to that (its covariance, grown
+            // by the restart, kept), and no restart is counted.
+            let restarted = (0..3).filter(|&j| axes[j]);
+            let spikes = m.rates_rad_s.is_some()
+                && restarted
+                    .clone()
+                    .all(|j| (z[3 + j] - before[3 + j]).abs() < (z[3 + j] - x[3 + j]).abs());
+            if spikes {
+                x = before;
+            } else {
+                self.gyro_restarts += restarted.count() as u64;
+            }
+        }
         let components = if m.rates_rad_s.is_some() { 6 } else { 3 };
         self.recent_at = (self.recent_at + 1) % RECENT;
         for (k, zk) in z.iter().enumerate() {
@@ -899,13 +914,13 @@ impl Observer for Ekf {
                     // the torque on it starts again from its initial spread around the value
                     // it had, so that the next samples move it; else the rate runs off again.
                     self.health.reinits += 1;
-                    self.gyro_restarts += 1;
+                    self.before_restart.get_or_insert((x, [false; 3])).1[k - 3] = true;
                     // The rate's miss now times the run's length: what the angles took in
                     // over the run is about half of it (the miss grew from nothing).
                     let run_s = GYRO_RUN as f64 * self.last_sample.map_or(0.0, |(_, p)| p);
                     missed_rad[k - 3] = (z[k] - x[k]) * run_s;
                     x[k] = z[k];
-                    self.rate_from_gyro(k - 3, r + self.shrinking_run_variance(k, y));
+                    self.rate_from_gyro(k - 3, r);
                     self.forget_component(TORQUE_BIAS + k - 3, self.initial_bias_variance(k - 3));
                     self.gyro_run[k - 3] = 0;
                     self.gated_score[k] = 0.0;
@@ -1002,6 +1017,7 @@ impl Observer for Ekf {
     fn reset(&mut self) {
         self.x = None;
         self.jacobian = None;
+        self.before_restart = None;
         self.start.clear();
         self.innovations.clear();
     }
@@ -1347,6 +1363,8 @@ mod tests {
         );
         let (b0, sd0) = before.unwrap();
         let b = ekf.torque_bias_nm();
+        // The samples after the restart bore it out: a turn, counted.
+        assert!(ekf.gyro_restarts() >= 1, "{}", ekf.gyro_restarts());
         for k in 0..2 {
             // Pinned down before: the torque to come is many spreads away.
             assert!(
@@ -1410,24 +1428,21 @@ mod tests {
         }
     }
 
-    /// Two gyro spikes the same way, beyond the gate, make a run and restart the rate; where
-    /// the second is the nearer to the prediction (a run that shrinks, as no missed turn
-    /// grows) the rate starts as wide as the two disagree, so that the true samples after it
-    /// settle it at once instead of starting a run of their own the other way. A run that
-    /// grows is held tight, as a turn the model misses is, and the true samples after it
-    /// restart it once more, back.
+    /// Two gyro spikes the same way, beyond the gate, make a run and restart the rate, but
+    /// the sample after them reads the rate nearer the state before the restart than the
+    /// restart: the filter goes back to that state and counts no restart, whichever of the
+    /// two spikes was the larger. Kept, the restart's tight rate refused the true samples
+    /// after it, which restarted it once more, back, and its torque made a torque of the
+    /// return (0.04 N·m).
     #[test]
-    fn a_pair_of_gyro_spikes_that_shrinks_does_not_hold_the_rate() {
+    fn a_pair_of_gyro_spikes_is_not_taken_for_a_turn() {
         let k0 = 20;
-        let shrinking = [(k0, 0.8), (k0 + 1, 0.3)];
-        let (rate, _, restarts) = at_rest_with_gyro_spikes(&shrinking, k0 + 3);
-        assert_eq!(restarts, 1);
-        assert!(rate.abs() < 0.05, "{rate} rad/s");
-        let (_, torque, restarts) = at_rest_with_gyro_spikes(&shrinking, k0 + 5);
-        assert_eq!(restarts, 1);
-        assert!(torque.abs() < 0.002, "{torque} N·m");
-        let (_, _, restarts) = at_rest_with_gyro_spikes(&[(k0, 0.3), (k0 + 1, 0.8)], k0 + 5);
-        assert_eq!(restarts, 2);
+        for pair in [[(k0, 0.8), (k0 + 1, 0.3)], [(k0, 0.3), (k0 + 1, 0.8)]] {
+            let (rate, torque, restarts) = at_rest_with_gyro_spikes(&pair, k0 + 3);
+            assert_eq!(restarts, 0, "{pair:?}");
+            assert!(rate.abs() < 0.05, "{pair:?}: {rate} rad/s");
+            assert!(torque.abs() < 0.002, "{pair:?}: {torque} N·m");
+        }
     }
 
     /// The torque and the inertia share are one explanation while the motors' torque is

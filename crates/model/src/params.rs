@@ -118,10 +118,24 @@ pub fn require_in(field: &str, value: f64, min: f64, max: f64) -> Result<(), Fie
     if !(value.is_finite() && value >= min && value <= max) {
         return Err(FieldError::new(
             field,
-            format!("must be in [{min:e}, {max:e}] (got {value:?})"),
+            format!(
+                "must be in [{}, {}] (got {value:?})",
+                bound_text(min),
+                bound_text(max)
+            ),
         ));
     }
     Ok(())
+}
+
+/// A range's end as a person writes it: `0`, `1`, `0.5`, `300`; `1e-5` and `1e308` where
+/// the decimal would run long.
+fn bound_text(v: f64) -> String {
+    if v == 0.0 || (1e-3..1e6).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
 }
 
 /// The shortest integration step any observer or model may be configured with, s (a
@@ -250,6 +264,16 @@ impl VehicleParams {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A refused value's range reads as a person writes it, in decimal where that is short.
+    #[test]
+    fn a_range_refused_is_written_as_a_person_writes_it() {
+        let msg = |min, max| require_in("f", -1.0, min, max).unwrap_err().message;
+        assert_eq!(msg(0.0, 1.0), "must be in [0, 1] (got -1.0)");
+        assert_eq!(msg(-0.5, 300.0), "must be in [-0.5, 300] (got -1.0)");
+        assert_eq!(msg(1e-5, 1e308), "must be in [1e-5, 1e308] (got -1.0)");
+        assert!(require_in("f", 0.5, 0.0, 1.0).is_ok());
+    }
 
     #[test]
     fn defaults_are_table_8_1_and_valid() {

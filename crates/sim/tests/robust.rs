@@ -475,12 +475,12 @@ fn a_gyro_whose_zero_is_off_is_not_taken_for_a_torque() {
 }
 
 /// A gyro that spikes (5 % of its samples anywhere within ±1 rad/s, nobody told) costs the
-/// default autopilot a little: its companion starts no rate on a sample that disagrees with
-/// the one before, a pair of spikes the same way that shrinks restarts the rate only as
-/// wide as the two disagree, and the PF takes two spikes the opposite ways for no run. Over
-/// 40 seeds 1.21 / 1.35 / 1.14 times the nominal tracking (with the companion off 1.05 /
-/// 1.15 / 1.04); started tight on a spike and taking every run, 1.56 / 1.54 / 1.34, and
-/// these eight seeds 1.53 / 1.59 / 1.49 (`docs/science.md`).
+/// default autopilot little: its companion starts no rate on a sample that disagrees with
+/// the one before, the sample after a restart from a pair of spikes the same way takes the
+/// companion back to the state before it, and the PF takes two spikes the opposite ways
+/// for no run. Over 40 seeds 1.04 / 1.20 / 1.01 times the nominal tracking, as with the
+/// companion off (1.05 / 1.15 / 1.04); without those rules 1.56 / 1.54 / 1.34, and these
+/// eight seeds 1.53 / 1.59 / 1.49 (`docs/science.md`).
 #[test]
 fn a_gyro_that_spikes_costs_the_default_autopilot_little() {
     let seeds = 8;
@@ -496,7 +496,7 @@ fn a_gyro_that_spikes_costs_the_default_autopilot_little() {
             flown.mean.tracking.std_rad[axis],
             nominal.mean.tracking.std_rad[axis],
         );
-        assert!(f < 1.35 * n, "axis {axis}: {f} against nominal {n}");
+        assert!(f < 1.2 * n, "axis {axis}: {f} against nominal {n}");
     }
 }
 

@@ -91,6 +91,21 @@ fn lockstep_sitl_equals_in_process_with_a_torque_that_begins_in_flight() {
     }
 }
 
+#[test]
+fn lockstep_sitl_equals_in_process_with_a_gyro_that_spikes() {
+    // Seed 12's gyro reads two roll spikes the same way at 13.2 and 13.3 s: the companion
+    // restarts the rate and, at the sample after, goes back to the state before (the
+    // restart judged over three samples), the same over UDP as in-process.
+    let a = args("robust/gyro-spikes", 300, 10);
+    let m = check_args("gyro-spikes", a, 12);
+    // Taken for a turn, the pair swings roll 0.25 rad off its designed response.
+    assert!(
+        m.tracking.max_abs_rad[0] < 0.1,
+        "{:?}",
+        m.tracking.max_abs_rad
+    );
+}
+
 mod wire {
     //! The lockstep exchange itself, with the test playing the other side.
 
