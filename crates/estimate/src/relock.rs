@@ -39,7 +39,7 @@ pub const ZERO_SIGMA: f64 = 2.0;
 /// The offset by which an observer's angle must move to sit on the mode its recent
 /// `innovations` (rad) agree on: the posterior of a constant offset (flat prior, likelihood
 /// `lik`) is settled near a mode as a start must be, less than `1 − SETTLED_MASS` of it lies
-/// within [`ZERO_SIGMA`] standard deviations of zero, and the offset is beyond them. `None`
+/// within `ZERO_SIGMA` (2) standard deviations of zero, and the offset is beyond them. `None`
 /// while the innovations leave the observer where it is.
 pub fn relock_offset(
     innovations: impl Iterator<Item = f64> + Clone,
