@@ -123,7 +123,7 @@ impl Step {
     pub fn validate(&self) -> Result<(), String> {
         if !(self.t_s.is_finite() && (0.0..=MAX_SCHEDULE_S).contains(&self.t_s)) {
             return Err(format!(
-                "step time must be in [0, {MAX_SCHEDULE_S}] s (got {})",
+                "step time must be in [0, {MAX_SCHEDULE_S}] s (got {:?})",
                 self.t_s
             ));
         }
@@ -134,7 +134,7 @@ impl Step {
         ] {
             if !(v.is_finite() && v.abs() <= limit) {
                 return Err(format!(
-                    "step at {} s: {name} must be in [-{limit}, {limit}] deg (got {v})",
+                    "step at {} s: {name} must be in [-{limit}, {limit}] deg (got {v:?})",
                     self.t_s
                 ));
             }
@@ -169,12 +169,12 @@ pub fn validate_schedule(
         let last = steps[steps.len() - 1].t_s;
         if !(d.is_finite() && d > 0.0 && d <= MAX_SCHEDULE_S && d >= last) {
             return Err(format!(
-                "--duration must be in ({last}, {MAX_SCHEDULE_S}] s, after the last step (got {d})"
+                "--duration must be in ({last}, {MAX_SCHEDULE_S}] s, after the last step (got {d:?})"
             ));
         }
     }
     if !(rate_hz.is_finite() && (10.0..=1000.0).contains(&rate_hz)) {
-        return Err(format!("--rate-hz must be in [10, 1000] (got {rate_hz})"));
+        return Err(format!("--rate-hz must be in [10, 1000] (got {rate_hz:?})"));
     }
     Ok(())
 }

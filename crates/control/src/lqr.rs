@@ -53,7 +53,7 @@ impl LqrConfig {
                 let bound = if strict { "> 0" } else { ">= 0" };
                 return Err(FieldError::new(
                     name,
-                    format!("must be finite and {bound} (got {v})"),
+                    format!("must be finite and {bound} (got {v:?})"),
                 ));
             }
         }

@@ -186,7 +186,7 @@ impl EkfConfig {
         if !(self.gate_reset_fraction > 0.0 && self.gate_reset_fraction <= 1.0) {
             return Err(FieldError::new(
                 "gate_reset_fraction",
-                format!("must be in (0, 1] (got {})", self.gate_reset_fraction),
+                format!("must be in (0, 1] (got {:?})", self.gate_reset_fraction),
             ));
         }
         require_non_negative("initial_bias_std_nm", self.initial_bias_std_nm)?;
@@ -201,7 +201,7 @@ impl EkfConfig {
             return Err(FieldError::new(
                 "initial_inertia_std",
                 format!(
-                    "must be at most {MAX_INERTIA_STD} (got {})",
+                    "must be at most {MAX_INERTIA_STD} (got {:?})",
                     self.initial_inertia_std
                 ),
             ));

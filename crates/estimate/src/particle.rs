@@ -123,13 +123,13 @@ impl PfConfig {
         if !(self.resample_threshold > 0.0 && self.resample_threshold <= 1.0) {
             return Err(FieldError::new(
                 "resample_threshold",
-                format!("must be in (0, 1] (got {})", self.resample_threshold),
+                format!("must be in (0, 1] (got {:?})", self.resample_threshold),
             ));
         }
         if !(self.shrinkage > 0.0 && self.shrinkage <= 1.0) {
             return Err(FieldError::new(
                 "shrinkage",
-                format!("must be in (0, 1] (got {})", self.shrinkage),
+                format!("must be in (0, 1] (got {:?})", self.shrinkage),
             ));
         }
         tern_model::require_step("max_step_s", self.max_step_s)?;

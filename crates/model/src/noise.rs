@@ -136,7 +136,7 @@ impl NoiseSpec {
                 if !(dof > 2.0 && dof <= MAX_DOF) {
                     return Err(FieldError::new(
                         "dof",
-                        format!("must be in (2, {MAX_DOF:e}] (got {dof})"),
+                        format!("must be in (2, {MAX_DOF:e}] (got {dof:?})"),
                     ));
                 }
             }
@@ -149,7 +149,7 @@ impl NoiseSpec {
                 if !(half_width > 0.0 && half_width <= MAX_HALF_WIDTH) {
                     return Err(FieldError::new(
                         "half_width",
-                        format!("must be in (0, {MAX_HALF_WIDTH:e}] (got {half_width})"),
+                        format!("must be in (0, {MAX_HALF_WIDTH:e}] (got {half_width:?})"),
                     ));
                 }
             }

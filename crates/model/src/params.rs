@@ -247,7 +247,7 @@ impl VehicleParams {
             return Err(FieldError::new(
                 "motor.max_force_n",
                 format!(
-                    "must exceed the hover force per motor m·g/4 = {hover_per_motor:.3} N (got {})",
+                    "must exceed the hover force per motor m·g/4 = {hover_per_motor:.3} N (got {:?})",
                     self.motor.max_force_n
                 ),
             ));

@@ -89,7 +89,7 @@ impl SensorNoise {
             if !(b.is_finite() && b.abs() <= MAX_GYRO_BIAS_RAD_S) {
                 return Err(FieldError::new(
                     format!("gyro_bias_rad_s[{k}]"),
-                    format!("must be finite and within ±{MAX_GYRO_BIAS_RAD_S} rad/s (got {b})"),
+                    format!("must be finite and within ±{MAX_GYRO_BIAS_RAD_S} rad/s (got {b:?})"),
                 ));
             }
         }
@@ -128,14 +128,14 @@ impl Disturbance {
             if !(t.is_finite() && t.abs() <= MAX_DISTURBANCE_NM) {
                 return Err(FieldError::new(
                     format!("torque_nm[{k}]"),
-                    format!("must be finite and within ±{MAX_DISTURBANCE_NM} N·m (got {t})"),
+                    format!("must be finite and within ±{MAX_DISTURBANCE_NM} N·m (got {t:?})"),
                 ));
             }
         }
         if !(self.from_s.is_finite() && (0.0..=86_400.0).contains(&self.from_s)) {
             return Err(FieldError::new(
                 "from_s",
-                format!("must be in [0, 86400] (got {})", self.from_s),
+                format!("must be in [0, 86400] (got {:?})", self.from_s),
             ));
         }
         Ok(())
@@ -317,6 +317,19 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A refused value is written as it was given, short: 1e300, not its 301 digits.
+    #[test]
+    fn a_refused_torque_is_named_and_written_short() {
+        let e = Disturbance {
+            torque_nm: [0.0, 1e300, 0.0],
+            ..Default::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(e.field, "torque_nm[1]");
+        assert!(e.message.ends_with("(got 1e300)"), "{}", e.message);
+    }
 
     #[test]
     fn hover_command_holds_attitude_and_time_advances_in_whole_steps() {
