@@ -207,7 +207,8 @@ impl Start {
     /// `None` where they agree or one sample is all there is. While the observer waits the
     /// vehicle is held level and its rates barely change, so two samples that disagree hold
     /// a spike of the gyro's, and which one it is only the next samples tell: the observer
-    /// starts that rate wide, around the median, for them to settle. Empty before a start.
+    /// starts that rate wide, around the median, for them to settle. All `None` before a
+    /// start.
     pub fn doubtful_rates(&self, variance_rad2_s2: f64) -> [Option<f64>; 3] {
         let n = self.rates.len();
         if !self.started || n < 2 {
