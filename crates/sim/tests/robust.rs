@@ -24,6 +24,34 @@ fn with_gyro(name: &str) -> Scenario {
     s
 }
 
+/// Holds `flown`'s mean tracking std within `factor` times `nominal`'s on every axis and,
+/// where `steady_deg` is given, its mean steady-state error within that many degrees.
+fn assert_tracks_within(
+    name: &str,
+    flown: &tern_sim::Summary,
+    nominal: &tern_sim::Summary,
+    factor: f64,
+    steady_deg: Option<f64>,
+) {
+    for axis in 0..3 {
+        let (f, n) = (
+            flown.mean.tracking.std_rad[axis],
+            nominal.mean.tracking.std_rad[axis],
+        );
+        assert!(
+            f < factor * n,
+            "{name} axis {axis}: {f} against nominal {n}"
+        );
+        if let Some(deg) = steady_deg {
+            let ss = flown.mean.steady_state_rad;
+            assert!(
+                ss[axis].abs() < deg.to_radians(),
+                "{name} axis {axis}: {ss:?}"
+            );
+        }
+    }
+}
+
 fn sweep(scn: Scenario, noise: &[NoiseFamily], seeds: u32) -> Vec<CellSummary> {
     let m = Matrix {
         scenarios: vec![scn.name.clone()],
@@ -304,18 +332,7 @@ fn with_a_gyro_the_default_autopilot_cancels_a_torque_it_was_not_told_of() {
     let nominal = monte_carlo(&with_gyro("paper-1"), 0, seeds, &|| {}).unwrap();
     for name in ["robust/torque", "robust/torque-against"] {
         let (with, without) = with_and_without_companion(&with_gyro(name), seeds);
-        for axis in 0..3 {
-            let (w, n) = (
-                with.mean.tracking.std_rad[axis],
-                nominal.mean.tracking.std_rad[axis],
-            );
-            assert!(w < 1.6 * n, "{name} axis {axis}: {w} against nominal {n}");
-            assert!(
-                with.mean.steady_state_rad[axis].abs() < 1f64.to_radians(),
-                "{name} axis {axis}: {:?}",
-                with.mean.steady_state_rad
-            );
-        }
+        assert_tracks_within(name, &with, &nominal, 1.6, Some(1.0));
         for axis in 0..2 {
             assert!(
                 without.mean.tracking.std_rad[axis] > 4.0 * with.mean.tracking.std_rad[axis],
@@ -340,18 +357,7 @@ fn with_a_gyro_the_default_autopilot_finds_a_torque_that_begins_in_flight() {
     let seeds = 8;
     let nominal = monte_carlo(&with_gyro("paper-1"), 0, seeds, &|| {}).unwrap();
     let late = monte_carlo(&with_gyro("robust/torque-late"), 0, seeds, &|| {}).unwrap();
-    for axis in 0..3 {
-        let (l, n) = (
-            late.mean.tracking.std_rad[axis],
-            nominal.mean.tracking.std_rad[axis],
-        );
-        assert!(l < 3.5 * n, "axis {axis}: {l} against nominal {n}");
-        assert!(
-            late.mean.steady_state_rad[axis].abs() < 2f64.to_radians(),
-            "axis {axis}: {:?}",
-            late.mean.steady_state_rad
-        );
-    }
+    assert_tracks_within("torque-late", &late, &nominal, 3.5, Some(2.0));
 }
 
 /// Where a gyro is, the companion is on by default and its torque does not act on these
@@ -491,13 +497,7 @@ fn a_gyro_that_spikes_costs_the_default_autopilot_little() {
         tern_model::NoiseSpec::Outliers { probability, .. } if probability == 0.05
     ));
     let flown = monte_carlo(&spiky, 0, seeds, &|| {}).unwrap();
-    for axis in 0..3 {
-        let (f, n) = (
-            flown.mean.tracking.std_rad[axis],
-            nominal.mean.tracking.std_rad[axis],
-        );
-        assert!(f < 1.2 * n, "axis {axis}: {f} against nominal {n}");
-    }
+    assert_tracks_within("gyro-spikes", &flown, &nominal, 1.2, None);
 }
 
 /// With a gyro the companion learns an inertia the model has wrong, and the default
