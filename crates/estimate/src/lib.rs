@@ -27,9 +27,10 @@
 //! second sample, with both in the estimate; a wild first sample is passed over. The
 //! pass-through starts from the first. A PF or gated EKF that started on outliers that
 //! happened to agree moves onto the angle its later samples agree on ([`relock_offset`]).
-//! The gated EKF takes a gyro axis at its start only where the last two samples agree, and
-//! a restart of a rate from a run of gyro samples ([`GYRO_RUN`]) stands only where the
-//! sample after bears it out: a spike of the gyro's is not taken for the rate.
+//! The gated EKF takes a gyro axis at its start only where the last two samples agree. In
+//! both filters a restart of a rate from a run of gyro samples beyond the gate ([`GYRO_RUN`]
+//! in the EKF, two in the PF) stands only where the sample after bears it out: two spikes
+//! of the gyro's the same way are not taken for a turn.
 //!
 //! Boundaries: no I/O, no clock, no thread of its own. The filter's randomness comes from a
 //! ChaCha8 generator seeded by the caller, so a run is reproducible bit for bit, on any

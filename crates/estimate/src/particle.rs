@@ -178,6 +178,8 @@ pub struct ParticleFilter {
     /// Consecutive updates per axis whose measured rate is outside the gate the same way
     /// (negative for a gyro below the estimate).
     rate_misses: [i32; 3],
+    /// A restart of rates from the gyro that the next gyro sample is to judge.
+    pending_restart: Option<PendingRestart>,
     /// The time of the last sample taken, µs, and the spacing of the last two, s.
     last_sample: Option<(u64, f64)>,
     /// The last [`RECENT`] measured angles per axis, newest at `recent_at`.
@@ -206,13 +208,49 @@ impl std::fmt::Debug for dyn Threads {
 /// Consecutive updates whose measured rate is outside the gate ([`PfConfig::gate_sigma`]
 /// standard deviations of the gyro likelihood) that restart that axis's rates from the gyro.
 /// Two: a gyro's own error never leaves the gate (it is a small part of the likelihood's
-/// width), so a miss is the model's; measured over 40 seeds of the off-the-ideal scenarios
-/// with a gyro it changes only the flight with every model error at once, and the fewest
-/// misses did best there.
+/// width), so a miss is the model's or a spike's; measured over 40 seeds of the
+/// off-the-ideal scenarios with a gyro it changes only the flight with every model error at
+/// once, and the fewest misses did best there. Two spikes the same way are told from a turn
+/// by the sample after them ([`PendingRestart`]).
 const RATE_GATE_COUNT: i32 = 2;
 
 /// Angle samples per axis kept for a robust re-initialisation.
 const RECENT: usize = 9;
+
+/// A restart of rates from the gyro ([`RATE_GATE_COUNT`]) waiting for the next gyro
+/// sample: the cloud's mean (roll, pitch, yaw rad; p, q, r rad/s) as the restart left it and
+/// as it would have been without the restart, both propagated alongside the cloud with its
+/// torques, and the axes restarted. A turn the model missed goes on, and the gyro reads the
+/// rate nearer the restart; two spikes of the gyro's the same way are gone, and it reads the
+/// rate nearer the mean before them: the cloud moves back by the difference (its spread, grown
+/// by the restart, kept), and no restart is counted.
+#[derive(Debug, Clone, Copy)]
+struct PendingRestart {
+    restarted: [f64; 6],
+    before: [f64; 6],
+    axes: [bool; 3],
+}
+
+impl PendingRestart {
+    /// Whether gyro sample `r_rad_s` reads every restarted axis nearer the mean before.
+    fn undone_by(&self, r_rad_s: [f64; 3]) -> bool {
+        (0..3).filter(|&j| self.axes[j]).all(|j| {
+            (r_rad_s[j] - self.before[3 + j]).abs() < (r_rad_s[j] - self.restarted[3 + j]).abs()
+        })
+    }
+
+    /// The move from the restart back to the mean before it (roll and yaw wrapped).
+    fn back(&self) -> [f64; 6] {
+        std::array::from_fn(|k| {
+            let d = self.before[k] - self.restarted[k];
+            if k == 0 || k == 2 {
+                wrap_pi(d)
+            } else {
+                d
+            }
+        })
+    }
+}
 
 impl ParticleFilter {
     /// A filter using the model `model` (its own copy: it may differ from the plant's),
@@ -244,6 +282,7 @@ impl ParticleFilter {
             misses: 0,
             axis_misses: [0; 3],
             rate_misses: [0; 3],
+            pending_restart: None,
             last_sample: None,
             recent: [[0.0; RECENT]; 3],
             recent_len: 0,
@@ -284,6 +323,21 @@ impl ParticleFilter {
         }
         self.axis_misses[k] = 0;
         self.health.relocks += 1;
+    }
+
+    /// Moves every particle by `d` (roll, pitch, yaw rad; p, q, r rad/s), the cloud's shape
+    /// and weights kept, and refreshes the estimate.
+    fn shift_cloud(&mut self, d: [f64; 6]) {
+        for (k, (column, dk)) in self.x.iter_mut().zip(d).enumerate() {
+            for v in column.iter_mut() {
+                *v = if k == 0 || k == 2 {
+                    wrap_pi(*v + dk)
+                } else {
+                    *v + dk
+                };
+            }
+        }
+        self.refresh_estimate();
     }
 
     /// The medoid of the recent samples of angle `k`: robust to a minority of outliers,
@@ -397,6 +451,7 @@ impl ParticleFilter {
         };
         self.axis_misses = [0; 3];
         self.rate_misses = [0; 3];
+        self.pending_restart = None;
         self.misses = 0;
         let n = self.cfg.particles as f64;
         self.log_w.fill(0.0);
@@ -930,6 +985,7 @@ impl Observer for ParticleFilter {
         self.log_w.fill(0.0);
         self.w.fill(1.0 / self.cfg.particles as f64);
         self.axis_misses[k] = 0;
+        self.pending_restart = None;
         self.innovations.forget(k);
         self.health.reinits += 1;
         self.refresh_estimate();
@@ -956,6 +1012,17 @@ impl Observer for ParticleFilter {
         let steps = (dt_s / self.cfg.max_step_s).ceil().max(1.0) as usize;
         let h = dt_s / steps as f64;
         self.chunk_pass(&torque, h, steps);
+        if let Some(p) = &mut self.pending_restart {
+            for _ in 0..steps {
+                p.restarted = self.dynamics.rk4_step_array(&p.restarted, &torque, h);
+                p.before = self.dynamics.rk4_step_array(&p.before, &torque, h);
+            }
+            if !(p.restarted.iter().chain(&p.before)).all(|v| v.is_finite()) {
+                // Nothing to judge by: the restart stands.
+                self.pending_restart = None;
+                self.health.reinits += 1;
+            }
+        }
         self.since_update_s += dt_s;
     }
 
@@ -977,11 +1044,20 @@ impl Observer for ParticleFilter {
             return;
         }
         self.settle();
+        if let Some(p) = self.pending_restart.take() {
+            if m.rates_rad_s.is_some_and(|r| p.undone_by(r)) {
+                self.shift_cloud(p.back());
+            } else {
+                self.health.reinits += 1;
+            }
+        }
         self.health.innovation_rad =
             std::array::from_fn(|k| wrap_pi(m.euler_rad[k] - self.estimate.euler_rad[k]));
         let sigma = self.cfg.angle_likelihood.variance().sqrt();
         let mut restarted = false;
         let mut relocked = false;
+        // What a rate restart from the gyro moved the cloud's mean by (below).
+        let mut rate_restart: Option<([f64; 6], [bool; 3])> = None;
         // Pitch on the line, as the likelihood weighs it.
         let mut e = self.health.innovation_rad;
         e[1] = m.euler_rad[1] - self.estimate.euler_rad[1];
@@ -1028,10 +1104,13 @@ impl Observer for ParticleFilter {
                 if self.rate_misses[k].abs() >= RATE_GATE_COUNT {
                     self.rate_misses[k] = 0;
                     missed_rad[k] = (r[k] - self.estimate.rates_rad_s[k]) * run_s;
+                    let (moved, axes) = rate_restart.get_or_insert(([0.0; 6], [false; 3]));
+                    axes[k] = true;
                     for i in 0..self.cfg.particles {
-                        self.x[3 + k][i] = r[k] + sr * self.normal();
+                        let v = r[k] + sr * self.normal();
+                        moved[3 + k] += self.w[i] * (v - self.x[3 + k][i]);
+                        self.x[3 + k][i] = v;
                     }
-                    restarted = true;
                 }
             }
             if missed_rad.iter().any(|&v| v != 0.0) {
@@ -1040,11 +1119,18 @@ impl Observer for ParticleFilter {
                 // known to about as much again. The cloud moves there and spreads along it.
                 let [phi, theta, _] = self.estimate.euler_rad;
                 if let Some(e) = crate::missed_rotation_rad(phi, theta, missed_rad) {
+                    let mut mean_spread = 0.0;
                     for i in 0..self.cfg.particles {
                         let spread = 1.0 + self.normal();
+                        mean_spread += self.w[i] * spread;
                         for (a, ea) in e.iter().enumerate() {
                             let v = self.x[a][i] + ea * spread;
                             self.x[a][i] = if a == 1 { v } else { wrap_pi(v) };
+                        }
+                    }
+                    if let Some((moved, _)) = &mut rate_restart {
+                        for (a, ea) in e.iter().enumerate() {
+                            moved[a] += ea * mean_spread;
                         }
                     }
                 }
@@ -1053,7 +1139,7 @@ impl Observer for ParticleFilter {
         if restarted {
             self.health.reinits += 1;
         }
-        if restarted || relocked {
+        if restarted || relocked || rate_restart.is_some() {
             self.refresh_estimate();
         }
         self.add_process_noise();
@@ -1146,6 +1232,23 @@ impl Observer for ParticleFilter {
         }
         self.refresh_estimate();
         self.resample_due = ess < self.cfg.resample_threshold * n as f64;
+        if let Some((moved, axes)) = rate_restart {
+            // Judged by the next gyro sample (counted then, where it stands).
+            let restarted = self.estimate.to_array();
+            let before = std::array::from_fn(|k| {
+                let v = restarted[k] - moved[k];
+                if k == 0 || k == 2 {
+                    wrap_pi(v)
+                } else {
+                    v
+                }
+            });
+            self.pending_restart = Some(PendingRestart {
+                restarted,
+                before,
+                axes,
+            });
+        }
     }
 
     fn estimate(&self) -> Option<State> {
@@ -1161,6 +1264,7 @@ impl Observer for ParticleFilter {
         self.innovations.clear();
         self.since_update_s = 0.0;
         self.resample_due = false;
+        self.pending_restart = None;
         self.start.clear();
     }
 
@@ -1360,6 +1464,55 @@ mod tests {
             gated.rates_rad_s[1].abs() < 0.1,
             "the other axes kept: {gated:?}"
         );
+    }
+
+    /// Two gyro samples beyond the gate the same way restart the rate from the gyro, and the
+    /// sample after them judges the restart: where the gyro reads the vehicle at rest again
+    /// (two spikes), the cloud goes back to where it would have been without them, and no
+    /// restart is counted; where it reads the turn still (a torque the model missed), the
+    /// restart stands and is counted.
+    #[test]
+    fn the_sample_after_a_rate_restart_says_whether_it_was_a_turn_or_two_spikes() {
+        let p = VehicleParams::default();
+        let hover = [p.hover_thrust_n() / 4.0; 4];
+        let run = |third: f64| {
+            let cfg = PfConfig {
+                threads: 1,
+                ..PfConfig::default()
+            };
+            let mut pf = ParticleFilter::new(p, cfg, 9).unwrap();
+            for k in 0..23u64 {
+                let rate = match k {
+                    20 | 21 => 1.5,
+                    22 => third,
+                    _ => 0.0,
+                };
+                // A turn that goes on rolls the vehicle at its rate from the first sample.
+                let roll = if third == 0.0 {
+                    0.0
+                } else {
+                    0.15 * k.saturating_sub(20) as f64
+                };
+                if k > 0 {
+                    pf.predict(hover, 0.1);
+                }
+                pf.update(&Measurement {
+                    time_us: k * 100_000,
+                    euler_rad: [roll, 0.0, 0.0],
+                    rates_rad_s: Some([rate, 0.0, 0.0]),
+                });
+            }
+            (pf.estimate().unwrap(), pf.health().reinits)
+        };
+        let (spikes, spikes_reinits) = run(0.0);
+        assert_eq!(spikes_reinits, 0, "{spikes:?}");
+        assert!(spikes.rates_rad_s[0].abs() < 0.1, "{spikes:?}");
+        assert!(spikes.euler_rad[0].abs() < 0.05, "{spikes:?}");
+        let (turn, turn_reinits) = run(1.5);
+        assert_eq!(turn_reinits, 1, "{turn:?}");
+        // The model's drag slows the rate between samples where the gyro reads it steady.
+        assert!((turn.rates_rad_s[0] - 1.5).abs() < 0.25, "{turn:?}");
+        assert!((turn.euler_rad[0] - 0.3).abs() < 0.1, "{turn:?}");
     }
 
     /// Two gyro samples beyond the gate on opposite sides (spikes, each way once) are no
