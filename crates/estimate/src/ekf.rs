@@ -66,11 +66,11 @@ pub const INERTIA_SHARE_RANGE: (f64, f64) = (0.25, 4.0);
 /// lets the estimate follow, and the gate would refuse the gyro until the vehicle had
 /// turned over. Two, not one: a lone spike of the gyro's does not restart the rate (with 5 %
 /// of the gyro's samples uniform within ±1 rad/s one did, and cost three times the tracking
-/// error). Two spikes the same way still make a run, so the sample after a restart judges
-/// it: where the gyro reads the rate nearer the state before the restart (propagated
+/// error). Two spikes the same way still make a run, so the two samples after a restart
+/// judge it: where one reads the rate nearer the state before the restart (propagated
 /// alongside) than the restart, the filter goes back to that state, and only a restart the
-/// next sample bears out counts ([`Ekf::gyro_restarts`]). With those spikes the default
-/// autopilot tracks 1.04 / 1.20 / 1.01 times nominal, as with its companion off
+/// first sample after it bears out counts ([`Ekf::gyro_restarts`]). With those spikes the
+/// default autopilot tracks 1.02 / 1.15 / 0.97 times nominal
 /// (`sitl/scenarios/robust/gyro-spikes.toml`, 40 seeds). Measured on paper-1 with a gyro
 /// and a 0.02 N·m torque on roll and pitch from 10 s
 /// (`sitl/scenarios/robust/torque-late.toml`, `docs/science.md`, *Off the ideal*); the
@@ -242,12 +242,13 @@ pub struct Ekf {
     /// Measurement components refused by the gate so far.
     gated_total: u64,
     /// Rates restarted from the gyro by a run of gated samples so far ([`GYRO_RUN`]), each
-    /// counted once the next sample has borne it out.
+    /// counted once the sample after it has borne it out.
     gyro_restarts: u64,
-    /// The state as it was before a restart from the gyro at the last sample, propagated
-    /// alongside until the next sample says which of the two the gyro bears out, and the
-    /// axes restarted ([`GYRO_RUN`]).
-    before_restart: Option<(VecN, [bool; 3])>,
+    /// The state as it was before a restart from the gyro, propagated alongside until the
+    /// samples after it say which of the two the gyro bears out, the axes restarted
+    /// ([`GYRO_RUN`]), and how many samples have borne the restart out so far
+    /// ([`crate::RESTART_JUDGED_SAMPLES`]).
+    before_restart: Option<(VecN, [bool; 3], u8)>,
     /// The samples seen before the start.
     start: crate::start::Start,
     /// Recent angle innovations, for leaving a wrong mode (the gated filter only;
@@ -308,7 +309,8 @@ impl Ekf {
 
     /// Rates restarted from the gyro by a run of gated samples so far ([`GYRO_RUN`]) that
     /// the sample after bore out: each a change the filter's model did not have, found in
-    /// flight. A restart the next sample undoes (two spikes of the gyro's) does not count.
+    /// flight. A restart the next sample undoes (two spikes of the gyro's) does not count;
+    /// one the sample after that undoes (three) stays counted.
     pub fn gyro_restarts(&self) -> u64 {
         self.gyro_restarts
     }
@@ -776,11 +778,11 @@ impl Observer for Ekf {
         }
         let xa: [f64; N] = x.into();
         let next = self.propagate(&xa, &torque, dt_s);
-        if let Some((before, axes)) = self.before_restart {
+        if let Some((before, axes, borne)) = self.before_restart {
             let mut b = VecN::from_column_slice(&self.propagate(&before.into(), &torque, dt_s));
             b[0] = wrap_pi(b[0]);
             b[2] = wrap_pi(b[2]);
-            self.before_restart = b.iter().all(|v| v.is_finite()).then_some((b, axes));
+            self.before_restart = b.iter().all(|v| v.is_finite()).then_some((b, axes, borne));
         }
         let mut next = VecN::from_column_slice(&next);
         next[0] = wrap_pi(next[0]);
@@ -852,12 +854,13 @@ impl Observer for Ekf {
             }
         }
         let z = m.as_state_or([f64::NAN; 3]).to_array();
-        if let Some((before, axes)) = self.before_restart.take() {
-            // The sample after a restart from the gyro says which it was. A turn the model
+        if let Some((before, axes, borne)) = self.before_restart.take() {
+            // The samples after a restart from the gyro say which it was. A turn the model
             // missed goes on, and the gyro reads the restarted rate nearer the restart than
-            // the state before it; two spikes of the gyro's are gone, and it reads the rate
+            // the state before it; spikes of the gyro's are gone, and it reads the rate
             // nearer the state before: the filter goes back to that (its covariance, grown
-            // by the restart, kept), and no restart is counted.
+            // by the restart, kept). A restart is counted once the first sample after it
+            // bears it out; a spike there too (a third the same way) is undone by the next.
             let restarted = (0..3).filter(|&j| axes[j]);
             let spikes = m.rates_rad_s.is_some()
                 && restarted
@@ -866,7 +869,12 @@ impl Observer for Ekf {
             if spikes {
                 x = before;
             } else {
-                self.gyro_restarts += restarted.count() as u64;
+                if borne == 0 {
+                    self.gyro_restarts += restarted.count() as u64;
+                }
+                if borne + 1 < crate::RESTART_JUDGED_SAMPLES {
+                    self.before_restart = Some((before, axes, borne + 1));
+                }
             }
         }
         let components = if m.rates_rad_s.is_some() { 6 } else { 3 };
@@ -914,7 +922,16 @@ impl Observer for Ekf {
                     // the torque on it starts again from its initial spread around the value
                     // it had, so that the next samples move it; else the rate runs off again.
                     self.health.reinits += 1;
-                    self.before_restart.get_or_insert((x, [false; 3])).1[k - 3] = true;
+                    match &mut self.before_restart {
+                        // Another axis of this sample's restart.
+                        Some((_, axes, 0)) => axes[k - 3] = true,
+                        // A new restart replaces one still being judged.
+                        _ => {
+                            let mut axes = [false; 3];
+                            axes[k - 3] = true;
+                            self.before_restart = Some((x, axes, 0));
+                        }
+                    }
                     // The rate's miss now times the run's length: what the angles took in
                     // over the run is about half of it (the miss grew from nothing).
                     let run_s = GYRO_RUN as f64 * self.last_sample.map_or(0.0, |(_, p)| p);
@@ -1443,6 +1460,13 @@ mod tests {
             assert!(rate.abs() < 0.05, "{pair:?}: {rate} rad/s");
             assert!(torque.abs() < 0.002, "{pair:?}: {torque} N·m");
         }
+        // Three the same way: the third bears the restart out (it is counted), the sample
+        // after them undoes it.
+        let three = [(k0, 0.8), (k0 + 1, 0.6), (k0 + 2, 0.5)];
+        let (rate, torque, restarts) = at_rest_with_gyro_spikes(&three, k0 + 4);
+        assert_eq!(restarts, 1);
+        assert!(rate.abs() < 0.05, "{rate} rad/s");
+        assert!(torque.abs() < 0.002, "{torque} N·m");
     }
 
     /// The torque and the inertia share are one explanation while the motors' torque is

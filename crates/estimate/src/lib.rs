@@ -29,8 +29,8 @@
 //! happened to agree moves onto the angle its later samples agree on ([`relock_offset`]).
 //! The gated EKF takes a gyro axis at its start only where the last two samples agree. In
 //! both filters a restart of a rate from a run of gyro samples beyond the gate ([`GYRO_RUN`]
-//! in the EKF, two in the PF) stands only where the sample after bears it out: two spikes
-//! of the gyro's the same way are not taken for a turn.
+//! in the EKF, two in the PF) stands only where the two samples after it bear it out: two or
+//! three spikes of the gyro's the same way are not taken for a turn.
 //!
 //! Boundaries: no I/O, no clock, no thread of its own. The filter's randomness comes from a
 //! ChaCha8 generator seeded by the caller, so a run is reproducible bit for bit, on any
@@ -163,6 +163,12 @@ pub(crate) fn extend_gyro_run(run: i32, beyond_gate: bool, above: bool) -> i32 {
         (true, false) => run.min(0) - 1,
     }
 }
+
+/// The samples after a restart of a rate from the gyro that may still undo it, where they
+/// read the rate nearer the state before the restart than the restart: two spikes of the
+/// gyro's the same way, or three (at 50 Hz with 5 % spikes, `gyro-spikes` seed 5). The
+/// first sample that bears the restart out counts it.
+pub(crate) const RESTART_JUDGED_SAMPLES: u8 = 2;
 
 /// The most a restart from the gyro moves an angle by, rad: beyond it (a long gap between
 /// samples, a pitch near ±90°) the samples, not the guess, are to move it.

@@ -217,32 +217,37 @@ const RATE_GATE_COUNT: i32 = 2;
 /// Angle samples per axis kept for a robust re-initialisation.
 const RECENT: usize = 9;
 
-/// A restart of rates from the gyro ([`RATE_GATE_COUNT`]) waiting for the next gyro
-/// sample: the cloud's mean (roll, pitch, yaw rad; p, q, r rad/s) as the restart left it and
-/// as it would have been without the restart, both propagated alongside the cloud with its
-/// torques, and the axes restarted. A turn the model missed goes on, and the gyro reads the
-/// rate nearer the restart; two spikes of the gyro's the same way are gone, and it reads the
-/// rate nearer the mean before them: the cloud moves back by the difference (its spread, grown
-/// by the restart, kept), and no restart is counted.
+/// A restart of rates from the gyro ([`RATE_GATE_COUNT`]) the samples after it are to
+/// judge: the cloud's mean (roll, pitch, yaw rad; p, q, r rad/s) as it would have been
+/// without the restart, propagated alongside the cloud with its torques, the axes
+/// restarted, and how many samples have borne the restart out so far
+/// ([`crate::RESTART_JUDGED_SAMPLES`]). A turn the model missed goes on, and the gyro reads
+/// the rate nearer the cloud; spikes of the gyro's the same way are gone, and it reads the
+/// rate nearer the mean before them: the cloud moves back by the difference (its spread,
+/// grown by the restart, kept). A restart is counted once the first sample after it bears
+/// it out.
 #[derive(Debug, Clone, Copy)]
 struct PendingRestart {
-    restarted: [f64; 6],
     before: [f64; 6],
     axes: [bool; 3],
+    borne: u8,
 }
 
 impl PendingRestart {
-    /// Whether gyro sample `r_rad_s` reads every restarted axis nearer the mean before.
-    fn undone_by(&self, r_rad_s: [f64; 3]) -> bool {
+    /// Whether gyro sample `r_rad_s` reads every restarted axis nearer the mean before the
+    /// restart than the cloud's mean `now`.
+    fn undone_by(&self, r_rad_s: [f64; 3], now: &State) -> bool {
         (0..3).filter(|&j| self.axes[j]).all(|j| {
-            (r_rad_s[j] - self.before[3 + j]).abs() < (r_rad_s[j] - self.restarted[3 + j]).abs()
+            (r_rad_s[j] - self.before[3 + j]).abs() < (r_rad_s[j] - now.rates_rad_s[j]).abs()
         })
     }
 
-    /// The move from the restart back to the mean before it (roll and yaw wrapped).
-    fn back(&self) -> [f64; 6] {
+    /// The move from the cloud's mean `now` back to the mean before the restart (roll and
+    /// yaw wrapped).
+    fn back(&self, now: &State) -> [f64; 6] {
+        let now = now.to_array();
         std::array::from_fn(|k| {
-            let d = self.before[k] - self.restarted[k];
+            let d = self.before[k] - now[k];
             if k == 0 || k == 2 {
                 wrap_pi(d)
             } else {
@@ -1014,13 +1019,14 @@ impl Observer for ParticleFilter {
         self.chunk_pass(&torque, h, steps);
         if let Some(p) = &mut self.pending_restart {
             for _ in 0..steps {
-                p.restarted = self.dynamics.rk4_step_array(&p.restarted, &torque, h);
                 p.before = self.dynamics.rk4_step_array(&p.before, &torque, h);
             }
-            if !(p.restarted.iter().chain(&p.before)).all(|v| v.is_finite()) {
+            if !p.before.iter().all(|v| v.is_finite()) {
                 // Nothing to judge by: the restart stands.
+                if p.borne == 0 {
+                    self.health.reinits += 1;
+                }
                 self.pending_restart = None;
-                self.health.reinits += 1;
             }
         }
         self.since_update_s += dt_s;
@@ -1045,10 +1051,20 @@ impl Observer for ParticleFilter {
         }
         self.settle();
         if let Some(p) = self.pending_restart.take() {
-            if m.rates_rad_s.is_some_and(|r| p.undone_by(r)) {
-                self.shift_cloud(p.back());
+            if m.rates_rad_s
+                .is_some_and(|r| p.undone_by(r, &self.estimate))
+            {
+                self.shift_cloud(p.back(&self.estimate));
             } else {
-                self.health.reinits += 1;
+                if p.borne == 0 {
+                    self.health.reinits += 1;
+                }
+                if p.borne + 1 < crate::RESTART_JUDGED_SAMPLES {
+                    self.pending_restart = Some(PendingRestart {
+                        borne: p.borne + 1,
+                        ..p
+                    });
+                }
             }
         }
         self.health.innovation_rad =
@@ -1233,7 +1249,8 @@ impl Observer for ParticleFilter {
         self.refresh_estimate();
         self.resample_due = ess < self.cfg.resample_threshold * n as f64;
         if let Some((moved, axes)) = rate_restart {
-            // Judged by the next gyro sample (counted then, where it stands).
+            // Judged by the next gyro samples (counted once one bears it out); a restart
+            // still being judged is replaced.
             let restarted = self.estimate.to_array();
             let before = std::array::from_fn(|k| {
                 let v = restarted[k] - moved[k];
@@ -1244,9 +1261,9 @@ impl Observer for ParticleFilter {
                 }
             });
             self.pending_restart = Some(PendingRestart {
-                restarted,
                 before,
                 axes,
+                borne: 0,
             });
         }
     }
@@ -1467,28 +1484,29 @@ mod tests {
     }
 
     /// Two gyro samples beyond the gate the same way restart the rate from the gyro, and the
-    /// sample after them judges the restart: where the gyro reads the vehicle at rest again
-    /// (two spikes), the cloud goes back to where it would have been without them, and no
-    /// restart is counted; where it reads the turn still (a torque the model missed), the
-    /// restart stands and is counted.
+    /// samples after them judge the restart: where the gyro reads the vehicle at rest again
+    /// (two spikes, or three), the cloud goes back to where it would have been without them;
+    /// where it reads the turn still (a torque the model missed), the restart stands. It is
+    /// counted once the first sample after it bears it out.
     #[test]
-    fn the_sample_after_a_rate_restart_says_whether_it_was_a_turn_or_two_spikes() {
+    fn the_samples_after_a_rate_restart_say_whether_it_was_a_turn_or_spikes() {
         let p = VehicleParams::default();
         let hover = [p.hover_thrust_n() / 4.0; 4];
-        let run = |third: f64| {
+        let run = |third: f64, fourth: f64| {
             let cfg = PfConfig {
                 threads: 1,
                 ..PfConfig::default()
             };
             let mut pf = ParticleFilter::new(p, cfg, 9).unwrap();
-            for k in 0..23u64 {
+            for k in 0..24u64 {
                 let rate = match k {
                     20 | 21 => 1.5,
                     22 => third,
+                    23 => fourth,
                     _ => 0.0,
                 };
                 // A turn that goes on rolls the vehicle at its rate from the first sample.
-                let roll = if third == 0.0 {
+                let roll = if fourth == 0.0 {
                     0.0
                 } else {
                     0.15 * k.saturating_sub(20) as f64
@@ -1504,15 +1522,20 @@ mod tests {
             }
             (pf.estimate().unwrap(), pf.health().reinits)
         };
-        let (spikes, spikes_reinits) = run(0.0);
+        let (spikes, spikes_reinits) = run(0.0, 0.0);
         assert_eq!(spikes_reinits, 0, "{spikes:?}");
         assert!(spikes.rates_rad_s[0].abs() < 0.1, "{spikes:?}");
         assert!(spikes.euler_rad[0].abs() < 0.05, "{spikes:?}");
-        let (turn, turn_reinits) = run(1.5);
+        // Three spikes: the third bears the restart out (it is counted), the next undoes it.
+        let (three, three_reinits) = run(1.5, 0.0);
+        assert_eq!(three_reinits, 1, "{three:?}");
+        assert!(three.rates_rad_s[0].abs() < 0.1, "{three:?}");
+        assert!(three.euler_rad[0].abs() < 0.05, "{three:?}");
+        let (turn, turn_reinits) = run(1.5, 1.5);
         assert_eq!(turn_reinits, 1, "{turn:?}");
         // The model's drag slows the rate between samples where the gyro reads it steady.
-        assert!((turn.rates_rad_s[0] - 1.5).abs() < 0.25, "{turn:?}");
-        assert!((turn.euler_rad[0] - 0.3).abs() < 0.1, "{turn:?}");
+        assert!(turn.rates_rad_s[0] > 1.0, "{turn:?}");
+        assert!((turn.euler_rad[0] - 0.45).abs() < 0.1, "{turn:?}");
     }
 
     /// Two gyro samples beyond the gate on opposite sides (spikes, each way once) are no

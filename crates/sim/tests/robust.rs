@@ -482,11 +482,10 @@ fn a_gyro_whose_zero_is_off_is_not_taken_for_a_torque() {
 
 /// A gyro that spikes (5 % of its samples anywhere within ±1 rad/s, nobody told) costs the
 /// default autopilot little: its companion starts no rate on a sample that disagrees with
-/// the one before, the sample after a restart from a pair of spikes the same way takes the
-/// companion back to the state before it, and the PF takes two spikes the opposite ways
-/// for no run. Over 40 seeds 1.04 / 1.20 / 1.01 times the nominal tracking, as with the
-/// companion off (1.05 / 1.15 / 1.04); without those rules 1.56 / 1.54 / 1.34, and these
-/// eight seeds 1.53 / 1.59 / 1.49 (`docs/science.md`).
+/// the one before, the two samples after a restart from a run of spikes the same way take
+/// the companion and the PF back to the state before it, and the PF takes two spikes the
+/// opposite ways for no run. Over 40 seeds 1.02 / 1.15 / 0.97 times the nominal tracking;
+/// each rule off alone costs up to 1.37 / 1.40 / 1.20 (`docs/science.md`).
 #[test]
 fn a_gyro_that_spikes_costs_the_default_autopilot_little() {
     let seeds = 8;
@@ -498,6 +497,24 @@ fn a_gyro_that_spikes_costs_the_default_autopilot_little() {
     ));
     let flown = monte_carlo(&spiky, 0, seeds, &|| {}).unwrap();
     assert_tracks_within("gyro-spikes", &flown, &nominal, 1.2, None);
+}
+
+/// At 50 Hz a gyro that spikes holds runs of two and three spikes the same way, which
+/// restart the companion's and the PF's rates; the samples after them undo the restarts, so
+/// the default autopilot tracks as with its torque-bias companion off (over 40 seeds 1.05 /
+/// 1.06 / 1.11 times nominal against 1.04 / 1.05 / 1.09; these eight seeds within 1.05).
+/// With one sample to judge a restart by, seed 5's run of three was taken for a torque, and
+/// these eight seeds tracked 1.46 / 1.54 / 1.39 times the companion-off flights.
+#[test]
+fn at_50_hz_a_gyro_that_spikes_costs_the_companion_nothing() {
+    let seeds = 8;
+    let mut spiky = scenario("robust/gyro-spikes");
+    spiky.sensor_hz = 50;
+    let mut off = spiky.clone();
+    off.autopilot.torque_bias.with_gyro = false;
+    let flown = monte_carlo(&spiky, 0, seeds, &|| {}).unwrap();
+    let companion_off = monte_carlo(&off, 0, seeds, &|| {}).unwrap();
+    assert_tracks_within("gyro-spikes at 50 Hz", &flown, &companion_off, 1.15, None);
 }
 
 /// With a gyro the companion learns an inertia the model has wrong, and the default
