@@ -178,7 +178,7 @@ pub struct ParticleFilter {
     /// Consecutive updates per axis whose measured rate is outside the gate the same way
     /// (negative for a gyro below the estimate).
     rate_misses: [i32; 3],
-    /// A restart of rates from the gyro that the next gyro sample is to judge.
+    /// A restart of rates from the gyro that the gyro samples after it are to judge.
     pending_restart: Option<PendingRestart>,
     /// The time of the last sample taken, µs, and the spacing of the last two, s.
     last_sample: Option<(u64, f64)>,
@@ -210,8 +210,8 @@ impl std::fmt::Debug for dyn Threads {
 /// Two: a gyro's own error never leaves the gate (it is a small part of the likelihood's
 /// width), so a miss is the model's or a spike's; measured over 40 seeds of the
 /// off-the-ideal scenarios with a gyro it changes only the flight with every model error at
-/// once, and the fewest misses did best there. Two spikes the same way are told from a turn
-/// by the sample after them ([`PendingRestart`]).
+/// once, and the fewest misses did best there. Two or three spikes the same way are told
+/// from a turn by the samples after them ([`PendingRestart`]).
 const RATE_GATE_COUNT: i32 = 2;
 
 /// Angle samples per axis kept for a robust re-initialisation.
