@@ -94,8 +94,8 @@ fn lockstep_sitl_equals_in_process_with_a_torque_that_begins_in_flight() {
 #[test]
 fn lockstep_sitl_equals_in_process_with_a_gyro_that_spikes() {
     // Seed 12's gyro reads two roll spikes the same way at 13.2 and 13.3 s: the companion
-    // restarts the rate and, at the sample after, goes back to the state before (the
-    // restart judged over three samples), the same over UDP as in-process.
+    // restarts the rate and, at the sample after, goes back to the state before, the same
+    // over UDP as in-process.
     let a = args("robust/gyro-spikes", 300, 10);
     let m = check_args("gyro-spikes", a, 12);
     // Taken for a turn, the pair swings roll 0.25 rad off its designed response.
@@ -104,6 +104,25 @@ fn lockstep_sitl_equals_in_process_with_a_gyro_that_spikes() {
         "{:?}",
         m.tracking.max_abs_rad
     );
+}
+
+#[test]
+fn lockstep_sitl_equals_in_process_with_a_gyro_that_spikes_at_50_hz() {
+    // Seed 5's gyro at 50 Hz reads three pitch spikes the same way at 4.20-4.24 s: the
+    // companion's restart is borne out by the third and undone by the true sample after
+    // it, the same over UDP as in-process.
+    let a = args("robust/gyro-spikes", 200, 50);
+    let m = check_args("gyro-spikes at 50 Hz", a, 5);
+    // Judged by one sample, the run was taken for a torque found in flight, and the
+    // autopilot took every axis from the companion: roll and yaw 0.09-0.10 rad off their
+    // designed response (0.05 and 0.04 with the two samples).
+    for axis in [0, 2] {
+        assert!(
+            m.tracking.max_abs_rad[axis] < 0.07,
+            "axis {axis}: {:?}",
+            m.tracking.max_abs_rad
+        );
+    }
 }
 
 mod wire {
