@@ -485,7 +485,7 @@ fn a_gyro_whose_zero_is_off_is_not_taken_for_a_torque() {
 /// the one before, the two samples after a restart from a run of spikes the same way take
 /// the companion and the PF back to the state before it, and the PF takes two spikes the
 /// opposite ways for no run. Over 40 seeds 1.02 / 1.15 / 0.97 times the nominal tracking;
-/// each rule off alone costs up to 1.37 / 1.40 / 1.20 (`docs/science.md`).
+/// each rule off alone costs up to 1.38 / 1.43 / 1.21 (`docs/science.md`).
 #[test]
 fn a_gyro_that_spikes_costs_the_default_autopilot_little() {
     let seeds = 8;
