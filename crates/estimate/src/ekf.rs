@@ -244,11 +244,9 @@ pub struct Ekf {
     /// Rates restarted from the gyro by a run of gated samples so far ([`GYRO_RUN`]), each
     /// counted once the sample after it has borne it out.
     gyro_restarts: u64,
-    /// The state as it was before a restart from the gyro, propagated alongside until the
-    /// samples after it say which of the two the gyro bears out, the axes restarted
-    /// ([`GYRO_RUN`]), and how many samples have borne the restart out so far
-    /// ([`crate::RESTART_JUDGED_SAMPLES`]).
-    before_restart: Option<(VecN, [bool; 3], u8)>,
+    /// The state as it was before a restart from the gyro ([`GYRO_RUN`]), propagated
+    /// alongside until the samples after it say which of the two the gyro bears out.
+    before_restart: Option<crate::PendingRestart<VecN>>,
     /// The samples seen before the start.
     start: crate::start::Start,
     /// Recent angle innovations, for leaving a wrong mode (the gated filter only;
@@ -778,11 +776,14 @@ impl Observer for Ekf {
         }
         let xa: [f64; N] = x.into();
         let next = self.propagate(&xa, &torque, dt_s);
-        if let Some((before, axes, borne)) = self.before_restart {
+        if let Some(before) = self.before_restart.as_ref().map(|p| p.before) {
             let mut b = VecN::from_column_slice(&self.propagate(&before.into(), &torque, dt_s));
             b[0] = wrap_pi(b[0]);
             b[2] = wrap_pi(b[2]);
-            self.before_restart = b.iter().all(|v| v.is_finite()).then_some((b, axes, borne));
+            match self.before_restart.as_mut() {
+                Some(p) if b.iter().all(|v| v.is_finite()) => p.before = b,
+                _ => self.before_restart = None,
+            }
         }
         let mut next = VecN::from_column_slice(&next);
         next[0] = wrap_pi(next[0]);
@@ -854,26 +855,17 @@ impl Observer for Ekf {
             }
         }
         let z = m.as_state_or([f64::NAN; 3]).to_array();
-        if let Some((before, axes, borne)) = self.before_restart.take() {
-            // The samples after a restart from the gyro say which it was. A turn the model
-            // missed goes on, and the gyro reads the restarted rate nearer the restart than
-            // the state before it; spikes of the gyro's are gone, and it reads the rate
-            // nearer the state before: the filter goes back to that (its covariance, grown
-            // by the restart, kept). A restart is counted once the first sample after it
-            // bears it out; a spike there too (a third the same way) is undone by the next.
-            let restarted = (0..3).filter(|&j| axes[j]);
-            let spikes = m.rates_rad_s.is_some()
-                && restarted
-                    .clone()
-                    .all(|j| (z[3 + j] - before[3 + j]).abs() < (z[3 + j] - x[3 + j]).abs());
-            if spikes {
-                x = before;
-            } else {
-                if borne == 0 {
-                    self.gyro_restarts += restarted.count() as u64;
-                }
-                if borne + 1 < crate::RESTART_JUDGED_SAMPLES {
-                    self.before_restart = Some((before, axes, borne + 1));
+        if let Some(p) = self.before_restart.take() {
+            // The samples after a restart from the gyro say which it was: the filter goes
+            // back to the state before (its covariance, grown by the restart, kept) where
+            // one reads the rates nearer it ([`crate::PendingRestart`]). A restart is
+            // counted once the first sample after it bears it out; a spike there too (a
+            // third the same way) is undone by the next.
+            match p.judge(m.rates_rad_s, [x[3], x[4], x[5]]) {
+                crate::Judged::Undone(before) => x = before,
+                crate::Judged::Stands { counted, pending } => {
+                    self.gyro_restarts += counted;
+                    self.before_restart = pending;
                 }
             }
         }
@@ -924,12 +916,12 @@ impl Observer for Ekf {
                     self.health.reinits += 1;
                     match &mut self.before_restart {
                         // Another axis of this sample's restart.
-                        Some((_, axes, 0)) => axes[k - 3] = true,
+                        Some(p) if p.is_fresh() => p.axes[k - 3] = true,
                         // A new restart replaces one still being judged.
                         _ => {
                             let mut axes = [false; 3];
                             axes[k - 3] = true;
-                            self.before_restart = Some((x, axes, 0));
+                            self.before_restart = Some(crate::PendingRestart::new(x, axes));
                         }
                     }
                     // The rate's miss now times the run's length: what the angles took in

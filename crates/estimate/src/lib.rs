@@ -170,6 +170,71 @@ pub(crate) fn extend_gyro_run(run: i32, beyond_gate: bool, above: bool) -> i32 {
 /// first sample that bears the restart out counts it.
 pub(crate) const RESTART_JUDGED_SAMPLES: u8 = 2;
 
+/// A restart of rates from the gyro that the samples after it are to judge, in the EKF and
+/// the PF: what the filter held before it (`before`, a state whose elements 3..6 are the body
+/// rates, rad/s, propagated alongside the filter), the axes restarted, and how many samples
+/// have borne the restart out so far ([`RESTART_JUDGED_SAMPLES`]). A turn the model missed
+/// goes on, and the gyro reads the rate nearer the filter's; spikes of the gyro's are gone,
+/// and it reads the rate nearer `before`: the filter goes back there.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PendingRestart<S> {
+    pub(crate) before: S,
+    pub(crate) axes: [bool; 3],
+    borne: u8,
+}
+
+/// What a gyro sample says of a [`PendingRestart`].
+pub(crate) enum Judged<S> {
+    /// The sample reads every restarted rate nearer the state before: go back to it.
+    Undone(S),
+    /// The restart stands: `counted` axes to count now (at the first sample that bears it
+    /// out), and the judgement still open, if any.
+    Stands {
+        counted: u64,
+        pending: Option<PendingRestart<S>>,
+    },
+}
+
+impl<S: std::ops::Index<usize, Output = f64>> PendingRestart<S> {
+    /// A restart of the rates of `axes` from `before`, not yet judged.
+    pub(crate) fn new(before: S, axes: [bool; 3]) -> Self {
+        Self {
+            before,
+            axes,
+            borne: 0,
+        }
+    }
+
+    /// Whether no sample has borne it out yet (it is uncounted).
+    pub(crate) fn is_fresh(&self) -> bool {
+        self.borne == 0
+    }
+
+    /// Judges by the gyro sample `gyro_rad_s` (none: the restart stands), the filter's
+    /// rates being `now_rad_s`.
+    pub(crate) fn judge(self, gyro_rad_s: Option<[f64; 3]>, now_rad_s: [f64; 3]) -> Judged<S> {
+        let restarted = (0..3).filter(|&j| self.axes[j]);
+        let nearer_before = gyro_rad_s.is_some_and(|r| {
+            restarted
+                .clone()
+                .all(|j| (r[j] - self.before[3 + j]).abs() < (r[j] - now_rad_s[j]).abs())
+        });
+        if nearer_before {
+            return Judged::Undone(self.before);
+        }
+        let counted = if self.is_fresh() {
+            restarted.count() as u64
+        } else {
+            0
+        };
+        let pending = (self.borne + 1 < RESTART_JUDGED_SAMPLES).then_some(Self {
+            borne: self.borne + 1,
+            ..self
+        });
+        Judged::Stands { counted, pending }
+    }
+}
+
 /// The most a restart from the gyro moves an angle by, rad: beyond it (a long gap between
 /// samples, a pitch near ±90°) the samples, not the guess, are to move it.
 pub const MAX_MISSED_ROTATION_RAD: f64 = 0.5;

@@ -178,8 +178,12 @@ pub struct ParticleFilter {
     /// Consecutive updates per axis whose measured rate is outside the gate the same way
     /// (negative for a gyro below the estimate).
     rate_misses: [i32; 3],
-    /// A restart of rates from the gyro that the gyro samples after it are to judge.
-    pending_restart: Option<PendingRestart>,
+    /// A restart of rates from the gyro ([`RATE_GATE_COUNT`]) that the gyro samples after it
+    /// are to judge: the cloud's mean (roll, pitch, yaw rad; p, q, r rad/s) as it would have
+    /// been without the restart, propagated alongside the cloud with its torques. Where a
+    /// sample reads the rates nearer it than the cloud's, the cloud moves back by the
+    /// difference, its spread (grown by the restart) kept.
+    pending_restart: Option<crate::PendingRestart<[f64; 6]>>,
     /// The time of the last sample taken, µs, and the spacing of the last two, s.
     last_sample: Option<(u64, f64)>,
     /// The last [`RECENT`] measured angles per axis, newest at `recent_at`.
@@ -211,49 +215,19 @@ impl std::fmt::Debug for dyn Threads {
 /// width), so a miss is the model's or a spike's; measured over 40 seeds of the
 /// off-the-ideal scenarios with a gyro it changes only the flight with every model error at
 /// once, and the fewest misses did best there. Two or three spikes the same way are told
-/// from a turn by the samples after them ([`PendingRestart`]).
+/// from a turn by the samples after them ([`crate::PendingRestart`]).
 const RATE_GATE_COUNT: i32 = 2;
 
 /// Angle samples per axis kept for a robust re-initialisation.
 const RECENT: usize = 9;
 
-/// A restart of rates from the gyro ([`RATE_GATE_COUNT`]) the samples after it are to
-/// judge: the cloud's mean (roll, pitch, yaw rad; p, q, r rad/s) as it would have been
-/// without the restart, propagated alongside the cloud with its torques, the axes
-/// restarted, and how many samples have borne the restart out so far
-/// ([`crate::RESTART_JUDGED_SAMPLES`]). A turn the model missed goes on, and the gyro reads
-/// the rate nearer the cloud; spikes of the gyro's the same way are gone, and it reads the
-/// rate nearer the mean before them: the cloud moves back by the difference (its spread,
-/// grown by the restart, kept). A restart is counted once the first sample after it bears
-/// it out.
-#[derive(Debug, Clone, Copy)]
-struct PendingRestart {
-    before: [f64; 6],
-    axes: [bool; 3],
-    borne: u8,
-}
-
-impl PendingRestart {
-    /// Whether gyro sample `r_rad_s` reads every restarted axis nearer the mean before the
-    /// restart than the cloud's mean `now`.
-    fn undone_by(&self, r_rad_s: [f64; 3], now: &State) -> bool {
-        (0..3).filter(|&j| self.axes[j]).all(|j| {
-            (r_rad_s[j] - self.before[3 + j]).abs() < (r_rad_s[j] - now.rates_rad_s[j]).abs()
-        })
-    }
-
-    /// The move from the cloud's mean `now` back to the mean before the restart (roll and
-    /// yaw wrapped).
-    fn back(&self, now: &State) -> [f64; 6] {
-        let now = now.to_array();
-        std::array::from_fn(|k| {
-            let d = self.before[k] - now[k];
-            if k == 0 || k == 2 {
-                wrap_pi(d)
-            } else {
-                d
-            }
-        })
+/// Roll and yaw on the circle, pitch and the rates on the line: component `k` of a state
+/// (roll, pitch, yaw rad; p, q, r rad/s) moved to `v`.
+fn wrapped(k: usize, v: f64) -> f64 {
+    if k == 0 || k == 2 {
+        wrap_pi(v)
+    } else {
+        v
     }
 }
 
@@ -335,11 +309,7 @@ impl ParticleFilter {
     fn shift_cloud(&mut self, d: [f64; 6]) {
         for (k, (column, dk)) in self.x.iter_mut().zip(d).enumerate() {
             for v in column.iter_mut() {
-                *v = if k == 0 || k == 2 {
-                    wrap_pi(*v + dk)
-                } else {
-                    *v + dk
-                };
+                *v = wrapped(k, *v + dk);
             }
         }
         self.refresh_estimate();
@@ -1023,7 +993,7 @@ impl Observer for ParticleFilter {
             }
             if !p.before.iter().all(|v| v.is_finite()) {
                 // Nothing to judge by: the restart stands.
-                if p.borne == 0 {
+                if p.is_fresh() {
                     self.health.reinits += 1;
                 }
                 self.pending_restart = None;
@@ -1051,19 +1021,16 @@ impl Observer for ParticleFilter {
         }
         self.settle();
         if let Some(p) = self.pending_restart.take() {
-            if m.rates_rad_s
-                .is_some_and(|r| p.undone_by(r, &self.estimate))
-            {
-                self.shift_cloud(p.back(&self.estimate));
-            } else {
-                if p.borne == 0 {
-                    self.health.reinits += 1;
+            match p.judge(m.rates_rad_s, self.estimate.rates_rad_s) {
+                crate::Judged::Undone(before) => {
+                    let now = self.estimate.to_array();
+                    self.shift_cloud(std::array::from_fn(|k| wrapped(k, before[k] - now[k])));
                 }
-                if p.borne + 1 < crate::RESTART_JUDGED_SAMPLES {
-                    self.pending_restart = Some(PendingRestart {
-                        borne: p.borne + 1,
-                        ..p
-                    });
+                crate::Judged::Stands { counted, pending } => {
+                    if counted > 0 {
+                        self.health.reinits += 1;
+                    }
+                    self.pending_restart = pending;
                 }
             }
         }
@@ -1252,19 +1219,8 @@ impl Observer for ParticleFilter {
             // Judged by the next gyro samples (counted once one bears it out); a restart
             // still being judged is replaced.
             let restarted = self.estimate.to_array();
-            let before = std::array::from_fn(|k| {
-                let v = restarted[k] - moved[k];
-                if k == 0 || k == 2 {
-                    wrap_pi(v)
-                } else {
-                    v
-                }
-            });
-            self.pending_restart = Some(PendingRestart {
-                before,
-                axes,
-                borne: 0,
-            });
+            let before = std::array::from_fn(|k| wrapped(k, restarted[k] - moved[k]));
+            self.pending_restart = Some(crate::PendingRestart::new(before, axes));
         }
     }
 

@@ -24,23 +24,24 @@ fn with_gyro(name: &str) -> Scenario {
     s
 }
 
-/// Holds `flown`'s mean tracking std within `factor` times `nominal`'s on every axis and,
-/// where `steady_deg` is given, its mean steady-state error within that many degrees.
+/// Holds `flown`'s mean tracking std within `factor` times `baseline`'s (the nominal
+/// flight's, or another configuration's) on every axis and, where `steady_deg` is given,
+/// its mean steady-state error within that many degrees.
 fn assert_tracks_within(
     name: &str,
     flown: &tern_sim::Summary,
-    nominal: &tern_sim::Summary,
+    baseline: &tern_sim::Summary,
     factor: f64,
     steady_deg: Option<f64>,
 ) {
     for axis in 0..3 {
-        let (f, n) = (
+        let (f, b) = (
             flown.mean.tracking.std_rad[axis],
-            nominal.mean.tracking.std_rad[axis],
+            baseline.mean.tracking.std_rad[axis],
         );
         assert!(
-            f < factor * n,
-            "{name} axis {axis}: {f} against nominal {n}"
+            f < factor * b,
+            "{name} axis {axis}: {f} against the baseline's {b}"
         );
         if let Some(deg) = steady_deg {
             let ss = flown.mean.steady_state_rad;
