@@ -81,6 +81,14 @@ pub const GYRO_RUN: i32 = 2;
 /// Samples per component kept for a robust restart.
 const RECENT: usize = 9;
 
+/// The share of its initial spread within which the torque counts as pinned down, and a
+/// torque beginning in flight is looked for from the angles alone ([`crate::onset`]).
+pub const ONSET_PINNED_SHARE: f64 = 0.1;
+
+/// A torque found beginning in flight may be at most this many times the spread the torque
+/// starts from ([`crate::onset`]).
+pub const ONSET_MAX_SIGMA: f64 = 4.0;
+
 /// Settings of the EKF. A table that names some of them (a scenario's `[autopilot.ekf]`)
 /// takes the rest from [`EkfConfig::gated`], the autopilot's default, so that setting one
 /// key does not take the gate away from `ekf_gated` (`ekf` ignores the gate anyway).
@@ -252,6 +260,11 @@ pub struct Ekf {
     /// Recent angle innovations, for leaving a wrong mode (the gated filter only;
     /// [`crate::relock`]).
     innovations: crate::relock::Innovations,
+    /// Recent angle innovations from the angles alone, for a torque that begins in flight
+    /// ([`crate::onset`]).
+    onset: crate::onset::Onset,
+    /// Torques found beginning in flight from the angles alone so far ([`crate::onset`]).
+    torque_onsets: u64,
     /// Torque beyond the motors' to propagate with, N·m ([`Observer::set_extra_torque_nm`]).
     extra_torque_nm: [f64; 3],
     /// The inertia share to propagate with, where it is not estimated here
@@ -289,6 +302,8 @@ impl Ekf {
             before_restart: None,
             start: crate::start::Start::default(),
             innovations: crate::relock::Innovations::default(),
+            onset: crate::onset::Onset::default(),
+            torque_onsets: 0,
             extra_torque_nm: [0.0; 3],
             inertia_share: [1.0; 3],
             jacobian: None,
@@ -311,6 +326,12 @@ impl Ekf {
     /// one the sample after that undoes (three) stays counted.
     pub fn gyro_restarts(&self) -> u64 {
         self.gyro_restarts
+    }
+
+    /// Torques found beginning in flight from the angles alone so far ([`crate::onset`]):
+    /// as [`Ekf::gyro_restarts`], a change the filter's model did not have.
+    pub fn torque_onsets(&self) -> u64 {
+        self.torque_onsets
     }
 
     /// The covariance of the estimate (rad², (rad/s)²), once initialised (with
@@ -606,6 +627,83 @@ impl Ekf {
         }
     }
 
+    /// Whether the torque is pinned down on every axis: its spread within
+    /// [`ONSET_PINNED_SHARE`] of the one it started from. Only then is a torque beginning in
+    /// flight looked for ([`crate::onset`]): before, the filter is still learning the torque
+    /// there is, and its innovations while it does are not an onset's.
+    fn torque_pinned(&self) -> bool {
+        (0..3).all(|k| {
+            let v = self.p[(TORQUE_BIAS + k, TORQUE_BIAS + k)];
+            v < ONSET_PINNED_SHARE.powi(2) * self.initial_bias_variance(k)
+        })
+    }
+
+    /// The largest angular acceleration a torque found beginning in flight may have, rad/s²:
+    /// [`ONSET_MAX_SIGMA`] times the spread the torque starts from (the same acceleration
+    /// on every axis).
+    fn onset_max_accel(&self) -> f64 {
+        ONSET_MAX_SIGMA * self.cfg.initial_bias_std_nm / self.model.inertia_kg_m2[0]
+    }
+
+    /// Takes a torque found beginning in flight ([`crate::onset`]) into state `x`: the
+    /// angles' acceleration since the onset becomes a body torque (through the kinematics
+    /// and the inertia), the rate it built up and the angle it moved are added, and their
+    /// covariance grows by what the fit leaves open, correlated as the fit's one unknown per
+    /// angle makes them.
+    fn take_onset(&mut self, x: &mut VecN, f: &crate::onset::Found) {
+        let (phi, theta) = (x[0], x[1]);
+        let since = f.since_s;
+        let share = if self.has_inertia() {
+            inertia_share_of(&(*x).into())
+        } else {
+            self.inertia_share
+        };
+        let inertia: [f64; 3] = std::array::from_fn(|k| self.model.inertia_kg_m2[k] * share[k]);
+        // Columns: what one rad/s² on angle j does to the state (angles, rates, torques).
+        let column = |j: usize| -> [f64; 9] {
+            let mut a = [0.0; 3];
+            a[j] = 1.0;
+            let w = crate::body_rates_of(phi, theta, a);
+            let mut c = [0.0; 9];
+            c[j] = 0.5 * since * since;
+            for k in 0..3 {
+                c[3 + k] = w[k] * since;
+                c[6 + k] = w[k] * inertia[k];
+            }
+            c
+        };
+        let columns: [[f64; 9]; 3] = std::array::from_fn(column);
+        let delta: [f64; 9] =
+            std::array::from_fn(|i| (0..3).map(|j| columns[j][i] * f.accel_rad_s2[j]).sum());
+        if !delta.iter().all(|d| d.is_finite()) {
+            return;
+        }
+        for (i, d) in delta.iter().enumerate() {
+            x[i] += d;
+        }
+        // The angles, rates and torques start again from the fit (their earlier confidence
+        // is what the samples refused): the angles as known as one sample, the rates and
+        // torques as they were, each grown by what the fit leaves open.
+        let r = self.cfg.angle_variance_rad2;
+        let floor: [f64; 9] = std::array::from_fn(|k| if k < 3 { r } else { self.p[(k, k)] });
+        for k in 0..TORQUE_BIAS + 3 {
+            self.forget_component(k, 0.0);
+        }
+        for a in 0..9 {
+            for b in 0..9 {
+                let v: f64 = (0..3)
+                    .map(|j| columns[j][a] * columns[j][b] * f.accel_var[j])
+                    .sum();
+                self.p[(a, b)] += v;
+            }
+        }
+        for (k, v) in floor.iter().enumerate() {
+            self.p[(k, k)] += v;
+        }
+        self.torque_onsets += 1;
+        self.health.reinits += 1;
+    }
+
     /// Forgets what was known of state component `k`: no correlation with the others, and
     /// `variance` (its value is kept).
     fn forget_component(&mut self, k: usize, variance: f64) {
@@ -854,6 +952,30 @@ impl Observer for Ekf {
                 }
             }
         }
+        if robust && m.rates_rad_s.is_none() && self.has_torque_bias() && self.torque_pinned() {
+            // From the angles alone: a torque that began after the filter had pinned its
+            // torque down shows as innovations that grow as the square of the time since.
+            let e = std::array::from_fn(|k| {
+                let d = m.euler_rad[k] - x[k];
+                if k == 1 {
+                    d
+                } else {
+                    wrap_pi(d)
+                }
+            });
+            let t_s = m.time_us as f64 * 1e-6;
+            let r = self.cfg.angle_variance_rad2;
+            let sd = std::array::from_fn(|k| (self.p[(k, k)] + r).max(0.0).sqrt());
+            if let Some(f) = self.onset.push_and_look(
+                t_s,
+                e,
+                sd,
+                &self.robust_likelihood(),
+                self.onset_max_accel(),
+            ) {
+                self.take_onset(&mut x, &f);
+            }
+        }
         let z = m.as_state_or([f64::NAN; 3]).to_array();
         if let Some(p) = self.before_restart.take() {
             // The samples after a restart from the gyro say which it was: the filter goes
@@ -1029,6 +1151,7 @@ impl Observer for Ekf {
         self.before_restart = None;
         self.start.clear();
         self.innovations.clear();
+        self.onset.clear();
     }
 }
 

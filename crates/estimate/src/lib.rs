@@ -30,7 +30,9 @@
 //! The gated EKF takes a gyro axis at its start only where the last two samples agree. In
 //! both filters a restart of a rate from a run of gyro samples beyond the gate ([`GYRO_RUN`]
 //! in the EKF, two in the PF) stands only where the two samples after it bear it out: two or
-//! three spikes of the gyro's the same way are not taken for a turn.
+//! three spikes of the gyro's the same way are not taken for a turn. From the angles alone an
+//! EKF with torque states whose torque is pinned down finds a torque that begins in flight by
+//! the shape of the innovations it leaves (`onset`).
 //!
 //! Boundaries: no I/O, no clock, no thread of its own. The filter's randomness comes from a
 //! ChaCha8 generator seeded by the caller, so a run is reproducible bit for bit, on any
@@ -55,6 +57,7 @@
 //! ```
 
 mod ekf;
+mod onset;
 mod particle;
 mod passthrough;
 mod relock;
@@ -267,6 +270,19 @@ fn euler_rates_of(phi: f64, theta: f64, omega: [f64; 3]) -> [f64; 3] {
     ]
 }
 
+/// `W(φ, θ)⁻¹ η̇`: the body rates of Euler angle rates `euler_rate` at roll `phi` and pitch
+/// `theta` (rad), the inverse of [`euler_rates_of`]; defined at every attitude.
+pub(crate) fn body_rates_of(phi: f64, theta: f64, euler_rate: [f64; 3]) -> [f64; 3] {
+    let (sp, cp) = phi.sin_cos();
+    let (st, ct) = theta.sin_cos();
+    let [dphi, dtheta, dpsi] = euler_rate;
+    [
+        dphi - dpsi * st,
+        dtheta * cp + dpsi * sp * ct,
+        -dtheta * sp + dpsi * cp * ct,
+    ]
+}
+
 /// The clock of the samples an observer took: the time of the newest, µs, and the spacing
 /// of the last two, s (kept over a sample that is not newer; 0 until there are two).
 pub(crate) fn sample_clock(last: Option<(u64, f64)>, time_us: u64) -> (u64, f64) {
@@ -304,5 +320,19 @@ mod tests {
             e.iter().all(|v| v.abs() <= MAX_MISSED_ROTATION_RAD) && e[2] == MAX_MISSED_ROTATION_RAD,
             "{e:?}"
         );
+    }
+
+    #[test]
+    fn body_rates_invert_the_euler_rates() {
+        for &(phi, theta) in &[(0.0, 0.0), (0.5, 0.78), (-2.0, -1.2), (3.0, 0.3)] {
+            let omega = [0.3, -0.7, 1.1];
+            let back = body_rates_of(phi, theta, euler_rates_of(phi, theta, omega));
+            for k in 0..3 {
+                assert!(
+                    (back[k] - omega[k]).abs() < 1e-12,
+                    "{phi} {theta}: {back:?}"
+                );
+            }
+        }
     }
 }

@@ -220,6 +220,33 @@ fn from_the_angles_alone_the_default_autopilot_recovers_from_a_torque() {
     }
 }
 
+/// From the angles alone a torque that begins in flight, once the companion has pinned its
+/// torque down (0.02 N·m on roll and pitch from 10 s, the step settled), is found by the
+/// shape of the innovations it leaves (`tern_estimate`'s onset): the companion takes it,
+/// predicts the samples better than the observer, and the autopilot flies on it. Without
+/// the onset the observers took every sample after it for an outlier and the vehicle spun
+/// away (radians off for good, as without a companion); with it the swing is a few tenths of
+/// a radian and the vehicle comes back near its reference.
+#[test]
+fn from_the_angles_alone_a_torque_that_begins_in_flight_is_found() {
+    let late = scenario("robust/torque-late");
+    assert_eq!(late.sensor.rates, tern_model::RateSensor::None);
+    let (with, without) = with_and_without_companion(&late, 8);
+    for axis in 0..3 {
+        let (w, o) = (
+            with.mean.tracking.std_rad[axis],
+            without.mean.tracking.std_rad[axis],
+        );
+        assert!(w < 0.6 && w < 0.6 * o, "axis {axis}: with {w} off {o}");
+    }
+    // The steady state over the last 5 s, mean over seeds: within 8° (without it tens of
+    // degrees).
+    for axis in 0..3 {
+        let ss = with.mean.steady_state_rad[axis];
+        assert!(ss.abs() < 8f64.to_radians(), "axis {axis}: {ss}");
+    }
+}
+
 /// A companion that leads from the first sample (`leads`, a disturbance-observer autopilot)
 /// tracks a torque from the angles alone better than the default, which must first see its
 /// observer lose the vehicle, and pays for it in a flight without a torque: its torque

@@ -1,0 +1,281 @@
+//! A torque that begins in flight, found from the angles alone.
+//!
+//! A filter that has flown for a while has pinned its torque down: a torque that begins
+//! then (a payload that shifts, an arm that bends) is, to it, far outside what it allows
+//! for, and every sample after it lands further off its prediction. A robust filter takes
+//! those samples for outliers, and the vehicle, whose controller flies on that filter, turns
+//! away under the torque. With a gyro the rate's run beyond the gate tells it
+//! ([`crate::GYRO_RUN`]); from the angles alone the innovations tell it by their shape: a
+//! constant angular acceleration from an onset time `t₀` leaves the angle off its prediction
+//! by `½ a (t − t₀)²`, growing sample after sample.
+//!
+//! [`Onset`] keeps each angle's recent innovations (sample − prediction, before the update)
+//! and, when the newest is beyond [`LOOK_SIGMA`], fits that shape to them: for each onset
+//! among the recent samples, the acceleration by least squares over the samples after it,
+//! those beyond [`TRIM_SIGMA`] of the fit left out once (outliers nobody announced), and the
+//! log likelihood ratio of the fit against no torque under the filter's robust angle
+//! likelihood (so that an outlier counts for at most its floor). An onset is found where that
+//! ratio exceeds [`FOUND_LOG_RATIO`] on some axis, borne out by at least [`MIN_SUPPORT`]
+//! samples: the filter then takes the acceleration, the rate it built up and the angle it
+//! moved, and forgets the innovations.
+
+use tern_model::NoiseSpec;
+
+/// Innovations remembered per axis.
+pub const REMEMBERED: usize = 24;
+
+/// The longest time an onset is looked for before the newest sample, s.
+pub const WINDOW_S: f64 = 1.0;
+
+/// An innovation beyond this many core standard deviations makes the filter look.
+pub const LOOK_SIGMA: f64 = 2.0;
+
+/// A sample beyond this many core standard deviations of the fit is left out of it.
+pub const TRIM_SIGMA: f64 = 3.0;
+
+/// The fewest samples after the onset, within [`TRIM_SIGMA`] of the fit, that bear it out.
+pub const MIN_SUPPORT: usize = 4;
+
+/// Log likelihood ratio (fit against no torque) beyond which an onset is found.
+pub const FOUND_LOG_RATIO: f64 = 16.0;
+
+/// An onset found: when it was, and what it did to each angle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Found {
+    /// Time from the onset to the newest sample, s.
+    pub since_s: f64,
+    /// The angles' acceleration since the onset (roll, pitch, yaw), rad/s².
+    pub accel_rad_s2: [f64; 3],
+    /// Its variance per angle, (rad/s²)².
+    pub accel_var: [f64; 3],
+}
+
+/// The recent innovations of each angle, with their times.
+#[derive(Debug, Clone)]
+pub struct Onset {
+    t_s: [f64; REMEMBERED],
+    y_rad: [[f64; REMEMBERED]; 3],
+    len: usize,
+    at: usize,
+    /// The time of the last onset found, s: none is looked for within [`WINDOW_S`] of it
+    /// (the filter is still taking that one in).
+    found_s: Option<f64>,
+}
+
+impl Default for Onset {
+    fn default() -> Self {
+        Self {
+            t_s: [0.0; REMEMBERED],
+            y_rad: [[0.0; REMEMBERED]; 3],
+            len: 0,
+            at: 0,
+            found_s: None,
+        }
+    }
+}
+
+impl Onset {
+    /// Forgets every innovation.
+    pub fn clear(&mut self) {
+        self.len = 0;
+        self.found_s = None;
+    }
+
+    /// Remembers the innovations `y_rad` (pitch on the line) of a sample at `t_s` and looks
+    /// for an onset where one of them is beyond [`LOOK_SIGMA`] times `predicted_sd_rad`
+    /// (the filter's own spread of that innovation): `Some` where one is found (the
+    /// innovations are then forgotten). An onset needs an acceleration within
+    /// `max_accel_rad_s2` on every angle: a fit beyond what a torque could do is outliers
+    /// that happened to line up.
+    pub fn push_and_look(
+        &mut self,
+        t_s: f64,
+        y_rad: [f64; 3],
+        predicted_sd_rad: [f64; 3],
+        lik: &NoiseSpec,
+        max_accel_rad_s2: f64,
+    ) -> Option<Found> {
+        if self.len > 0 && t_s <= self.t_s[self.at] {
+            // Not newer than the last: a clock that went back; start over.
+            self.clear();
+        }
+        self.at = (self.at + 1) % REMEMBERED;
+        self.t_s[self.at] = t_s;
+        for k in 0..3 {
+            self.y_rad[k][self.at] = y_rad[k];
+        }
+        self.len = (self.len + 1).min(REMEMBERED);
+        let sigma = lik.variance().sqrt();
+        let far = (0..3).any(|k| y_rad[k].abs() > LOOK_SIGMA * predicted_sd_rad[k].max(sigma));
+        let settled = self.found_s.is_none_or(|f| t_s - f > WINDOW_S);
+        if !(sigma > 0.0 && far && settled) {
+            return None;
+        }
+        let found = self
+            .look(lik, sigma)
+            .filter(|f| f.accel_rad_s2.iter().all(|a| a.abs() <= max_accel_rad_s2));
+        if found.is_some() {
+            self.len = 0;
+            self.found_s = Some(t_s);
+        }
+        found
+    }
+
+    /// The `j`-th newest (0: the newest) time and innovations.
+    fn get(&self, j: usize) -> (f64, [f64; 3]) {
+        let i = (self.at + REMEMBERED - j) % REMEMBERED;
+        (self.t_s[i], std::array::from_fn(|k| self.y_rad[k][i]))
+    }
+
+    fn look(&self, lik: &NoiseSpec, sigma: f64) -> Option<Found> {
+        let now = self.t_s[self.at];
+        // Newest first.
+        let samples: Vec<(f64, [f64; 3])> = (0..self.len)
+            .map(|j| self.get(j))
+            .take_while(|(t, _)| now - t <= WINDOW_S)
+            .collect();
+        let mut best: Option<(f64, f64)> = None; // (log ratio, onset time)
+                                                 // Onset at an older sample's time: that sample and those before it saw no torque.
+        for &(t0, _) in samples.iter().skip(MIN_SUPPORT) {
+            for k in 0..3 {
+                if let Some((_, _, ratio)) = fit(&samples, t0, k, lik, sigma) {
+                    if ratio > FOUND_LOG_RATIO && best.is_none_or(|(r, _)| ratio > r) {
+                        best = Some((ratio, t0));
+                    }
+                }
+            }
+        }
+        let (_, t0) = best?;
+        let mut accel = [0.0; 3];
+        let mut var = [0.0; 3];
+        for k in 0..3 {
+            // Every axis from the same onset, with the spread its fit leaves: the torque
+            // reaches every angle through the kinematics, if less on some.
+            if let Some((a, v, _)) = fit(&samples, t0, k, lik, sigma) {
+                accel[k] = a;
+                var[k] = v;
+            }
+        }
+        Some(Found {
+            since_s: now - t0,
+            accel_rad_s2: accel,
+            accel_var: var,
+        })
+    }
+}
+
+/// The acceleration of angle `k` from an onset at `t0` that fits `samples` (newest first),
+/// its variance, and the log likelihood ratio of the fit against no torque; `None` where
+/// fewer than [`MIN_SUPPORT`] samples after the onset bear it out.
+fn fit(
+    samples: &[(f64, [f64; 3])],
+    t0: f64,
+    k: usize,
+    lik: &NoiseSpec,
+    sigma: f64,
+) -> Option<(f64, f64, f64)> {
+    let after = samples.iter().filter(|(t, _)| *t > t0);
+    let shape = |t: f64| 0.5 * (t - t0) * (t - t0);
+    let lsq = |keep: &dyn Fn(f64, f64) -> bool| {
+        let (mut gy, mut gg, mut n) = (0.0, 0.0, 0usize);
+        for (t, y) in after.clone() {
+            let g = shape(*t);
+            if keep(g, y[k]) {
+                gy += g * y[k];
+                gg += g * g;
+                n += 1;
+            }
+        }
+        (gg > 0.0).then(|| (gy / gg, gg, n))
+    };
+    let (a0, _, _) = lsq(&|_, _| true)?;
+    let (a, gg, n) = lsq(&|g, y| (y - a0 * g).abs() <= TRIM_SIGMA * sigma)?;
+    if n < MIN_SUPPORT {
+        return None;
+    }
+    let ratio: f64 = after
+        .map(|(t, y)| {
+            lik.observer_log_likelihood(y[k] - a * shape(*t)) - lik.observer_log_likelihood(y[k])
+        })
+        .sum();
+    Some((a, sigma * sigma / gg, ratio))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn lik() -> NoiseSpec {
+        NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 0.05,
+            half_width: std::f64::consts::PI,
+        }
+    }
+
+    /// Flies `samples` at 10 Hz of noise (σ of `lik`) plus, from `onset_s`, `½ a t²` on
+    /// roll; returns the first onset found and the sample it was found at.
+    fn fly(a: f64, onset_s: f64, samples: usize, seed: u64) -> Option<(usize, Found)> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let noise = NoiseSpec::gaussian(0.03);
+        let mut o = Onset::default();
+        for i in 0..samples {
+            let t = i as f64 * 0.1;
+            let dt = (t - onset_s).max(0.0);
+            let y = [
+                0.5 * a * dt * dt + noise.sample(&mut rng),
+                noise.sample(&mut rng),
+                noise.sample(&mut rng),
+            ];
+            if let Some(f) = o.push_and_look(t, y, [0.0; 3], &lik(), 15.0) {
+                return Some((i, f));
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn a_constant_acceleration_from_an_onset_is_found_within_a_second() {
+        // 3 rad/s² from 5.05 s (0.02 N·m on the default vehicle's roll): found within a
+        // second, the swing then a few tenths of a radian. At that point the onset and the
+        // acceleration trade against each other in the fit: the acceleration is known to
+        // within a factor of about two, the onset to within half a second.
+        for seed in 0..20 {
+            let (i, f) = fly(3.0, 5.05, 100, seed).expect("found");
+            let found_at_s = i as f64 * 0.1;
+            assert!(
+                (5.05..6.05).contains(&found_at_s),
+                "seed {seed}: {found_at_s}"
+            );
+            assert!(
+                (1.2..6.0).contains(&f.accel_rad_s2[0]),
+                "seed {seed}: {f:?}"
+            );
+            let onset_s = found_at_s - f.since_s;
+            assert!((4.5..=5.6).contains(&onset_s), "seed {seed}: {f:?}");
+        }
+    }
+
+    #[test]
+    fn noise_and_outliers_alone_are_not_taken_for_an_onset() {
+        // 20 % outliers anywhere on the circle and Gaussian noise: 50 flights of 20 s at
+        // 10 Hz, no onset found.
+        let noise = NoiseSpec::Outliers {
+            variance: 0.03,
+            probability: 0.2,
+            half_width: std::f64::consts::PI,
+        };
+        let mut found = 0;
+        for seed in 0..50 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut o = Onset::default();
+            for i in 0..200 {
+                let y = std::array::from_fn(|_| noise.sample(&mut rng));
+                let f = o.push_and_look(i as f64 * 0.1, y, [0.0; 3], &lik(), 15.0);
+                found += usize::from(f.is_some());
+            }
+        }
+        assert_eq!(found, 0);
+    }
+}
