@@ -683,9 +683,15 @@ impl Ekf {
         }
         // The angles, rates and torques start again from the fit (their earlier confidence
         // is what the samples refused): the angles as known as one sample, the rates and
-        // torques as they were, each grown by what the fit leaves open.
+        // torques as open as at the start of a flight, each grown by what the fit leaves
+        // open. A fit that is a little wrong is then corrected by the samples that follow.
         let r = self.cfg.angle_variance_rad2;
-        let floor: [f64; 9] = std::array::from_fn(|k| if k < 3 { r } else { self.p[(k, k)] });
+        let rate_var = self.cfg.initial_rate_std_rad_s.powi(2);
+        let floor: [f64; 9] = std::array::from_fn(|k| match k {
+            0..3 => r,
+            3..6 => rate_var,
+            _ => self.initial_bias_variance(k - TORQUE_BIAS),
+        });
         for k in 0..TORQUE_BIAS + 3 {
             self.forget_component(k, 0.0);
         }

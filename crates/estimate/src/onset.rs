@@ -15,9 +15,10 @@
 //! those beyond [`TRIM_SIGMA`] of the fit left out once (outliers nobody announced), and the
 //! log likelihood ratio of the fit against no torque under the filter's robust angle
 //! likelihood (so that an outlier counts for at most its floor). An onset is found where that
-//! ratio exceeds [`FOUND_LOG_RATIO`] on some axis, borne out by at least [`MIN_SUPPORT`]
-//! samples: the filter then takes the acceleration, the rate it built up and the angle it
-//! moved, and forgets the innovations.
+//! ratio, summed over the angles (one torque from one onset reaches each of them through the
+//! kinematics), exceeds [`FOUND_LOG_RATIO`], each angle's fit borne out by at least
+//! [`MIN_SUPPORT`] samples: the filter then takes the acceleration, the rate it built up and
+//! the angle it moved, and forgets the innovations.
 
 use tern_model::NoiseSpec;
 
@@ -36,8 +37,9 @@ pub const TRIM_SIGMA: f64 = 3.0;
 /// The fewest samples after the onset, within [`TRIM_SIGMA`] of the fit, that bear it out.
 pub const MIN_SUPPORT: usize = 4;
 
-/// Log likelihood ratio (fit against no torque) beyond which an onset is found.
-pub const FOUND_LOG_RATIO: f64 = 16.0;
+/// Log likelihood ratio (fit against no torque, summed over the angles) beyond which an
+/// onset is found.
+pub const FOUND_LOG_RATIO: f64 = 20.0;
 
 /// An onset found: when it was, and what it did to each angle.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -134,15 +136,18 @@ impl Onset {
             .map(|j| self.get(j))
             .take_while(|(t, _)| now - t <= WINDOW_S)
             .collect();
-        let mut best: Option<(f64, f64)> = None; // (log ratio, onset time)
-                                                 // Onset at an older sample's time: that sample and those before it saw no torque.
+        // The best (log ratio, onset time). The onset is at an older sample's time: that
+        // sample and those before it saw no torque.
+        let mut best: Option<(f64, f64)> = None;
         for &(t0, _) in samples.iter().skip(MIN_SUPPORT) {
-            for k in 0..3 {
-                if let Some((_, _, ratio)) = fit(&samples, t0, k, lik, sigma) {
-                    if ratio > FOUND_LOG_RATIO && best.is_none_or(|(r, _)| ratio > r) {
-                        best = Some((ratio, t0));
-                    }
-                }
+            // One torque from one onset: each angle's evidence adds (an angle that the fit
+            // leaves worse off counts for nothing).
+            let ratio: f64 = (0..3)
+                .filter_map(|k| fit(&samples, t0, k, lik, sigma))
+                .map(|(_, _, r)| r.max(0.0))
+                .sum();
+            if ratio > FOUND_LOG_RATIO && best.is_none_or(|(r, _)| ratio > r) {
+                best = Some((ratio, t0));
             }
         }
         let (_, t0) = best?;
@@ -215,19 +220,16 @@ mod tests {
     }
 
     /// Flies `samples` at 10 Hz of noise (σ of `lik`) plus, from `onset_s`, `½ a t²` on
-    /// roll; returns the first onset found and the sample it was found at.
-    fn fly(a: f64, onset_s: f64, samples: usize, seed: u64) -> Option<(usize, Found)> {
+    /// each angle (`a` rad/s² per angle); returns the first onset found and the sample it
+    /// was found at.
+    fn fly(a: [f64; 3], onset_s: f64, samples: usize, seed: u64) -> Option<(usize, Found)> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let noise = NoiseSpec::gaussian(0.03);
         let mut o = Onset::default();
         for i in 0..samples {
             let t = i as f64 * 0.1;
             let dt = (t - onset_s).max(0.0);
-            let y = [
-                0.5 * a * dt * dt + noise.sample(&mut rng),
-                noise.sample(&mut rng),
-                noise.sample(&mut rng),
-            ];
+            let y = std::array::from_fn(|k| 0.5 * a[k] * dt * dt + noise.sample(&mut rng));
             if let Some(f) = o.push_and_look(t, y, [0.0; 3], &lik(), 15.0) {
                 return Some((i, f));
             }
@@ -236,16 +238,16 @@ mod tests {
     }
 
     #[test]
-    fn a_constant_acceleration_from_an_onset_is_found_within_a_second() {
-        // 3 rad/s² from 5.05 s (0.02 N·m on the default vehicle's roll): found within a
-        // second, the swing then a few tenths of a radian. At that point the onset and the
+    fn a_constant_acceleration_from_an_onset_is_found_within_about_a_second() {
+        // 3 rad/s² from 5.05 s (0.02 N·m on the default vehicle's roll) on one angle alone:
+        // found within eleven samples, the swing then a few tenths of a radian. At that point the onset and the
         // acceleration trade against each other in the fit: the acceleration is known to
         // within a factor of about two, the onset to within half a second.
         for seed in 0..20 {
-            let (i, f) = fly(3.0, 5.05, 100, seed).expect("found");
+            let (i, f) = fly([3.0, 0.0, 0.0], 5.05, 100, seed).expect("found");
             let found_at_s = i as f64 * 0.1;
             assert!(
-                (5.05..6.05).contains(&found_at_s),
+                (5.05..6.15).contains(&found_at_s),
                 "seed {seed}: {found_at_s}"
             );
             assert!(
@@ -255,6 +257,22 @@ mod tests {
             let onset_s = found_at_s - f.since_s;
             assert!((4.5..=5.6).contains(&onset_s), "seed {seed}: {f:?}");
         }
+    }
+
+    #[test]
+    fn a_torque_that_reaches_two_angles_is_found_sooner_than_on_one() {
+        // The same roll (same noise on it) with and without pitch turning the same way:
+        // each angle's evidence adds, so the onset is found no later, and over 40 flights
+        // sooner on average.
+        let (mut one_s, mut two_s) = (0.0, 0.0);
+        for seed in 0..40 {
+            let one = fly([3.0, 0.0, 0.0], 5.05, 100, seed).expect("found").0;
+            let two = fly([3.0, 3.0, 0.0], 5.05, 100, seed).expect("found").0;
+            assert!(two <= one, "seed {seed}: {two} against {one}");
+            one_s += one as f64 * 0.1;
+            two_s += two as f64 * 0.1;
+        }
+        assert!(two_s < one_s - 2.0, "{two_s} against {one_s}");
     }
 
     #[test]

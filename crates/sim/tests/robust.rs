@@ -237,13 +237,47 @@ fn from_the_angles_alone_a_torque_that_begins_in_flight_is_found() {
             with.mean.tracking.std_rad[axis],
             without.mean.tracking.std_rad[axis],
         );
-        assert!(w < 0.6 && w < 0.6 * o, "axis {axis}: with {w} off {o}");
+        assert!(w < 0.5 && w < 0.4 * o, "axis {axis}: with {w} off {o}");
     }
-    // The steady state over the last 5 s, mean over seeds: within 8° (without it tens of
+    // The steady state over the last 5 s, mean over seeds: within 4° (without it tens of
     // degrees).
     for axis in 0..3 {
         let ss = with.mean.steady_state_rad[axis];
-        assert!(ss.abs() < 8f64.to_radians(), "axis {axis}: {ss}");
+        assert!(ss.abs() < 4f64.to_radians(), "axis {axis}: {ss}");
+    }
+}
+
+/// The class, not the one example: every torque that begins in flight under
+/// `sitl/scenarios/robust/late/` (on yaw, against the step, while the step settles, on every
+/// axis), flown from the angles alone, is held far better than without a companion (which
+/// leaves the vehicle tens of degrees off), and ends within 10° of its reference on the mean
+/// over seeds.
+#[test]
+fn from_the_angles_alone_every_torque_that_begins_in_flight_is_held() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../sitl/scenarios/robust/late");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 4, "{files:?}");
+    for f in &files {
+        let scn = Scenario::load(f).unwrap();
+        assert_eq!(scn.sensor.rates, tern_model::RateSensor::None, "{f:?}");
+        assert!(scn.disturbance.from_s > 0.0, "{f:?}");
+        let (with, without) = with_and_without_companion(&scn, 8);
+        let total = |s: &tern_sim::Summary| s.mean.tracking.std_rad.iter().sum::<f64>();
+        assert!(
+            total(&with) < 0.5 * total(&without),
+            "{f:?}: tracking with {:?} without {:?}",
+            with.mean.tracking.std_rad,
+            without.mean.tracking.std_rad
+        );
+        for axis in 0..3 {
+            let ss = with.mean.steady_state_rad[axis];
+            assert!(ss.abs() < 10f64.to_radians(), "{f:?}, axis {axis}: {ss}");
+        }
     }
 }
 
