@@ -941,7 +941,7 @@ impl Autopilot {
     }
 
     /// Whether the observer has lost the vehicle since its start: the companion predicted
-    /// some axis's recent samples decisively better ([`Evidence`]).
+    /// some axis's recent samples decisively better (the crate's `evidence` module).
     pub fn observer_lost(&self) -> bool {
         self.observer_lost
     }

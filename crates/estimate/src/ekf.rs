@@ -648,8 +648,8 @@ impl Ekf {
     /// Takes a torque found beginning in flight ([`crate::onset`]) into state `x`: the
     /// angles' acceleration since the onset becomes a body torque (through the kinematics
     /// and the inertia), the rate it built up and the angle it moved are added, and their
-    /// covariance grows by what the fit leaves open, correlated as the fit's one unknown per
-    /// angle makes them.
+    /// covariance starts again: the spreads of a start plus what the fit leaves open,
+    /// correlated as the fit's one unknown per angle makes them.
     fn take_onset(&mut self, x: &mut VecN, f: &crate::onset::Found) {
         let (phi, theta) = (x[0], x[1]);
         let since = f.since_s;

@@ -32,7 +32,7 @@
 //! in the EKF, two in the PF) stands only where the two samples after it bear it out: two or
 //! three spikes of the gyro's the same way are not taken for a turn. From the angles alone an
 //! EKF with torque states whose torque is pinned down finds a torque that begins in flight by
-//! the shape of the innovations it leaves (`onset`).
+//! the shape of the innovations it leaves ([`onset`]).
 //!
 //! Boundaries: no I/O, no clock, no thread of its own. The filter's randomness comes from a
 //! ChaCha8 generator seeded by the caller, so a run is reproducible bit for bit, on any
@@ -57,7 +57,7 @@
 //! ```
 
 mod ekf;
-mod onset;
+pub mod onset;
 mod particle;
 mod passthrough;
 mod relock;
