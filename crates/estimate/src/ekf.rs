@@ -958,6 +958,7 @@ impl Observer for Ekf {
                 }
             }
         }
+        let mut onset_taken = false;
         if robust && m.rates_rad_s.is_none() && self.has_torque_bias() && self.torque_pinned() {
             // From the angles alone: a torque that began after the filter had pinned its
             // torque down shows as innovations that grow as the square of the time since.
@@ -980,6 +981,7 @@ impl Observer for Ekf {
                 self.onset_max_accel(),
             ) {
                 self.take_onset(&mut x, &f);
+                onset_taken = true;
             }
         }
         let z = m.as_state_or([f64::NAN; 3]).to_array();
@@ -1008,6 +1010,13 @@ impl Observer for Ekf {
         // The body rotation each rate restarted from the gyro missed, rad ([`GYRO_RUN`]).
         let mut missed_rad = [0.0; 3];
         for k in 0..components {
+            if onset_taken && k < 3 {
+                // The onset's fit has this sample's angles in already (the newest it fitted,
+                // or left out as an outlier): taken again they would count twice, and an
+                // outlier among them, met with the restart's wide spread, would carry the
+                // rates away.
+                continue;
+            }
             let r = self.measurement_variance(k);
             // A measured rate is the rate plus the gyro's bias, where that is estimated:
             // H = e_k + e_b.

@@ -281,6 +281,22 @@ fn from_the_angles_alone_every_torque_that_begins_in_flight_is_held() {
     }
 }
 
+/// Outliers nobody announced do not hide a torque that begins in flight: with 20 % of the
+/// angle samples anywhere on the circle, the default autopilot still tracks torque-late far
+/// better than without a companion.
+#[test]
+fn under_outliers_a_torque_that_begins_in_flight_is_still_held() {
+    let late = scenario("robust/torque-late").with_noise_family(NoiseFamily::Outliers);
+    let (with, without) = with_and_without_companion(&late, 8);
+    let total = |s: &tern_sim::Summary| s.mean.tracking.std_rad.iter().sum::<f64>();
+    assert!(
+        total(&with) < 0.5 * total(&without),
+        "with {:?} without {:?}",
+        with.mean.tracking.std_rad,
+        without.mean.tracking.std_rad
+    );
+}
+
 /// A companion that leads from the first sample (`leads`, a disturbance-observer autopilot)
 /// tracks a torque from the angles alone better than the default, which must first see its
 /// observer lose the vehicle, and pays for it in a flight without a torque: its torque
