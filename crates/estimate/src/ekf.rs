@@ -941,18 +941,11 @@ impl Observer for Ekf {
         if robust {
             // Started on the wrong mode: the recent samples agree on an angle away from
             // the filter's. Move it there, keeping its covariance.
-            let e = std::array::from_fn(|k| {
-                let d = m.euler_rad[k] - x[k];
-                if k == 1 {
-                    d
-                } else {
-                    wrap_pi(d)
-                }
-            });
+            let e = std::array::from_fn(|k| crate::wrap_axis(k, m.euler_rad[k] - x[k]));
             let moves = self.innovations.push_and_look(e, &self.robust_likelihood());
             for (k, d) in moves.into_iter().enumerate() {
                 if let Some(d) = d {
-                    x[k] = if k == 1 { x[k] + d } else { wrap_pi(x[k] + d) };
+                    x[k] = crate::wrap_axis(k, x[k] + d);
                     self.gated_score[k] = 0.0;
                     self.health.relocks += 1;
                 }
@@ -962,14 +955,7 @@ impl Observer for Ekf {
         if robust && m.rates_rad_s.is_none() && self.has_torque_bias() && self.torque_pinned() {
             // From the angles alone: a torque that began after the filter had pinned its
             // torque down shows as innovations that grow as the square of the time since.
-            let e = std::array::from_fn(|k| {
-                let d = m.euler_rad[k] - x[k];
-                if k == 1 {
-                    d
-                } else {
-                    wrap_pi(d)
-                }
-            });
+            let e = std::array::from_fn(|k| crate::wrap_axis(k, m.euler_rad[k] - x[k]));
             let t_s = m.time_us as f64 * 1e-6;
             let r = self.cfg.angle_variance_rad2;
             let sd = std::array::from_fn(|k| (self.p[(k, k)] + r).max(0.0).sqrt());
@@ -1522,6 +1508,70 @@ mod tests {
                 (b[k] - torque_nm[k]).abs() < 0.3 * torque_nm[k].abs(),
                 "axis {k}: {b:?} a second after {torque_nm:?} began"
             );
+        }
+    }
+
+    /// From the angles alone: the gated EKF with torque states, the vehicle at rest and
+    /// `torque_nm` from sample `onset` on (none if `None`), flown `samples` samples at
+    /// 10 Hz; returns the filter.
+    fn at_rest_from_the_angles(onset: Option<u64>, samples: u64, seed: u64) -> Ekf {
+        let p = VehicleParams::default();
+        let truth = Dynamics::new(&p);
+        let mut ekf = Ekf::new(
+            p,
+            EkfConfig {
+                initial_bias_std_nm: DEFAULT_BIAS_STD_NM,
+                bias_process_nm2_s: DEFAULT_BIAS_PROCESS_NM2_S,
+                ..EkfConfig::gated()
+            },
+        )
+        .unwrap();
+        let torque_nm = [0.02, 0.02, 0.0];
+        let hover = forces_for(&p, [0.0; 3]);
+        let motors = torques_from_forces(&p, hover);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let angle = Normal::new(0.0, f64::sqrt(0.03)).unwrap();
+        let mut x = State::default();
+        for k in 0..samples {
+            if k > 0 {
+                ekf.predict(hover, 0.1);
+            }
+            ekf.update(&Measurement {
+                time_us: k * 100_000,
+                euler_rad: std::array::from_fn(|i| x.euler_rad[i] + angle.sample(&mut rng)),
+                rates_rad_s: None,
+            });
+            let on = onset.is_some_and(|o| k + 1 >= o);
+            let torque = std::array::from_fn(|i| motors[i] + if on { torque_nm[i] } else { 0.0 });
+            for _ in 0..100 {
+                x = truth.rk4_step(&x, torque, 0.001);
+            }
+        }
+        ekf
+    }
+
+    /// A torque that begins once the filter has pinned its torque down is found from the
+    /// angles alone by the shape of its innovations ([`crate::onset`]) within a second and
+    /// taken in, and two seconds on the filter has it within a third; without a torque
+    /// nothing is found.
+    #[test]
+    fn a_torque_that_begins_in_flight_is_found_from_the_angles() {
+        for seed in 0..4 {
+            let before = at_rest_from_the_angles(None, 150, seed);
+            assert!(before.torque_pinned(), "seed {seed}");
+            assert_eq!(before.torque_onsets(), 0, "seed {seed}");
+            let found = at_rest_from_the_angles(Some(150), 161, seed);
+            assert_eq!(found.torque_onsets(), 1, "seed {seed}");
+            let later = at_rest_from_the_angles(Some(150), 170, seed);
+            let b = later.torque_bias_nm();
+            for k in 0..2 {
+                assert!(
+                    (b[k] - 0.02).abs() < 0.02 / 3.0,
+                    "seed {seed}, axis {k}: {b:?}"
+                );
+            }
+            let quiet = at_rest_from_the_angles(None, 200, seed);
+            assert_eq!(quiet.torque_onsets(), 0, "seed {seed}");
         }
     }
 

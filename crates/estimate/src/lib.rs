@@ -283,6 +283,16 @@ pub(crate) fn body_rates_of(phi: f64, theta: f64, euler_rate: [f64; 3]) -> [f64;
     ]
 }
 
+/// An angle (or an angle difference) of axis `k` (0 roll, 1 pitch, 2 yaw), rad: wrapped to
+/// ±π for roll and yaw, on the line for pitch.
+pub(crate) fn wrap_axis(k: usize, angle_rad: f64) -> f64 {
+    if k == 1 {
+        angle_rad
+    } else {
+        tern_model::wrap_pi(angle_rad)
+    }
+}
+
 /// The clock of the samples an observer took: the time of the newest, µs, and the spacing
 /// of the last two, s (kept over a sample that is not newer; 0 until there are two).
 pub(crate) fn sample_clock(last: Option<(u64, f64)>, time_us: u64) -> (u64, f64) {

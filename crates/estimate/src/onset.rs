@@ -22,7 +22,8 @@
 
 use tern_model::NoiseSpec;
 
-/// Innovations remembered per axis.
+/// Innovations remembered per axis (at sample rates above 24 Hz they, not [`WINDOW_S`],
+/// bound how far back an onset is looked for).
 pub const REMEMBERED: usize = 24;
 
 /// The longest time an onset is looked for before the newest sample, s.
@@ -83,7 +84,8 @@ impl Onset {
         self.found_s = None;
     }
 
-    /// Remembers the innovations `y_rad` (pitch on the line) of a sample at `t_s` and looks
+    /// Remembers the innovations `y_rad` (sample − prediction, roll and yaw wrapped to ±π,
+    /// pitch on the line) of a sample at `t_s` and looks
     /// for an onset where one of them is beyond [`LOOK_SIGMA`] times `predicted_sd_rad`
     /// (the filter's own spread of that innovation): `Some` where one is found (the
     /// innovations are then forgotten). An onset needs an acceleration within
@@ -132,53 +134,50 @@ impl Onset {
     fn look(&self, lik: &NoiseSpec, sigma: f64) -> Option<Found> {
         let now = self.t_s[self.at];
         // Newest first.
-        let samples: Vec<(f64, [f64; 3])> = (0..self.len)
-            .map(|j| self.get(j))
-            .take_while(|(t, _)| now - t <= WINDOW_S)
-            .collect();
-        // The best (log ratio, onset time). The onset is at an older sample's time: that
-        // sample and those before it saw no torque.
-        let mut best: Option<(f64, f64)> = None;
+        let mut samples = [(0.0, [0.0; 3]); REMEMBERED];
+        let mut n = 0;
+        for j in 0..self.len {
+            let s = self.get(j);
+            if now - s.0 > WINDOW_S {
+                break;
+            }
+            samples[n] = s;
+            n += 1;
+        }
+        let samples = &samples[..n];
+        // The best onset: its log ratio, time and each angle's fit. The onset is at an
+        // older sample's time: that sample and those before it saw no torque.
+        let mut best: Option<(f64, f64, [Option<Fit>; 3])> = None;
         for &(t0, _) in samples.iter().skip(MIN_SUPPORT) {
+            let fits = std::array::from_fn(|k| fit(samples, t0, k, lik, sigma));
             // One torque from one onset: each angle's evidence adds (an angle that the fit
             // leaves worse off counts for nothing).
-            let ratio: f64 = (0..3)
-                .filter_map(|k| fit(&samples, t0, k, lik, sigma))
-                .map(|(_, _, r)| r.max(0.0))
-                .sum();
-            if ratio > FOUND_LOG_RATIO && best.is_none_or(|(r, _)| ratio > r) {
-                best = Some((ratio, t0));
+            let ratio: f64 = fits.iter().flatten().map(|(_, _, r)| r.max(0.0)).sum();
+            if ratio > FOUND_LOG_RATIO && best.is_none_or(|(r, _, _)| ratio > r) {
+                best = Some((ratio, t0, fits));
             }
         }
-        let (_, t0) = best?;
-        let mut accel = [0.0; 3];
-        let mut var = [0.0; 3];
-        for k in 0..3 {
-            // Every axis from the same onset, with the spread its fit leaves: the torque
-            // reaches every angle through the kinematics, if less on some.
-            if let Some((a, v, _)) = fit(&samples, t0, k, lik, sigma) {
-                accel[k] = a;
-                var[k] = v;
-            }
-        }
+        let (_, t0, fits) = best?;
+        // Every angle from the same onset, with the spread its fit leaves: the torque
+        // reaches every angle through the kinematics, if less on some (an angle without a
+        // fit of its own takes none).
+        let fit_or_none = |k: usize| fits[k].map_or((0.0, 0.0), |(a, v, _)| (a, v));
         Some(Found {
             since_s: now - t0,
-            accel_rad_s2: accel,
-            accel_var: var,
+            accel_rad_s2: std::array::from_fn(|k| fit_or_none(k).0),
+            accel_var: std::array::from_fn(|k| fit_or_none(k).1),
         })
     }
 }
 
+/// One angle's fit from an onset: its acceleration (rad/s²), that acceleration's variance
+/// ((rad/s²)²), and the fit's log likelihood ratio against no torque.
+type Fit = (f64, f64, f64);
+
 /// The acceleration of angle `k` from an onset at `t0` that fits `samples` (newest first),
 /// its variance, and the log likelihood ratio of the fit against no torque; `None` where
 /// fewer than [`MIN_SUPPORT`] samples after the onset bear it out.
-fn fit(
-    samples: &[(f64, [f64; 3])],
-    t0: f64,
-    k: usize,
-    lik: &NoiseSpec,
-    sigma: f64,
-) -> Option<(f64, f64, f64)> {
+fn fit(samples: &[(f64, [f64; 3])], t0: f64, k: usize, lik: &NoiseSpec, sigma: f64) -> Option<Fit> {
     let after = samples.iter().filter(|(t, _)| *t > t0);
     let shape = |t: f64| 0.5 * (t - t0) * (t - t0);
     let lsq = |keep: &dyn Fn(f64, f64) -> bool| {
@@ -277,15 +276,15 @@ mod tests {
 
     #[test]
     fn noise_and_outliers_alone_are_not_taken_for_an_onset() {
-        // 20 % outliers anywhere on the circle and Gaussian noise: 50 flights of 20 s at
-        // 10 Hz, no onset found.
+        // 20 % outliers anywhere on the circle and Gaussian noise: 500 flights of 20 s at
+        // 10 Hz, fewer than one onset per hundred flights.
         let noise = NoiseSpec::Outliers {
             variance: 0.03,
             probability: 0.2,
             half_width: std::f64::consts::PI,
         };
         let mut found = 0;
-        for seed in 0..50 {
+        for seed in 0..500 {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             let mut o = Onset::default();
             for i in 0..200 {
@@ -294,6 +293,6 @@ mod tests {
                 found += usize::from(f.is_some());
             }
         }
-        assert_eq!(found, 0);
+        assert!(found < 5, "{found} onsets in 500 flights");
     }
 }

@@ -13,7 +13,7 @@
 //! offset, keeping everything else it knows.
 
 use crate::start::{offset_posterior, SETTLED_MASS};
-use tern_model::{wrap_pi, NoiseSpec};
+use tern_model::NoiseSpec;
 
 /// Innovations remembered per axis.
 pub const REMEMBERED: usize = 9;
@@ -119,7 +119,7 @@ impl Innovations {
     fn take_off(&mut self, k: usize, d: f64) {
         for j in 0..self.len[k] {
             let e = &mut self.ring[k][(self.at + REMEMBERED - j) % REMEMBERED];
-            *e = offset(k, *e - d);
+            *e = crate::wrap_axis(k, *e - d);
         }
     }
 
@@ -137,18 +137,10 @@ impl Innovations {
     }
 }
 
-/// An angle difference of axis `k`: wrapped for roll and yaw, on the line for pitch.
-fn offset(k: usize, d: f64) -> f64 {
-    if k == 1 {
-        d
-    } else {
-        wrap_pi(d)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tern_model::wrap_pi;
 
     /// The PF's default angle likelihood (the paper's variance with a 5 % floor).
     fn robust() -> NoiseSpec {

@@ -196,6 +196,11 @@ fn with_and_without_companion(
     )
 }
 
+/// The mean tracking std summed over the three axes, rad.
+fn summed_tracking_rad(s: &tern_sim::Summary) -> f64 {
+    s.mean.tracking.std_rad.iter().sum()
+}
+
 /// From the angles alone the default autopilot acts on a torque once its observer has lost
 /// the vehicle (the companion predicted the samples decisively better, or the observer
 /// restarted from them): a 0.02 N·m torque on roll and pitch, which runs the companion-less
@@ -267,9 +272,8 @@ fn from_the_angles_alone_every_torque_that_begins_in_flight_is_held() {
         assert_eq!(scn.sensor.rates, tern_model::RateSensor::None, "{f:?}");
         assert!(scn.disturbance.from_s > 0.0, "{f:?}");
         let (with, without) = with_and_without_companion(&scn, 8);
-        let total = |s: &tern_sim::Summary| s.mean.tracking.std_rad.iter().sum::<f64>();
         assert!(
-            total(&with) < 0.5 * total(&without),
+            summed_tracking_rad(&with) < 0.5 * summed_tracking_rad(&without),
             "{f:?}: tracking with {:?} without {:?}",
             with.mean.tracking.std_rad,
             without.mean.tracking.std_rad
@@ -288,9 +292,8 @@ fn from_the_angles_alone_every_torque_that_begins_in_flight_is_held() {
 fn under_outliers_a_torque_that_begins_in_flight_is_still_held() {
     let late = scenario("robust/torque-late").with_noise_family(NoiseFamily::Outliers);
     let (with, without) = with_and_without_companion(&late, 8);
-    let total = |s: &tern_sim::Summary| s.mean.tracking.std_rad.iter().sum::<f64>();
     assert!(
-        total(&with) < 0.5 * total(&without),
+        summed_tracking_rad(&with) < 0.5 * summed_tracking_rad(&without),
         "with {:?} without {:?}",
         with.mean.tracking.std_rad,
         without.mean.tracking.std_rad
