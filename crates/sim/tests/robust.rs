@@ -642,3 +642,45 @@ fn with_a_gyro_the_default_autopilot_learns_an_inertia_the_model_has_wrong() {
         );
     }
 }
+
+/// The class beyond the inertia and the arm: every parameter a little wrong under
+/// `sitl/scenarios/robust/params/` (the rotational drag, the propellers' yaw moment, the
+/// motors' force and slew, the mass). The controller is not what a wrong parameter costs:
+/// flown noise-free on a perfect estimate (the ideal flight's pass-through of angles and
+/// rates) with the file's model, each stays within 10 mrad of the designed response on
+/// every axis. With the paper's noise the default autopilot tracks each within 2.5 times
+/// the nominal flight (a guard on `docs/science.md`'s table, where the drag errors are the
+/// worst at 1.6-1.95 times over 40 seeds: the observer's model, not the law, is off).
+#[test]
+fn every_parameter_a_little_wrong_is_flown_and_costs_the_observer_not_the_law() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../sitl/scenarios/robust/params");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 7, "{files:?}");
+    let nominal = monte_carlo(&scenario("paper-1"), 0, 8, &|| {}).unwrap();
+    for f in &files {
+        let scn = Scenario::load(f).unwrap();
+        let model = scn
+            .autopilot
+            .model
+            .expect("a model that differs from the plant");
+        assert_ne!(model, scn.plant, "{f:?}");
+        assert_eq!(scn.disturbance, Default::default(), "{f:?}");
+        let mut perfect = tern_sim::ideal(&scn);
+        perfect.autopilot.model = Some(model);
+        let flown = monte_carlo(&perfect, 0, 1, &|| {}).unwrap();
+        for axis in 0..3 {
+            let e = flown.mean.tracking.rms_rad[axis];
+            assert!(
+                e < 0.010,
+                "{f:?}, axis {axis}: {e} rad on a perfect estimate"
+            );
+        }
+        let noisy = monte_carlo(&scn, 0, 8, &|| {}).unwrap();
+        assert_tracks_within(&format!("{f:?}"), &noisy, &nominal, 2.5, None);
+    }
+}
