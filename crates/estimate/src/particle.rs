@@ -75,7 +75,21 @@ pub struct PfConfig {
     /// from the median of the last few samples (robust to outliers, unlike the sample at
     /// hand).
     pub gate_count: u32,
+    /// On a sample that carries rates, the share of the gap between the gyro's reading and
+    /// the cloud's rates by which the whole cloud moves before it is weighed, axis by axis,
+    /// its angles by the rotation that share missed since the last sample (0, the default,
+    /// leaves the rates to the weights alone). The weights select among the particles; they
+    /// cannot move a narrow cloud that a model a little wrong has carried off the rates as
+    /// one, and this does. It takes the gyro's zero for exact: a gyro whose zero is off is
+    /// followed off, and its angles drift with it. Only within [`GYRO_FOLLOW_GATE_SIGMA`]
+    /// standard deviations of the rate likelihood (a spike beyond it moves nothing).
+    /// Measured in `docs/science.md` (*Off the ideal*).
+    pub gyro_follow: f64,
 }
+
+/// The gap between a gyro reading and the cloud's rates within which the cloud follows the
+/// gyro ([`PfConfig::gyro_follow`]), in standard deviations of the rate likelihood.
+pub const GYRO_FOLLOW_GATE_SIGMA: f64 = 2.0;
 
 impl Default for PfConfig {
     fn default() -> Self {
@@ -96,6 +110,7 @@ impl Default for PfConfig {
             gate_sigma: 4.0,
             threads: 0,
             gate_count: 6,
+            gyro_follow: 0.0,
         }
     }
 }
@@ -136,6 +151,12 @@ impl PfConfig {
         require_non_negative("gate_sigma", self.gate_sigma)?;
         if self.gate_count == 0 {
             return Err(FieldError::new("gate_count", "must be >= 1"));
+        }
+        if !(0.0..=1.0).contains(&self.gyro_follow) {
+            return Err(FieldError::new(
+                "gyro_follow",
+                format!("must be in [0, 1] (got {:?})", self.gyro_follow),
+            ));
         }
 
         Ok(())
@@ -302,6 +323,34 @@ impl ParticleFilter {
         }
         self.axis_misses[k] = 0;
         self.health.relocks += 1;
+    }
+
+    /// Moves the cloud toward the gyro's reading `r` (rad/s) by [`PfConfig::gyro_follow`]
+    /// of the gap, on the axes not `restarted` from it at this sample and within
+    /// [`GYRO_FOLLOW_GATE_SIGMA`], and its angles by the rotation that part of the gap
+    /// missed since the last sample (half of it times the sample period: it grew from
+    /// nothing).
+    fn follow_gyro(&mut self, r: [f64; 3], restarted: [bool; 3]) {
+        let gate = GYRO_FOLLOW_GATE_SIGMA * self.cfg.rate_variance_rad2_s2.sqrt();
+        let rates = self.estimate.rates_rad_s;
+        let shift: [f64; 3] = std::array::from_fn(|k| {
+            let gap = r[k] - rates[k];
+            if restarted[k] || !gap.is_finite() || gap.abs() > gate {
+                0.0
+            } else {
+                self.cfg.gyro_follow * gap
+            }
+        });
+        if shift == [0.0; 3] {
+            return;
+        }
+        let period_s = self.last_sample.map_or(0.0, |(_, p)| p);
+        let [phi, theta, _] = self.estimate.euler_rad;
+        let turned =
+            crate::missed_rotation_rad(phi, theta, shift.map(|v| v * period_s)).unwrap_or([0.0; 3]);
+        self.shift_cloud([
+            turned[0], turned[1], turned[2], shift[0], shift[1], shift[2],
+        ]);
     }
 
     /// Moves every particle by `d` (roll, pitch, yaw rad; p, q, r rad/s), the cloud's shape
@@ -1125,6 +1174,10 @@ impl Observer for ParticleFilter {
         if restarted || relocked || rate_restart.is_some() {
             self.refresh_estimate();
         }
+        if let (Some(r), true) = (m.rates_rad_s, self.cfg.gyro_follow > 0.0) {
+            let restarted = rate_restart.as_ref().map_or([false; 3], |(_, axes)| *axes);
+            self.follow_gyro(r, restarted);
+        }
         self.add_process_noise();
         let lik = self.cfg.angle_likelihood;
         // Without measured rates the rate terms vanish (zero weight on a zero residual).
@@ -1437,6 +1490,47 @@ mod tests {
             gated.rates_rad_s[1].abs() < 0.1,
             "the other axes kept: {gated:?}"
         );
+    }
+
+    /// A cloud told to follow the gyro ([`PfConfig::gyro_follow`]) moves to its reading, all
+    /// of the way or the share set, and not to a reading beyond the gate.
+    #[test]
+    fn a_cloud_told_to_follow_the_gyro_moves_to_it_within_the_gate_only() {
+        let p = VehicleParams::default();
+        let hover = [p.hover_thrust_n() / 4.0; 4];
+        // At rest for ten samples (the cloud's rates narrow around zero), then one gyro
+        // reading of `last` on roll.
+        let run = |follow: f64, last: f64| {
+            let cfg = PfConfig {
+                threads: 1,
+                gyro_follow: follow,
+                ..PfConfig::default()
+            };
+            let mut pf = ParticleFilter::new(p, cfg, 3).unwrap();
+            for k in 0..11u64 {
+                if k > 0 {
+                    pf.predict(hover, 0.1);
+                }
+                let rate = if k == 10 { last } else { 0.0 };
+                pf.update(&Measurement {
+                    time_us: k * 100_000,
+                    euler_rad: [0.0; 3],
+                    rates_rad_s: Some([rate, 0.0, 0.0]),
+                });
+            }
+            pf.estimate().unwrap().rates_rad_s[0]
+        };
+        // Within the gate (2 σ of the 0.17 rad/s rate likelihood): the whole cloud moves
+        // there, where the weights alone leave a narrow cloud near where it was.
+        let (followed, weighed) = (run(1.0, 0.2), run(0.0, 0.2));
+        assert!((followed - 0.2).abs() < 0.02, "{followed}");
+        assert!(weighed.abs() < 0.1, "{weighed}");
+        // Half the way at a share of one half.
+        let half = run(0.5, 0.2);
+        assert!((half - 0.1).abs() < 0.02, "{half}");
+        // Beyond the gate (a spike) nothing moves.
+        let spike = run(1.0, 0.6);
+        assert!(spike.abs() < 0.1, "{spike}");
     }
 
     /// Two gyro samples beyond the gate the same way restart the rate from the gyro, and the
