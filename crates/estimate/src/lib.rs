@@ -69,7 +69,8 @@ pub use ekf::{
     MAX_INERTIA_STD,
 };
 pub use particle::{
-    ParticleFilter, PfConfig, DEFAULT_RATE_VARIANCE_RAD2_S2, MAX_PARTICLES, PARALLEL_MIN_PARTICLES,
+    ParticleFilter, PfConfig, DEFAULT_RATE_VARIANCE_RAD2_S2, GYRO_FOLLOW_GATE_SIGMA, MAX_PARTICLES,
+    PARALLEL_MIN_PARTICLES,
 };
 pub use passthrough::PassThrough;
 pub use relock::relock_offset;

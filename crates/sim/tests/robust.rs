@@ -17,6 +17,20 @@ fn scenario(name: &str) -> Scenario {
     Scenario::load(&p).unwrap()
 }
 
+/// Every scenario file under `sitl/scenarios/DIR`, sorted.
+fn scenario_files(dir: &str) -> Vec<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../sitl/scenarios")
+        .join(dir);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    files
+}
+
 /// Scenario `name` with a gyro beside the angles.
 fn with_gyro(name: &str) -> Scenario {
     let mut s = scenario(name);
@@ -259,13 +273,7 @@ fn from_the_angles_alone_a_torque_that_begins_in_flight_is_found() {
 /// over seeds.
 #[test]
 fn from_the_angles_alone_every_torque_that_begins_in_flight_is_held() {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../sitl/scenarios/robust/late");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    files.sort();
+    let files = scenario_files("robust/late");
     assert!(files.len() >= 4, "{files:?}");
     for f in &files {
         let scn = Scenario::load(f).unwrap();
@@ -653,13 +661,7 @@ fn with_a_gyro_the_default_autopilot_learns_an_inertia_the_model_has_wrong() {
 /// worst at 1.6-1.95 times over 40 seeds: the observer's model, not the law, is off).
 #[test]
 fn every_parameter_a_little_wrong_is_flown_and_costs_the_observer_not_the_law() {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../sitl/scenarios/robust/params");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    files.sort();
+    let files = scenario_files("robust/params");
     assert!(files.len() >= 7, "{files:?}");
     let nominal = monte_carlo(&scenario("paper-1"), 0, 8, &|| {}).unwrap();
     for f in &files {
@@ -693,13 +695,7 @@ fn every_parameter_a_little_wrong_is_flown_and_costs_the_observer_not_the_law() 
 /// weights, flies the drag 20 % low at more than 1.5 times on yaw.
 #[test]
 fn with_a_gyro_followed_every_parameter_a_little_wrong_tracks_near_nominal() {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../sitl/scenarios/robust/params");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    files.sort();
+    let files = scenario_files("robust/params");
     assert!(files.len() >= 7, "{files:?}");
     let nominal = monte_carlo(&with_gyro("paper-1"), 0, 8, &|| {}).unwrap();
     for f in &files {
