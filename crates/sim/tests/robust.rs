@@ -10,18 +10,18 @@ use tern_model::NoiseFamily;
 use tern_sim::compare::{run_shard, summarize, CellSummary, Matrix};
 use tern_sim::{monte_carlo, plant_for, Scenario, AUTOPILOT_STREAM};
 
+/// The repository's `sitl/scenarios`.
+fn scenarios_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../sitl/scenarios")
+}
+
 fn scenario(name: &str) -> Scenario {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../sitl/scenarios")
-        .join(format!("{name}.toml"));
-    Scenario::load(&p).unwrap()
+    Scenario::load(&scenarios_dir().join(format!("{name}.toml"))).unwrap()
 }
 
 /// Every scenario file under `sitl/scenarios/DIR`, sorted.
 fn scenario_files(dir: &str) -> Vec<PathBuf> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../sitl/scenarios")
-        .join(dir);
+    let dir = scenarios_dir().join(dir);
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -691,26 +691,24 @@ fn every_parameter_a_little_wrong_is_flown_and_costs_the_observer_not_the_law() 
 /// carried off by its model: every parameter a little wrong under
 /// `sitl/scenarios/robust/params/` flies within 1.35 times the default's nominal flight on
 /// every axis and within 1° at the end (the mean of 8 flights, each about 0.8° apart),
-/// where the default PF, its rates left to its
-/// weights, flies the drag 20 % low at more than 1.5 times on yaw.
+/// where the default PF, its rates left to its weights, flies the drag 20 % low at more
+/// than 1.5 times on yaw.
 #[test]
 fn with_a_gyro_followed_every_parameter_a_little_wrong_tracks_near_nominal() {
     let files = scenario_files("robust/params");
     assert!(files.len() >= 7, "{files:?}");
     let nominal = monte_carlo(&with_gyro("paper-1"), 0, 8, &|| {}).unwrap();
+    let default = monte_carlo(&with_gyro("robust/params/drag-0.8"), 0, 8, &|| {}).unwrap();
+    let (d, n) = (
+        default.mean.tracking.std_rad[2],
+        nominal.mean.tracking.std_rad[2],
+    );
+    assert!(d > 1.5 * n, "the default on yaw: {d} against {n}");
     for f in &files {
         let mut scn = Scenario::load(f).unwrap();
         scn.sensor.rates = tern_model::RateSensor::Gyro;
-        let default = monte_carlo(&scn, 0, 8, &|| {}).unwrap();
         scn.autopilot.pf.gyro_follow = 1.0;
         let followed = monte_carlo(&scn, 0, 8, &|| {}).unwrap();
         assert_tracks_within(&format!("{f:?}"), &followed, &nominal, 1.35, Some(1.0));
-        if f.ends_with("drag-0.8.toml") {
-            let (d, n) = (
-                default.mean.tracking.std_rad[2],
-                nominal.mean.tracking.std_rad[2],
-            );
-            assert!(d > 1.5 * n, "the default on yaw: {d} against {n}");
-        }
     }
 }
